@@ -1,0 +1,1 @@
+"""Controllers behind one small interface: baselines, PID, MPC (issues 5-7)."""

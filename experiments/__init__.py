@@ -1,0 +1,1 @@
+"""Scenarios, open- and closed-loop runs, metrics, reports and the command line."""

@@ -1,0 +1,122 @@
+"""The ``torqueshape`` command line.
+
+Bad input (unknown option, invalid parameter or scenario, an operating point the plant cannot
+hold) prints one ``error: ...`` line naming the field and exits with code 2, without a
+traceback and without writing anything. Outputs are written atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tomllib
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from plant.errors import OperatingPointError, ParameterError
+from plant.parameters import DrivelineParams
+
+EXIT_BAD_INPUT = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2, like every other bad input
+        self.exit(EXIT_BAD_INPUT, f"error: {message}\n(see '{self.prog} --help')\n")
+
+
+def _parse_overrides(items: Sequence[str]) -> dict[str, object]:
+    out: dict[str, object] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise ParameterError("--set", item, "group.field=value")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            raise ParameterError(key.strip(), raw, "a TOML value (number, true/false, list)") from None
+        out[key.strip()] = value
+    return out
+
+
+def _load_params(args: argparse.Namespace) -> DrivelineParams:
+    params = DrivelineParams.load(args.params) if getattr(args, "params", None) else DrivelineParams()
+    return params.with_overrides(_parse_overrides(getattr(args, "set", None) or []))
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    params = _load_params(args)
+    if args.save:
+        params.save(args.save)
+        print(f"wrote {args.save}")
+        return 0
+    rows = params.rows()
+    width = max(len(r[0]) for r in rows)
+    print(f"{'parameter':<{width}}  {'value':>14}  description")
+    for name, value, doc in rows:
+        shown = ", ".join(f"{v:g}" for v in value) if isinstance(value, tuple) else (
+            str(value).lower() if isinstance(value, bool) else f"{value:g}")
+        print(f"{name:<{width}}  {shown:>14}  {doc}")
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from experiments.open_loop import simulate_scenario
+    from experiments.plots import save_figure, three_panel
+    from experiments.scenario import load_scenario, scenario_by_name
+    from plant.simulate import SimulationSettings
+
+    scenario = (load_scenario(args.scenario) if args.scenario
+                else scenario_by_name("tip-in-traversal-500"))
+    settings = SimulationSettings(step=args.step) if args.step else None
+    base = _load_params(args)
+    trace = simulate_scenario(scenario, settings, base_params=base)
+    out = Path(args.out)
+    # everything is computed before the first file is written
+    fig = three_panel(trace, scenario.name)
+    trace.to_csv(out / "trace.csv")
+    trace.events_to_csv(out / "events.csv")
+    save_figure(fig, out / "figure.png")
+    n_close = len(trace.closures())
+    print(f"{scenario.name}: {trace.time[-1]:.2f} s simulated, {len(trace.events)} backlash "
+          f"events ({n_close} closures); wrote {out}/trace.csv, events.csv, figure.png")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="torqueshape", description="Model-predictive torque shaping of drivelines.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def common(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--params", metavar="FILE.toml", help="parameter file (default: F-150)")
+        sp.add_argument("--set", action="append", metavar="GROUP.FIELD=VALUE",
+                        help="override one parameter (repeatable)")
+
+    sp = sub.add_parser("params", help="print the plant parameter table")
+    common(sp)
+    sp.add_argument("--save", metavar="FILE.toml", help="write the parameters to TOML instead")
+    sp.set_defaults(func=cmd_params)
+
+    sp = sub.add_parser("simulate", help="simulate a scenario open loop")
+    sp.add_argument("scenario", nargs="?", help="scenario TOML (default: seed 3.1.2.2 tip-in)")
+    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    sp.add_argument("--step", type=float, help="RK4 sub-step [s] (default 5e-4)")
+    common(sp)
+    sp.set_defaults(func=cmd_simulate)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from experiments.scenario import ScenarioError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except (ParameterError, ScenarioError, OperatingPointError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,252 @@
+"""Scenario files: a manoeuvre in a small TOML file, validated on load (the public contract).
+
+```toml
+name = "tip-in-traversal-500"
+description = "..."
+gear = 5
+duration_s = 4.0
+[initial]
+engine_speed_rpm = 2090      # the pre-loaded steady state is solved from these
+contact = "negative"         # "positive" or "negative" flank for both backlashes
+[request]                    # engine torque request, piecewise linear: [time_s, torque_nm]
+points = [[0.0, -30.0], [1.0, -30.0], [1.5, 220.0], [4.0, 220.0]]
+[tcc]
+capacity_nm = 700.0          # constant, or points = [[t, capacity], ...]
+[road]
+grade_percent = 0.0
+wind_mps = 0.0
+[parameters]                 # optional: any plant parameter by dotted name
+"final_drive.backlash_deg" = 3.0
+[metrics]                    # optional: evaluation window
+start_s = 1.0
+end_s = 4.0
+```
+
+Every problem is a :class:`ScenarioError` naming the key and the reason; nothing is simulated
+before the whole file has passed.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from plant.errors import ParameterError
+from plant.parameters import DrivelineParams, validate_gear
+from plant.simulate import PiecewiseLinear
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+
+_ALLOWED = {
+    "": {"name", "description", "gear", "duration_s", "initial", "request", "tcc", "road",
+         "parameters", "metrics"},
+    "initial": {"engine_speed_rpm", "contact"},
+    "request": {"points"},
+    "tcc": {"capacity_nm", "points"},
+    "road": {"grade_percent", "wind_mps"},
+    "metrics": {"start_s", "end_s"},
+}
+_REQUIRED = {"": ("name", "gear", "duration_s", "initial", "request"),
+             "initial": ("engine_speed_rpm", "contact"), "request": ("points",)}
+
+
+class ScenarioError(ValueError):
+    """A scenario file problem: ``key`` (dotted) and ``reason``; ``source`` is the file."""
+
+    def __init__(self, key: str, reason: str, source: str = "") -> None:
+        self.key, self.reason, self.source = key, reason, source
+        where = f"{source}: " if source else ""
+        super().__init__(f"{where}'{key}': {reason}")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated manoeuvre. Times in s, torques in N·m, speeds in rad/s inside."""
+
+    name: str
+    gear: int | str
+    duration: float
+    engine_speed: float  # rad/s
+    contact: str
+    request_points: tuple[tuple[float, float], ...]
+    tcc_points: tuple[tuple[float, float], ...]
+    grade_percent: float = 0.0
+    wind_speed: float = 0.0
+    description: str = ""
+    parameter_overrides: dict[str, Any] = field(default_factory=dict)
+    metrics_window: tuple[float, float] | None = None
+    source: str = ""
+
+    @property
+    def engine_speed_rpm(self) -> float:
+        return self.engine_speed * 30.0 / math.pi
+
+    def request(self) -> PiecewiseLinear:
+        return PiecewiseLinear(self.request_points, "request.points")
+
+    def tcc_capacity(self) -> PiecewiseLinear:
+        return PiecewiseLinear(self.tcc_points, "tcc.points")
+
+    def params(self, base: DrivelineParams | None = None) -> DrivelineParams:
+        return (base or DrivelineParams()).with_overrides(self.parameter_overrides)
+
+    def request_change_time(self) -> float:
+        """First time the request leaves its initial value [s]."""
+        t, v = np.array(self.request_points).T
+        moved = np.flatnonzero(np.abs(v - v[0]) > 1e-12)
+        return float(t[moved[0] - 1]) if moved.size else 0.0
+
+    def with_request(self, points, name: str | None = None) -> Scenario:
+        """The same scenario with another request (validated like a file's)."""
+        pts = _points(points, "request.points", self.source, self.duration)
+        return _replace(self, request_points=pts, name=name or self.name)
+
+
+def _replace(s: Scenario, **kw: Any) -> Scenario:
+    from dataclasses import replace
+
+    return replace(s, **kw)
+
+
+def _number(value: Any, key: str, source: str, lo: float = -math.inf, hi: float = math.inf,
+            open_lo: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(key, f"expected a number, got {value!r}", source)
+    v = float(value)
+    if not math.isfinite(v):
+        raise ScenarioError(key, f"must be finite, got {value!r}", source)
+    if v < lo or v > hi or (open_lo and v == lo):
+        lb = "(" if open_lo else "["
+        raise ScenarioError(key, f"{v:g} is outside {lb}{lo:g}, {hi:g}]", source)
+    return v
+
+
+def _points(value: Any, key: str, source: str, duration: float) -> tuple[tuple[float, float], ...]:
+    if not isinstance(value, list) or not value:
+        raise ScenarioError(key, "expected a non-empty list of [time_s, value] pairs", source)
+    pts = []
+    for i, pair in enumerate(value):
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise ScenarioError(f"{key}[{i}]", f"expected [time_s, value], got {pair!r}", source)
+        t = _number(pair[0], f"{key}[{i}][0]", source, 0.0)
+        v = _number(pair[1], f"{key}[{i}][1]", source, -1e5, 1e5)
+        if pts and t < pts[-1][0]:
+            raise ScenarioError(
+                f"{key}[{i}]", f"time {t:g} s goes back from {pts[-1][0]:g} s: times must not "
+                "decrease", source)
+        pts.append((t, v))
+    return tuple(pts)
+
+
+def _check_keys(table: dict, section: str, source: str) -> None:
+    allowed = _ALLOWED[section]
+    for k in table:
+        if k not in allowed:
+            key = f"{section}.{k}" if section else k
+            raise ScenarioError(key, f"unknown key; allowed: {', '.join(sorted(allowed))}", source)
+    for k in _REQUIRED.get(section, ()):
+        if k not in table:
+            key = f"{section}.{k}" if section else k
+            raise ScenarioError(key, "missing required key", source)
+
+
+def _section(data: dict, name: str, source: str) -> dict:
+    sec = data.get(name, {})
+    if not isinstance(sec, dict):
+        raise ScenarioError(name, "expected a table", source)
+    _check_keys(sec, name, source)
+    return sec
+
+
+def scenario_from_dict(data: dict[str, Any], source: str = "") -> Scenario:
+    """Validate a parsed scenario table; raise :class:`ScenarioError` on the first problem."""
+    if not isinstance(data, dict):
+        raise ScenarioError("<root>", "expected a table", source)
+    _check_keys(data, "", source)
+    name = data["name"]
+    if not isinstance(name, str) or not name.strip():
+        raise ScenarioError("name", "expected a non-empty string", source)
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise ScenarioError("description", "expected a string", source)
+    try:
+        gear = validate_gear(data["gear"])
+    except ParameterError:
+        raise ScenarioError("gear", f"{data['gear']!r} is not a gear: use 1..10 or 'R'",
+                            source) from None
+    duration = _number(data["duration_s"], "duration_s", source, 0.0, 600.0, open_lo=True)
+    initial = _section(data, "initial", source)
+    rpm = _number(initial["engine_speed_rpm"], "initial.engine_speed_rpm", source, 300.0, 7000.0)
+    contact = initial["contact"]
+    if contact not in ("positive", "negative"):
+        raise ScenarioError("initial.contact", f"{contact!r}: use 'positive' or 'negative'", source)
+    request = _section(data, "request", source)
+    req = _points(request["points"], "request.points", source, duration)
+    tcc = _section(data, "tcc", source)
+    if "capacity_nm" in tcc and "points" in tcc:
+        raise ScenarioError("tcc", "give either capacity_nm or points, not both", source)
+    if "points" in tcc:
+        tcc_pts = _points(tcc["points"], "tcc.points", source, duration)
+        if min(v for _, v in tcc_pts) < 0:
+            raise ScenarioError("tcc.points", "capacities must be ≥ 0 N·m", source)
+    else:
+        cap = _number(tcc.get("capacity_nm", 700.0), "tcc.capacity_nm", source, 0.0, 1e5)
+        tcc_pts = ((0.0, cap),)
+    road = _section(data, "road", source)
+    grade = _number(road.get("grade_percent", 0.0), "road.grade_percent", source, -30.0, 30.0)
+    wind = _number(road.get("wind_mps", 0.0), "road.wind_mps", source, -50.0, 50.0)
+    overrides = data.get("parameters", {})
+    if not isinstance(overrides, dict):
+        raise ScenarioError("parameters", "expected a table of \"group.field\" = value", source)
+    try:
+        DrivelineParams().with_overrides(overrides)
+    except ParameterError as exc:
+        raise ScenarioError(f'parameters."{exc.field}"',
+                            f"{exc.value!r} is invalid: expected {exc.allowed}", source) from None
+    window = None
+    if "metrics" in data:
+        met = _section(data, "metrics", source)
+        start = _number(met.get("start_s", 0.0), "metrics.start_s", source, 0.0, duration)
+        end = _number(met.get("end_s", duration), "metrics.end_s", source, 0.0, duration)
+        if end <= start:
+            raise ScenarioError("metrics.end_s", f"{end:g} s must be after start_s {start:g} s",
+                                source)
+        window = (start, end)
+    return Scenario(
+        name=name.strip(), gear=gear, duration=duration, engine_speed=rpm * math.pi / 30.0,
+        contact=contact, request_points=req, tcc_points=tcc_pts, grade_percent=grade,
+        wind_speed=wind, description=description, parameter_overrides=dict(overrides),
+        metrics_window=window, source=source,
+    )
+
+
+def load_scenario(path: str | os.PathLike[str]) -> Scenario:
+    """Read and validate a scenario file."""
+    source = str(path)
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ScenarioError("<file>", "no such file", source) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError("<file>", f"not valid TOML: {exc}", source) from None
+    return scenario_from_dict(data, source)
+
+
+def seed_scenarios() -> list[Scenario]:
+    """The seven runs of the seed report's Chapter 3, as shipped."""
+    return [load_scenario(p) for p in sorted(SCENARIO_DIR.glob("seed-*.toml"))]
+
+
+def scenario_by_name(name: str) -> Scenario:
+    for p in sorted(SCENARIO_DIR.glob("*.toml")):
+        s = load_scenario(p)
+        if s.name == name or p.stem == name:
+            return s
+    raise ScenarioError("<name>", f"no shipped scenario named {name!r}")

@@ -1,0 +1,1 @@
+"""The full-order nonlinear driveline plant: parameters, components, assembly, simulation."""

@@ -1,0 +1,200 @@
+"""Pre-loaded initial state: every speed kinematically consistent, every shaft at its steady torque.
+
+For a gear, an engine speed, a delivered torque, a TCC capacity, road grade, wind and a contact
+side, the driveline is in *quasi-steady* motion: all inertias accelerate together at the rate
+``a`` the vehicle gets from that torque, so every twist rate is zero and each element carries
+exactly the torque that accelerates what is downstream of it (plus losses and road load).
+Unknowns: the twists, the acceleration ``a`` (or, for cruise, the delivered torque at a = 0);
+equations: Newton's law per inertia with the kinematic accelerations, plus the closure of the
+left/right loop (both half-shaft + tire paths join the differential to the road). Solved by
+Newton (CasADi ``rootfinder``) from a guess on the requested flanks.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from plant.errors import OperatingPointError, ParameterError
+from plant.model import DrivelineModel, model_for
+from plant.parameters import DrivelineParams, validate_gear
+
+Contact = Literal["positive", "negative"]
+
+_TWISTS = (
+    "damper_deflection",
+    "transmission_rel_angle",
+    "propshaft_twist",
+    "final_drive_rel_angle",
+    "driveshaft_twist_left",
+    "driveshaft_twist_right",
+    "tire_twist_left",
+    "tire_twist_right",
+)
+# Speed states and their kinematic factor to the hub speed (ω = factor · v / r).
+_SPEEDS = (
+    "engine_speed",
+    "turbine_speed",
+    "gearset_speed",
+    "pinion_speed",
+    "differential_speed",
+    "hub_speed_left",
+    "hub_speed_right",
+    "vehicle_speed",
+)
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """The quasi-steady point found: state ``x``, input ``u``, and the common acceleration."""
+
+    x: np.ndarray
+    u: np.ndarray
+    acceleration: float  # vehicle, m/s²
+    delivered_torque: float  # N·m
+
+
+def _factors(i_t, i_fd, r) -> dict:
+    """ω_state = factor · (v / r); vehicle speed itself has factor r (v = r · v/r)."""
+    return {
+        "engine_speed": i_t * i_fd,
+        "turbine_speed": i_t * i_fd,
+        "gearset_speed": i_t * i_fd,
+        "pinion_speed": i_fd,
+        "differential_speed": 1.0,
+        "hub_speed_left": 1.0,
+        "hub_speed_right": 1.0,
+        "vehicle_speed": r,
+    }
+
+
+@functools.lru_cache(maxsize=None)
+def _residual(model: DrivelineModel, solve_torque: bool) -> ca.Function:
+    """G(z, [v/r, a-or-T0, p, u_rest]) = 0, z = twists + (a or T0)."""
+    nx = model.nx
+    z = ca.SX.sym("z", len(_TWISTS) + 1)
+    w_hub = ca.SX.sym("w_hub")
+    given = ca.SX.sym("given")  # T0 when solving for a; a when solving for T0
+    p = ca.SX.sym("p", model.f.size1_in(2))
+    u_rest = ca.SX.sym("u_rest", model.nu - 1)  # tcc, grade, wind
+    names = list(model.parameter_names)
+    i_t, i_fd = p[names.index("gear_ratio")], p[names.index("final_drive_ratio")]
+    r = p[names.index("rolling_radius")]
+    fac = _factors(i_t, i_fd, r)
+    if solve_torque:
+        accel, torque = given, z[-1]
+    else:
+        accel, torque = z[-1], given
+    x = [None] * nx
+    for i, n in enumerate(_TWISTS):
+        x[model.state_index(n)] = z[i]
+    for n in _SPEEDS:
+        x[model.state_index(n)] = fac[n] * w_hub
+    x[model.state_index("delivered_torque")] = torque
+    x[model.state_index("damper_hysteresis_torque")] = ca.SX(0)
+    xv = ca.vertcat(*x)
+    u = ca.vertcat(torque, u_rest)
+    xdot = model.f(xv, u, p)
+    res = [xdot[model.state_index(n)] - fac[n] * accel / r for n in _SPEEDS]
+    loop = (z[_TWISTS.index("driveshaft_twist_left")] + z[_TWISTS.index("tire_twist_left")]) - (
+        z[_TWISTS.index("driveshaft_twist_right")] + z[_TWISTS.index("tire_twist_right")]
+    )
+    res.append(loop)
+    g = ca.Function("g", [z, ca.vertcat(w_hub, given, p, u_rest)], [ca.vertcat(*res)])
+    return ca.rootfinder(
+        "steady", "newton", g, {"abstol": 1e-10, "max_iter": 100, "error_on_fail": False}
+    )
+
+
+def solve_operating_point(
+    params: DrivelineParams,
+    gear: int | str,
+    engine_speed: float,
+    delivered_torque: float | None = None,
+    *,
+    contact: Contact = "positive",
+    tcc_capacity: float = 700.0,
+    grade_percent: float = 0.0,
+    wind_speed: float = 0.0,
+) -> OperatingPoint:
+    """Quasi-steady pre-loaded state at ``engine_speed`` [rad/s].
+
+    ``delivered_torque`` [N·m] given: the acceleration follows. ``None``: the torque that holds
+    the truck at constant speed (cruise) is solved for. Raises :class:`OperatingPointError` when
+    the point cannot exist (torque sign against the contact side, TCC slipping, torque outside
+    the engine's range) and :class:`ParameterError` on bad arguments.
+    """
+    gear = validate_gear(gear)
+    if contact not in ("positive", "negative"):
+        raise ParameterError("contact", contact, "'positive' or 'negative'")
+    for name, val in (("engine_speed", engine_speed), ("tcc_capacity", tcc_capacity),
+                      ("grade_percent", grade_percent), ("wind_speed", wind_speed)):
+        if not np.isfinite(val):
+            raise ParameterError(name, val, "a finite number")
+    if not engine_speed > 0:
+        raise ParameterError("engine_speed", engine_speed, "(0, inf) rad/s")
+    if tcc_capacity < 0:
+        raise ParameterError("tcc_capacity", tcc_capacity, "[0, inf) N·m")
+    if delivered_torque is not None and not np.isfinite(delivered_torque):
+        raise ParameterError("delivered_torque", delivered_torque, "a finite number")
+
+    model = model_for(params)
+    p = model.parameters(params, gear)
+    i_t = params.gear_ratio(gear)
+    i_fd, r = params.final_drive.ratio, params.tire.rolling_radius
+    w_hub = engine_speed / (i_t * i_fd)
+    sign = 1.0 if contact == "positive" else -1.0
+    b_tx = np.radians(params.transmission.backlash_deg)
+    b_fd = np.radians(params.final_drive.backlash_deg)
+    z0 = np.zeros(len(_TWISTS) + 1)
+    z0[_TWISTS.index("transmission_rel_angle")] = sign * (b_tx + 1e-3)
+    z0[_TWISTS.index("final_drive_rel_angle")] = sign * (b_fd + 1e-4)
+    solve_torque = delivered_torque is None
+    z0[-1] = 0.0
+    given = 0.0 if solve_torque else float(delivered_torque)
+    u_rest = [tcc_capacity, grade_percent, wind_speed]
+    solver = _residual(model, solve_torque)
+    z = np.array(solver(z0, np.concatenate([[w_hub, given], p, u_rest]))).ravel()
+
+    x = np.zeros(model.nx)
+    fac = _factors(i_t, i_fd, r)
+    for i, n in enumerate(_TWISTS):
+        x[model.state_index(n)] = z[i]
+    for n in _SPEEDS:
+        x[model.state_index(n)] = fac[n] * w_hub
+    torque = z[-1] if solve_torque else given
+    accel = given if solve_torque else z[-1]
+    x[model.state_index("delivered_torque")] = torque
+    u = np.array([torque, *u_rest])
+
+    xdot = np.array(model.f(x, u, p)).ravel()
+    scale = 1.0 + abs(torque)
+    resid = [xdot[model.state_index(n)] - fac[n] * accel / r for n in _SPEEDS]
+    if not np.all(np.isfinite(z)) or max(abs(v) for v in resid) > 1e-6 * scale:
+        raise OperatingPointError(
+            f"no quasi-steady state at gear {gear}, {engine_speed:.1f} rad/s, "
+            f"torque {delivered_torque} N·m (Newton did not converge)"
+        )
+    if sign * (x[model.state_index("transmission_rel_angle")]) <= b_tx or sign * (
+        x[model.state_index("final_drive_rel_angle")]
+    ) <= b_fd:
+        raise OperatingPointError(
+            f"the steady torque at {torque:.2f} N·m delivered loads the driveline against the "
+            f"requested '{contact}' contact: choose the other contact side or another torque"
+        )
+    if abs(xdot[model.state_index("damper_deflection")]) > 1e-9:
+        raise OperatingPointError(
+            f"the lock-up clutch slips at this point (capacity {tcc_capacity} N·m is too low)"
+        )
+    lo = params.engine.motoring_torque
+    hi = float(np.interp(engine_speed * 30 / np.pi, params.engine.full_load_speed_rpm,
+                         params.engine.full_load_torque))
+    if not lo - 1e-9 <= torque <= hi + 1e-9:
+        raise OperatingPointError(
+            f"delivered torque {torque:.2f} N·m is outside the engine's range [{lo}, {hi:.1f}] N·m"
+        )
+    return OperatingPoint(x=x, u=u, acceleration=float(accel), delivered_torque=float(torque))

@@ -1,0 +1,1 @@
+"""Linearization, order reduction, discretization and export of the plant (issue 4)."""
