@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from experiments.scenario import Scenario
 from plant.components import full_load_torque
 from plant.parameters import DrivelineParams
 from plant.simulate import SimulationSettings, Simulator
 from plant.steady_state import OperatingPoint, solve_operating_point
 from plant.trace import Trace
-from experiments.scenario import Scenario
 
 
 def initial_point(scenario: Scenario, params: DrivelineParams) -> OperatingPoint:

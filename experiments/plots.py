@@ -7,10 +7,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # files only; never needs a display
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from plant.atomic import atomic_write  # noqa: E402
-from plant.trace import Trace  # noqa: E402
+from plant.atomic import atomic_write
+from plant.trace import Trace
 
 
 def three_panel(trace: Trace, title: str = ""):

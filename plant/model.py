@@ -22,7 +22,10 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
@@ -206,12 +209,12 @@ class DrivelineModel:
     energy: ca.Function
     parameter_names: tuple[str, ...]
 
-    state_names = tuple(n for n, _ in STATES)
-    state_units = dict(STATES)
-    input_names = tuple(n for n, _ in INPUTS)
-    input_units = dict(INPUTS)
-    output_names = tuple(n for n, _ in OUTPUTS)
-    output_units = dict(OUTPUTS)
+    state_names: ClassVar[tuple[str, ...]] = tuple(n for n, _ in STATES)
+    state_units: ClassVar[Mapping[str, str]] = MappingProxyType(dict(STATES))
+    input_names: ClassVar[tuple[str, ...]] = tuple(n for n, _ in INPUTS)
+    input_units: ClassVar[Mapping[str, str]] = MappingProxyType(dict(INPUTS))
+    output_names: ClassVar[tuple[str, ...]] = tuple(n for n, _ in OUTPUTS)
+    output_units: ClassVar[Mapping[str, str]] = MappingProxyType(dict(OUTPUTS))
 
     @property
     def nx(self) -> int:
@@ -262,7 +265,7 @@ def model_for(params: DrivelineParams) -> DrivelineModel:
     return build_model(len(params.engine.full_load_speed_rpm))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def build_model(n_full_load: int = 7) -> DrivelineModel:
     """Build the symbolic plant once (per full-load curve length)."""
     x = ca.SX.sym("x", len(STATES))

@@ -14,6 +14,7 @@ integrator.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import os
 import tomllib
@@ -134,7 +135,7 @@ class EngineParams(_Validated):
             raise ParameterError(
                 "engine.full_load_torque", tq, f"as many values as full_load_speed_rpm ({len(rpm)})"
             )
-        if any(b <= a for a, b in zip(rpm, rpm[1:])):
+        if any(b <= a for a, b in itertools.pairwise(rpm)):
             raise ParameterError("engine.full_load_speed_rpm", rpm, "strictly increasing speeds")
         if min(tq) <= 0.0:
             raise ParameterError("engine.full_load_torque", tq, "positive torques")

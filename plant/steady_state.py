@@ -72,9 +72,9 @@ def _factors(i_t, i_fd, r) -> dict:
     }
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _residual(model: DrivelineModel, solve_torque: bool) -> ca.Function:
-    """G(z, [v/r, a-or-T0, p, u_rest]) = 0, z = twists + (a or T0)."""
+    """(G, dG/dz)(z, [v/r, a-or-T0, p, u_rest]), z = twists + (a or T0); G = 0 at the point."""
     nx = model.nx
     z = ca.SX.sym("z", len(_TWISTS) + 1)
     w_hub = ca.SX.sym("w_hub")
@@ -104,10 +104,44 @@ def _residual(model: DrivelineModel, solve_torque: bool) -> ca.Function:
         z[_TWISTS.index("driveshaft_twist_right")] + z[_TWISTS.index("tire_twist_right")]
     )
     res.append(loop)
-    g = ca.Function("g", [z, ca.vertcat(w_hub, given, p, u_rest)], [ca.vertcat(*res)])
-    return ca.rootfinder(
-        "steady", "newton", g, {"abstol": 1e-10, "max_iter": 100, "error_on_fail": False}
-    )
+    g = ca.vertcat(*res)
+    args = ca.vertcat(w_hub, given, p, u_rest)
+    return ca.Function("steady_residual", [z, args], [g, ca.jacobian(g, z)])
+
+
+def _newton(fn: ca.Function, z0: np.ndarray, args: np.ndarray, tol: float = 1e-10,
+            max_iter: int = 60) -> np.ndarray | None:
+    """Damped Newton with backtracking; returns None (never loops forever) on failure.
+
+    The residual is piecewise smooth (backlash, damper stop), so a full step can overshoot a
+    kink; halving the step until the residual norm drops keeps it on the right piece.
+    """
+    z = z0.astype(float).copy()
+    g, J = (np.array(v) for v in fn(z, args))
+    g = g.ravel()
+    norm = np.linalg.norm(g)
+    for _ in range(max_iter):
+        if not np.isfinite(norm):
+            return None
+        if norm < tol * (1.0 + np.abs(z).max()):
+            return z
+        try:
+            dz = np.linalg.solve(J, -g)
+        except np.linalg.LinAlgError:
+            return None
+        step = 1.0
+        for _ in range(30):
+            z_try = z + step * dz
+            g_try, J_try = (np.array(v) for v in fn(z_try, args))
+            g_try = g_try.ravel()
+            n_try = np.linalg.norm(g_try)
+            if np.isfinite(n_try) and n_try < norm * (1.0 - 1e-4 * step):
+                break
+            step *= 0.5
+        else:
+            return None
+        z, g, J, norm = z_try, g_try, J_try, n_try
+    return z if norm < 1e-8 * (1.0 + np.abs(z).max()) else None
 
 
 def solve_operating_point(
@@ -142,23 +176,50 @@ def solve_operating_point(
     if delivered_torque is not None and not np.isfinite(delivered_torque):
         raise ParameterError("delivered_torque", delivered_torque, "a finite number")
 
+    if delivered_torque is not None:
+        _check_engine_range(params, engine_speed, float(delivered_torque))
     model = model_for(params)
     p = model.parameters(params, gear)
     i_t = params.gear_ratio(gear)
     i_fd, r = params.final_drive.ratio, params.tire.rolling_radius
     w_hub = engine_speed / (i_t * i_fd)
+    # "positive" contact: the flanks that positive engine torque loads; in reverse the
+    # transmission output turns backwards, so those are the negative final-drive flanks.
     sign = 1.0 if contact == "positive" else -1.0
+    sign_fd = sign * np.sign(i_t)
     b_tx = np.radians(params.transmission.backlash_deg)
     b_fd = np.radians(params.final_drive.backlash_deg)
     z0 = np.zeros(len(_TWISTS) + 1)
     z0[_TWISTS.index("transmission_rel_angle")] = sign * (b_tx + 1e-3)
-    z0[_TWISTS.index("final_drive_rel_angle")] = sign * (b_fd + 1e-4)
+    z0[_TWISTS.index("final_drive_rel_angle")] = sign_fd * (b_fd + 1e-4)
     solve_torque = delivered_torque is None
     z0[-1] = 0.0
     given = 0.0 if solve_torque else float(delivered_torque)
     u_rest = [tcc_capacity, grade_percent, wind_speed]
-    solver = _residual(model, solve_torque)
-    z = np.array(solver(z0, np.concatenate([[w_hub, given], p, u_rest]))).ravel()
+    fn, args = _residual(model, solve_torque), np.concatenate([[w_hub, given], p, u_rest])
+    z = _newton(fn, z0, args)
+    if z is None:
+        flipped = z0.copy()
+        flipped[:-1] *= -1.0
+        if _newton(fn, flipped, args) is not None:
+            raise OperatingPointError(
+                f"{'the cruise torque' if solve_torque else f'a delivered torque of {given} N·m'}"
+                " loads the driveline against the requested "
+                f"'{contact}' contact: choose the other contact side or another torque"
+            )
+        locked_args = args.copy()
+        locked_args[2 + len(p)] = 1e9  # same point with an unslippable clutch
+        z_locked = _newton(fn, z0, locked_args)
+        if z_locked is not None:
+            raise OperatingPointError(
+                f"the lock-up clutch slips at this point: capacity {tcc_capacity} N·m is below "
+                "the torque it must carry (an open or slipping converter has no such steady "
+                "state: raise tcc capacity)"
+            )
+        raise OperatingPointError(
+            f"no quasi-steady state at gear {gear}, {engine_speed:.1f} rad/s, torque "
+            f"{delivered_torque} N·m, '{contact}' contact (Newton did not converge)"
+        )
 
     x = np.zeros(model.nx)
     fac = _factors(i_t, i_fd, r)
@@ -174,12 +235,21 @@ def solve_operating_point(
     xdot = np.array(model.f(x, u, p)).ravel()
     scale = 1.0 + abs(torque)
     resid = [xdot[model.state_index(n)] - fac[n] * accel / r for n in _SPEEDS]
-    if not np.all(np.isfinite(z)) or max(abs(v) for v in resid) > 1e-6 * scale:
+    if max(abs(v) for v in resid) > 1e-6 * scale:
+        locked_args = args.copy()
+        locked_args[2 + len(p)] = 1e9  # same point with an unslippable clutch
+        z_locked = _newton(fn, z0, locked_args)
+        if z_locked is not None:
+            raise OperatingPointError(
+                f"the lock-up clutch slips at this point: capacity {tcc_capacity} N·m is below "
+                "the torque it must carry (an open or slipping converter has no such steady "
+                "state: raise tcc capacity)"
+            )
         raise OperatingPointError(
             f"no quasi-steady state at gear {gear}, {engine_speed:.1f} rad/s, "
             f"torque {delivered_torque} N·m (Newton did not converge)"
         )
-    if sign * (x[model.state_index("transmission_rel_angle")]) <= b_tx or sign * (
+    if sign * (x[model.state_index("transmission_rel_angle")]) <= b_tx or sign_fd * (
         x[model.state_index("final_drive_rel_angle")]
     ) <= b_fd:
         raise OperatingPointError(
@@ -190,6 +260,11 @@ def solve_operating_point(
         raise OperatingPointError(
             f"the lock-up clutch slips at this point (capacity {tcc_capacity} N·m is too low)"
         )
+    _check_engine_range(params, engine_speed, torque)
+    return OperatingPoint(x=x, u=u, acceleration=float(accel), delivered_torque=float(torque))
+
+
+def _check_engine_range(params: DrivelineParams, engine_speed: float, torque: float) -> None:
     lo = params.engine.motoring_torque
     hi = float(np.interp(engine_speed * 30 / np.pi, params.engine.full_load_speed_rpm,
                          params.engine.full_load_torque))
@@ -197,4 +272,3 @@ def solve_operating_point(
         raise OperatingPointError(
             f"delivered torque {torque:.2f} N·m is outside the engine's range [{lo}, {hi:.1f}] N·m"
         )
-    return OperatingPoint(x=x, u=u, acceleration=float(accel), delivered_torque=float(torque))

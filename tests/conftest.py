@@ -1,0 +1,23 @@
+"""Shared fixtures: the default truck and its settled operating points (built once per run)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from plant.parameters import DrivelineParams
+from plant.steady_state import solve_operating_point
+
+RPM = math.pi / 30.0
+
+
+@pytest.fixture(scope="session")
+def params() -> DrivelineParams:
+    return DrivelineParams()
+
+
+@pytest.fixture(scope="session")
+def negative_point(params):
+    """Seed 3.1.2.2 start: 5th gear, 2090 rpm, -10 N·m delivered, both flanks negative."""
+    return solve_operating_point(params, 5, 2090 * RPM, -10.0, contact="negative")

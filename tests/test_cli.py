@@ -1,0 +1,59 @@
+"""The command line: outputs, and bad input → exit 2, one clear line, nothing written."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+
+import pytest
+
+from experiments.cli import main
+
+
+def test_params_prints_the_table(capsys):
+    assert main(["params"]) == 0
+    out = capsys.readouterr().out
+    assert "final_drive.backlash_deg" in out and "vehicle.mass" in out
+
+
+def test_params_saves_toml_that_loads_back(tmp_path):
+    from plant.parameters import DrivelineParams
+
+    path = tmp_path / "p.toml"
+    assert main(["params", "--set", "vehicle.mass=2450", "--save", str(path)]) == 0
+    assert DrivelineParams.load(path).vehicle.mass == 2450.0
+
+
+def test_simulate_writes_trace_events_and_figure(tmp_path):
+    out = tmp_path / "run"
+    assert main(["simulate", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["events.csv", "figure.png", "trace.csv"]
+    with open(out / "events.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    closings = [r for r in rows if r["kind"] == "closing"]
+    assert closings[0]["element"] == "transmission"
+    assert (out / "figure.png").read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["params", "--set", "vehicle.mass=-1"], "vehicle.mass"),
+    (["params", "--set", "engine.inertia=abc"], "engine.inertia"),
+    (["simulate", "--set", "tire.stiffness=0"], "tire.stiffness"),
+    (["simulate", "--step", "0.01"], "step"),
+])
+def test_bad_input_exits_2_without_output(tmp_path, capsys, argv, needle):
+    out = tmp_path / "never"
+    if argv[0] == "simulate":
+        argv = [*argv, "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and needle in err
+    assert not out.exists()
+
+
+def test_console_script_reports_usage_errors_with_exit_2():
+    proc = subprocess.run([sys.executable, "-m", "experiments.cli", "simulate"],
+                          capture_output=True, text=True, check=False)
+    assert proc.returncode == 2
+    assert "--out" in proc.stderr and "Traceback" not in proc.stderr

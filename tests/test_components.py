@@ -1,0 +1,114 @@
+"""Component laws on their own: the backlash law above all."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from plant import components as cp
+
+finite = st.floats(-1e3, 1e3, allow_nan=False)
+gap = st.floats(1e-4, 0.2)
+stiff = st.floats(1.0, 1e6)
+damp = st.floats(0.0, 1e3)
+
+
+@given(phi=st.floats(-1, 1), w=finite, b=gap, k=stiff, d=damp)
+def test_backlash_torque_is_exactly_zero_inside_the_gap(phi, w, b, k, d):
+    inside = phi * b  # |phi| <= 1 → inside [-b, b]
+    assert cp.elastic_backlash(inside, w, b, k, d) == 0.0
+
+
+@given(extra=st.floats(1e-9, 0.5), w=finite, b=gap, k=stiff, d=damp)
+def test_backlash_torque_never_has_the_wrong_sign(extra, w, b, k, d):
+    # positive flank never pulls (τ ≥ 0), negative flank never pushes (τ ≤ 0), whatever ω
+    assert cp.elastic_backlash(b + extra, w, b, k, d) >= 0.0
+    assert cp.elastic_backlash(-b - extra, w, b, k, d) <= 0.0
+
+
+@given(extra=st.floats(0.0, 0.5), w=finite, b=gap, k=stiff, d=damp)
+def test_damping_torque_never_exceeds_the_spring_torque(extra, w, b, k, d):
+    tau = cp.elastic_backlash(b + extra, w, b, k, d)
+    assert tau <= 2.0 * k * extra * (1 + 1e-12) + 1e-12
+
+
+def test_torque_is_continuous_at_contact_onset():
+    b, k, d, w = 0.05, 2e5, 50.0, 3.0  # closing at 3 rad/s
+    taus = [cp.elastic_backlash(b + e, w, b, k, d) for e in (1e-4, 1e-6, 1e-8, 1e-10)]
+    assert taus == sorted(taus, reverse=True)
+    assert taus[-1] < 1e-4  # → 0 as the flank is reached, no jump of d·ω = 150 N·m
+
+
+def test_separating_contact_does_not_pull_where_the_naive_law_would():
+    b, k, d = 0.05, 2e5, 50.0
+    phi, w = b + 1e-5, -10.0  # just in contact, flanks separating fast
+    naive = k * (phi - b) + d * w
+    assert naive < 0  # the dead-zone law with damping gives a pulling torque here
+    assert cp.elastic_backlash(phi, w, b, k, d) == 0.0
+
+
+def test_plain_spring_when_undamped():
+    assert cp.elastic_backlash(0.3, 5.0, 0.1, 100.0, 0.0) == pytest.approx(20.0)
+    assert cp.elastic_backlash(-0.3, 5.0, 0.1, 100.0, 0.0) == pytest.approx(-20.0)
+
+
+def test_same_law_on_floats_numpy_and_casadi():
+    rng = np.random.default_rng(1)
+    phi = rng.uniform(-0.2, 0.2, 200)
+    w = rng.uniform(-20, 20, 200)
+    b, k, d = 0.05, 1e4, 30.0
+    as_numpy = cp.elastic_backlash(phi, w, b, k, d)
+    as_float = np.array([cp.elastic_backlash(float(a), float(c), b, k, d) for a, c in zip(phi, w)])
+    x, v = ca.SX.sym("x"), ca.SX.sym("v")
+    f = ca.Function("f", [x, v], [cp.elastic_backlash(x, v, b, k, d)])
+    as_casadi = np.array(f.map(200)(phi, w)).ravel()
+    assert isinstance(cp.elastic_backlash(0.1, 0.0, b, k, d), float)
+    np.testing.assert_array_equal(as_numpy, as_float)
+    np.testing.assert_allclose(as_casadi, as_numpy, rtol=0, atol=1e-12)
+
+
+def test_lockup_clutch_locked_slipping_and_open():
+    # locked: passes the damper torque, disc follows the engine exactly
+    t, rate = cp.lockup_clutch(0.3, 200.0, 5.0, 700.0)
+    assert t == pytest.approx(201.5) and rate == pytest.approx(0.3)
+    # slipping: torque at capacity, in the direction of the would-be torque
+    t, rate = cp.lockup_clutch(0.3, 800.0, 5.0, 700.0)
+    assert t == pytest.approx(700.0)
+    assert rate == pytest.approx((700.0 - 800.0) / 5.0)
+    # open: nothing passes, the damper relaxes
+    t, rate = cp.lockup_clutch(50.0, 100.0, 5.0, 0.0)
+    assert t == 0.0 and rate == pytest.approx(-20.0)
+
+
+def test_converter_passes_nothing_at_coupling_and_reverses_in_overrun():
+    kappa = 1e-3
+    tp, tt = cp.converter_torques(200.0, 200.0, kappa, 2.0, 0.85)
+    assert tp == 0.0 and tt == 0.0
+    tp, tt = cp.converter_torques(200.0, 0.0, kappa, 2.0, 0.85)  # stall
+    assert tp == pytest.approx(40.0) and tt == pytest.approx(80.0)
+    tp, tt = cp.converter_torques(200.0, 220.0, kappa, 2.0, 0.85)  # overrun: engine braked
+    assert tp < 0 and tt == pytest.approx(tp)
+
+
+@given(rates=st.lists(st.floats(-50, 50), min_size=5, max_size=60))
+@settings(max_examples=50)
+def test_dahl_hysteresis_stays_within_its_bound(rates):
+    h, hmax, sigma, dt = 0.0, 8.0, 1500.0, 1e-4
+    for w in rates:
+        for _ in range(20):
+            h += dt * cp.dahl_hysteresis_rate(h, w, sigma, hmax)
+            assert abs(h) <= hmax * (1 + 1e-6)
+
+
+def test_road_load_uses_exact_grade_geometry():
+    m, g = 2000.0, 9.81
+    f = cp.road_load_force(0.0, m, g, 0.0, 0.0, 1.2, 3.0, 0.0, 10.0, 0.0)
+    assert f == pytest.approx(m * g * np.sin(np.arctan(0.1)))
+    # head wind adds drag at the air speed
+    f0 = cp.road_load_force(20.0, m, g, 0.0, 0.0, 1.2, 3.0, 0.4, 0.0, 0.0)
+    f1 = cp.road_load_force(20.0, m, g, 0.0, 0.0, 1.2, 3.0, 0.4, 0.0, 5.0)
+    assert f0 == pytest.approx(0.5 * 1.2 * 3.0 * 0.4 * 400)
+    assert f1 == pytest.approx(0.5 * 1.2 * 3.0 * 0.4 * 625)

@@ -1,0 +1,124 @@
+"""Parameter sets: defaults, TOML round trip, overrides by name, and one clear error per bad value."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from plant.errors import ParameterError
+from plant.parameters import DrivelineParams, validate_gear
+
+# (dotted name, allowed-range text) for every field that must be positive or non-negative
+_RANGED = [
+    (f"{g.name}.{f.name}", f.metadata["range"])
+    for g in dataclasses.fields(DrivelineParams)
+    for f in dataclasses.fields(g.default_factory())
+    if f.metadata.get("range") in ("(0, inf)", "[0, inf)")
+]
+
+
+def test_defaults_are_the_seed_truck(params):
+    assert params.transmission.ratios[4] == 1.520
+    assert params.gear_ratio(5) == 1.520
+    assert params.gear_ratio("R") == -4.866
+    assert params.final_drive.ratio == 3.55
+    assert params.transmission.backlash_deg == 5.0
+    assert params.final_drive.backlash_deg == 2.0
+    assert 2350 <= params.vehicle.mass <= 2450
+    assert params.tire.rolling_radius == pytest.approx(0.39, abs=0.01)
+
+
+def test_toml_round_trip(tmp_path, params):
+    changed = params.with_overrides({"vehicle.mass": 2450.0, "final_drive.backlash_deg": 3.0,
+                                     "torque_converter.fluid_coupling": False})
+    path = tmp_path / "truck.toml"
+    changed.save(path)
+    assert DrivelineParams.load(path) == changed
+    assert DrivelineParams.load(path) != params
+
+
+def test_partial_file_keeps_defaults(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_text("[vehicle]\nmass = 2000.0\n")
+    loaded = DrivelineParams.load(path)
+    assert loaded.vehicle.mass == 2000.0
+    assert loaded.engine == DrivelineParams().engine
+
+
+def test_override_by_dotted_name(params):
+    p2 = params.with_overrides({"driveshaft.stiffness_left": 15000})
+    assert p2.driveshaft.stiffness_left == 15000.0
+    assert p2.driveshaft.stiffness_right == params.driveshaft.stiffness_right
+
+
+@pytest.mark.parametrize("bad", ["nope.mass", "vehicle.weight", "vehicle"])
+def test_unknown_names_are_rejected(params, bad):
+    with pytest.raises(ParameterError) as err:
+        params.with_overrides({bad: 1.0})
+    assert bad in str(err.value)
+
+
+@given(
+    field=st.sampled_from(_RANGED),
+    bad=st.one_of(
+        st.sampled_from([math.nan, math.inf, -math.inf, "12", None]),
+        st.floats(max_value=-1e-9, allow_nan=False, allow_infinity=False),
+    ),
+)
+def test_every_invalid_value_names_its_field_value_and_range(field, bad):
+    name, rng = field
+    with pytest.raises(ParameterError) as err:
+        DrivelineParams().with_overrides({name: bad})
+    msg = str(err.value)
+    assert err.value.field == name and name in msg
+    assert rng in msg
+
+
+@given(field=st.sampled_from([n for n, r in _RANGED if r == "(0, inf)"]))
+def test_zero_is_invalid_where_a_positive_value_is_needed(field):
+    with pytest.raises(ParameterError, match=field.replace(".", r"\.")):
+        DrivelineParams().with_overrides({field: 0.0})
+
+
+def test_zero_damping_and_backlash_are_allowed(params):
+    p2 = params.with_overrides({"tire.damping": 0.0, "final_drive.backlash_deg": 0.0})
+    assert p2.tire.damping == 0.0
+
+
+def test_gear_ratio_list_must_hold_ten_positive_ratios(params):
+    with pytest.raises(ParameterError, match="transmission.ratios"):
+        params.with_overrides({"transmission.ratios": [4.0, 3.0]})
+    with pytest.raises(ParameterError, match=r"transmission.ratios\[2\]"):
+        params.with_overrides({"transmission.ratios": [4, 3, -2, 1.7, 1.5, 1.2, 1, 0.8, 0.7, 0.6]})
+
+
+def test_full_load_curve_must_be_consistent(params):
+    with pytest.raises(ParameterError, match="full_load_speed_rpm"):
+        params.with_overrides({"engine.full_load_speed_rpm": [1000, 900, 2000, 3000, 4500, 6000,
+                                                              7000]})
+    with pytest.raises(ParameterError, match="full_load_torque"):
+        params.with_overrides({"engine.full_load_torque": [100.0, 200.0]})
+
+
+@given(gear=st.one_of(st.integers(-5, 20), st.sampled_from(["R", "reverse", "x", "11", 2.5])))
+def test_gear_outside_one_to_ten_or_reverse_is_rejected(gear):
+    ok = gear in ("R", "reverse", -1) or (isinstance(gear, int) and 1 <= gear <= 10)
+    if ok:
+        assert validate_gear(gear) in (*range(1, 11), "R")
+    else:
+        with pytest.raises(ParameterError, match="gear"):
+            validate_gear(gear)
+    if isinstance(gear, int) and not ok:
+        with pytest.raises(ParameterError, match="1..10 or 'R'"):
+            DrivelineParams().gear_ratio(gear)
+
+
+def test_bad_toml_file_names_the_file(tmp_path):
+    path = tmp_path / "broken.toml"
+    path.write_text("[vehicle\nmass = 1")
+    with pytest.raises(ParameterError, match="broken.toml"):
+        DrivelineParams.load(path)
