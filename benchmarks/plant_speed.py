@@ -110,7 +110,8 @@ def main() -> int:
         rows.append((method, *chosen))
 
     print()
-    print("| simulator | setting | wall time [s] | error [rpm] | ratio to ours | real-time factor |")
+    print("| simulator | setting | wall time [s] | error [rpm] | ratio to ours "
+          "| real-time factor |")
     print("|---|---|---|---|---|---|")
     print(f"| ours (RK4, JIT) | h = {sim.settings.step * 1e3:.2f} ms | {t_ours:.4f} | "
           f"{e_ours:.4f} | 1.0 | {DURATION / t_ours:.0f}× |")

@@ -33,13 +33,15 @@ def _parse_overrides(items: Sequence[str]) -> dict[str, object]:
         try:
             value = tomllib.loads(f"v = {raw.strip()}")["v"]
         except tomllib.TOMLDecodeError:
-            raise ParameterError(key.strip(), raw, "a TOML value (number, true/false, list)") from None
+            raise ParameterError(key.strip(), raw,
+                                 "a TOML value (number, true/false, list)") from None
         out[key.strip()] = value
     return out
 
 
 def _load_params(args: argparse.Namespace) -> DrivelineParams:
-    params = DrivelineParams.load(args.params) if getattr(args, "params", None) else DrivelineParams()
+    path = getattr(args, "params", None)
+    params = DrivelineParams.load(path) if path else DrivelineParams()
     return params.with_overrides(_parse_overrides(getattr(args, "set", None) or []))
 
 
@@ -82,6 +84,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from experiments.reproduce import run_all, write_outputs
+
+    runs, claims, extra = run_all(progress=lambda msg: print(msg, flush=True))
+    out = Path(args.out)
+    write_outputs(out, runs, claims, extra)
+    for c in claims:
+        print(f"claim {c.number}: {'PASS' if c.passed else 'FAIL'} — {c.measured}")
+    n_pass = sum(c.passed for c in claims)
+    print(f"{n_pass}/{len(claims)} claims hold; wrote {out}/report.md")
+    return 0 if n_pass == len(claims) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="torqueshape", description="Model-predictive torque shaping of drivelines.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -102,6 +117,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--step", type=float, help="RK4 sub-step [s] (default 5e-4)")
     common(sp)
     sp.set_defaults(func=cmd_simulate)
+
+    sp = sub.add_parser("reproduce", help="run the seed's seven scenarios and check its claims")
+    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    sp.set_defaults(func=cmd_reproduce)
     return p
 
 

@@ -3,9 +3,9 @@
 Topology (rear-wheel drive, fixed gear, locked differential), speeds in rad/s::
 
     engine+impeller ─┬─ lock-up clutch ── damper ─┬─ turbine ─[transmission backlash]─ gear set
-                     └────── fluid path ──────────┘      (at the input side, ±5°)       │ i_t
-    vehicle ═ tires(L,R) ─ hubs(L,R) ─ half-shafts(L,R) ─ diff ─[final-drive backlash]─ │
-                                                          (at the output, ±2°)   i_fd ─ pinion ─ propshaft
+                     └────── fluid path ──────────┘   (at the input side, ±5°)   │ i_t
+    vehicle ═ tires(L,R) ─ hubs(L,R) ─ half-shafts(L,R) ─ diff ─[final-drive backlash]─┐ │
+                                          (at the output, ±2°)   i_fd ─ pinion ─ propshaft
 
 Elastic elements carry their twist (relative angle) as a state, inertias their speed, so there
 is no drifting absolute angle. The transport delay of the engine is not an ODE: the input
@@ -350,8 +350,9 @@ def _equations(X, U, P, fl_speed, fl_torque):
 
     # Half-shafts (eq. 16) and tires (eq. 17).
     c_ds, k_ty, c_ty = P["driveshaft_damping"], P["tire_stiffness"], P["tire_damping"]
-    t_dsl = cp.spring_damper(X["driveshaft_twist_left"], w_d - w_hl, P["driveshaft_stiffness_left"], c_ds)
-    t_dsr = cp.spring_damper(X["driveshaft_twist_right"], w_d - w_hr, P["driveshaft_stiffness_right"], c_ds)
+    k_dsl, k_dsr = P["driveshaft_stiffness_left"], P["driveshaft_stiffness_right"]
+    t_dsl = cp.spring_damper(X["driveshaft_twist_left"], w_d - w_hl, k_dsl, c_ds)
+    t_dsr = cp.spring_damper(X["driveshaft_twist_right"], w_d - w_hr, k_dsr, c_ds)
     t_tyl = cp.spring_damper(X["tire_twist_left"], w_hl - w_road, k_ty, c_ty)
     t_tyr = cp.spring_damper(X["tire_twist_right"], w_hr - w_road, k_ty, c_ty)
 

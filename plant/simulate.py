@@ -186,7 +186,7 @@ class _Buffered:
             self._buf.set_res(i, memoryview(r))
 
     def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
-        for dst, src in zip(self._args, args):
+        for dst, src in zip(self._args, args, strict=False):
             dst[...] = np.reshape(np.asarray(src, dtype=float).T, dst.shape)
         self._trigger()
         return [r.T.copy() for r in self._res]
@@ -468,7 +468,7 @@ class PlantSession:
         m = self.sim.model
         u = np.concatenate([[self._demand(np.array([self.t]))[0]], self._u_rest])
         y = np.array(m.h(self.x, u, self.sim.p)).ravel()
-        return dict(zip(m.output_names, y))
+        return dict(zip(m.output_names, y, strict=False))
 
     def _demand(self, t: np.ndarray) -> np.ndarray:
         tau = self.sim.delay_at(self.x[self.sim.model.state_index("engine_speed")])

@@ -82,9 +82,8 @@ class Trace:
         return self[name] * edge_column(name, self.units[name])[1]
 
     def closures(self, element: str | None = None) -> list[BacklashEvent]:
-        return [
-            e for e in self.events if e.kind == "closing" and (element is None or e.element == element)
-        ]
+        return [e for e in self.events
+                if e.kind == "closing" and (element is None or e.element == element)]
 
     def to_csv_text(self) -> str:
         buf = io.StringIO()

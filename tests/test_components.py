@@ -61,7 +61,8 @@ def test_same_law_on_floats_numpy_and_casadi():
     w = rng.uniform(-20, 20, 200)
     b, k, d = 0.05, 1e4, 30.0
     as_numpy = cp.elastic_backlash(phi, w, b, k, d)
-    as_float = np.array([cp.elastic_backlash(float(a), float(c), b, k, d) for a, c in zip(phi, w)])
+    as_float = np.array([cp.elastic_backlash(float(a), float(c), b, k, d)
+                         for a, c in zip(phi, w, strict=True)])
     x, v = ca.SX.sym("x"), ca.SX.sym("v")
     f = ca.Function("f", [x, v], [cp.elastic_backlash(x, v, b, k, d)])
     as_casadi = np.array(f.map(200)(phi, w)).ravel()

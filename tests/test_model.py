@@ -6,12 +6,13 @@ import itertools
 
 import numpy as np
 import pytest
-from conftest import RPM
 
 from plant.model import OUTPUTS, STATES, build_model
 from plant.modes import shuffle_mode
 from plant.simulate import SimulationSettings, Simulator
 from plant.steady_state import solve_operating_point
+
+from conftest import RPM
 
 
 def test_shuffle_mode_at_fifth_gear_is_seven_to_eight_hz(params):

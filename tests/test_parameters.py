@@ -1,4 +1,4 @@
-"""Parameter sets: defaults, TOML round trip, overrides by name, and one clear error per bad value."""
+"""Parameter sets: defaults, TOML round trip, overrides by name, one clear error per bad value."""
 
 from __future__ import annotations
 
@@ -90,7 +90,7 @@ def test_zero_damping_and_backlash_are_allowed(params):
 
 
 def test_gear_ratio_list_must_hold_ten_positive_ratios(params):
-    with pytest.raises(ParameterError, match="transmission.ratios"):
+    with pytest.raises(ParameterError, match=r"transmission\.ratios"):
         params.with_overrides({"transmission.ratios": [4.0, 3.0]})
     with pytest.raises(ParameterError, match=r"transmission.ratios\[2\]"):
         params.with_overrides({"transmission.ratios": [4, 3, -2, 1.7, 1.5, 1.2, 1, 0.8, 0.7, 0.6]})
@@ -113,12 +113,12 @@ def test_gear_outside_one_to_ten_or_reverse_is_rejected(gear):
         with pytest.raises(ParameterError, match="gear"):
             validate_gear(gear)
     if isinstance(gear, int) and not ok:
-        with pytest.raises(ParameterError, match="1..10 or 'R'"):
+        with pytest.raises(ParameterError, match=r"1\.\.10 or 'R'"):
             DrivelineParams().gear_ratio(gear)
 
 
 def test_bad_toml_file_names_the_file(tmp_path):
     path = tmp_path / "broken.toml"
     path.write_text("[vehicle\nmass = 1")
-    with pytest.raises(ParameterError, match="broken.toml"):
+    with pytest.raises(ParameterError, match=r"broken\.toml"):
         DrivelineParams.load(path)

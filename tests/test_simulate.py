@@ -7,11 +7,12 @@ import math
 
 import numpy as np
 import pytest
-from conftest import RPM
 
 from plant.errors import ParameterError
 from plant.model import build_model
 from plant.simulate import PiecewiseLinear, SimulationSettings, Simulator
+
+from conftest import RPM
 
 TIP_IN = PiecewiseLinear([[0, -30], [1.0, -30], [1.5, 220], [3, 220]])  # seed 3.1.2.2
 
@@ -30,7 +31,7 @@ def test_rk4_matches_cvodes_on_a_tip_in_through_both_backlashes(tip_in_pair):
     fc, rc = fast.closures(), ref.closures()
     assert [(e.element, e.flank) for e in fc] == [(e.element, e.flank) for e in rc]
     assert len(fc) >= 2
-    for a, b in zip(fc, rc):
+    for a, b in zip(fc, rc, strict=False):
         assert abs(a.time - b.time) < 1e-3
 
 
@@ -108,8 +109,8 @@ def test_delivered_torque_lags_the_request_by_the_delay_and_time_constant(params
     before = tr.time < 1.0 + delay - 1e-9
     assert np.allclose(tr["delivered_torque"][before], 50.0, atol=1e-9)
     # first order after the delay: 63.2 % of the step one time constant later
-    assert tr.at("delivered_torque", 1.0 + delay + tau) == pytest.approx(50 + 100 * (1 - math.e**-1),
-                                                                       abs=0.05)
+    expected = 50 + 100 * (1 - math.e**-1)
+    assert tr.at("delivered_torque", 1.0 + delay + tau) == pytest.approx(expected, abs=0.05)
 
 
 def test_delivered_torque_never_goes_below_motoring(tip_in_pair, params):

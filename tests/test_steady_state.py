@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import RPM
 
 from plant.errors import OperatingPointError, ParameterError
 from plant.simulate import Simulator
 from plant.steady_state import solve_operating_point
+
+from conftest import RPM
 
 SHAFTS = ["clutch_torque", "transmission_torque", "propshaft_torque", "final_drive_torque",
           "driveshaft_torque", "tire_torque"]
