@@ -97,6 +97,35 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0 if n_pass == len(claims) else 1
 
 
+def cmd_reduce(args: argparse.Namespace) -> int:
+    import math
+
+    from reduced.discretize import discretize
+    from reduced.export import export_all
+    from reduced.linearize import linearize_plant
+    from reduced.report import write_report
+    from reduced.validate import build_reduced
+
+    params = _load_params(args)
+    speed = args.engine_speed_rpm * math.pi / 30
+    # the operating point must exist: the full linearization there is the reference
+    full = linearize_plant(params, args.gear, speed, args.torque, contact=args.contact)
+    model = build_reduced(params, args.gear, speed)
+    dpwa = discretize(model, args.sample_time)
+    out = Path(args.out)
+    ok = True
+    if args.report:
+        ok = write_report(params, args.gear, out)
+    written = export_all(model, dpwa, out, full.operating_point.as_dict(), fmu=not args.no_fmu)
+    L = model.lumped
+    print(f"gear {args.gear}: J1 = {L.inertia_engine:.4f} kg·m², J2 = {L.inertia_wheel:.3f} "
+          f"kg·m², k = {L.stiffness:.1f} N·m/rad, c = {L.damping:.3f} N·m·s/rad, "
+          f"half gap = {L.half_gap * 180 / math.pi:.2f}°, shuffle {L.shuffle_frequency_hz:.2f} Hz;"
+          f" Ts = {dpwa.sample_time} s, {dpwa.delay_steps} delay states")
+    print(f"wrote {len(written)} files to {out}" + (" and report.md" if args.report else ""))
+    return 0 if ok else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="torqueshape", description="Model-predictive torque shaping of drivelines.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -117,6 +146,20 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--step", type=float, help="RK4 sub-step [s] (default 5e-4)")
     common(sp)
     sp.set_defaults(func=cmd_simulate)
+
+    sp = sub.add_parser("reduce", help="derive, validate and export the reduced model")
+    sp.add_argument("--gear", default="5", help="gear 1..10 or R (default 5)")
+    sp.add_argument("--engine-speed-rpm", type=float, default=2090.0,
+                    help="operating point engine speed [rpm] (default 2090)")
+    sp.add_argument("--torque", type=float, default=None,
+                    help="delivered torque at the point [N·m] (default: cruise)")
+    sp.add_argument("--contact", default="positive", help="positive or negative")
+    sp.add_argument("--sample-time", type=float, default=0.01, help="ZOH sample time [s]")
+    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    sp.add_argument("--report", action="store_true", help="also write the validation report")
+    sp.add_argument("--no-fmu", action="store_true", help="skip the FMU")
+    common(sp)
+    sp.set_defaults(func=cmd_reduce)
 
     sp = sub.add_parser("reproduce", help="run the seed's seven scenarios and check its claims")
     sp.add_argument("--out", required=True, metavar="DIR", help="output folder")

@@ -1,0 +1,243 @@
+"""The reduced model: derived from the full plant, shown to match it, exported and read back."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+
+import casadi as ca
+import control
+import numpy as np
+import pytest
+import scipy.io
+
+from plant.errors import OperatingPointError, ParameterError
+from reduced.balanced import balanced_truncation
+from reduced.discretize import discretize
+from reduced.export import export_all
+from reduced.linearize import LinearModel, linearize_plant, shuffle_frequency_hz
+from reduced.validate import (
+    build_reduced,
+    frequency_table,
+    simulate_reduced,
+    tip_in_comparison,
+)
+
+from conftest import RPM
+
+SPEED = 2090 * RPM
+
+
+@pytest.fixture(scope="module")
+def full5(params):
+    return linearize_plant(params, 5, SPEED)
+
+
+@pytest.fixture(scope="module")
+def reduced5(params):
+    return build_reduced(params, 5)
+
+
+def test_linearization_is_the_exact_jacobian(params, full5):
+    # independent check: central finite differences of the CasADi f at the same point
+    from plant.model import model_for
+
+    m = model_for(params)
+    p = m.parameters(params, 5)
+    x0, u0 = full5.x0, full5.u0
+    A_fd = np.zeros_like(full5.A)
+    for j in range(m.nx):
+        h = 1e-6 * max(1.0, abs(x0[j]))
+        xp, xm = x0.copy(), x0.copy()
+        xp[j] += h
+        xm[j] -= h
+        A_fd[:, j] = (np.array(m.f(xp, u0, p)).ravel() - np.array(m.f(xm, u0, p)).ravel()) / (
+            2 * h)
+    np.testing.assert_allclose(full5.A, A_fd, rtol=1e-5, atol=1e-4 * np.abs(full5.A).max())
+    assert full5.state_names[0] == "engine_speed" and full5.operating_point.gear == 5
+
+
+def test_python_control_round_trip_keeps_names(full5):
+    sys = full5.to_statespace()
+    assert list(sys.state_labels) == list(full5.state_names)
+    back = LinearModel.from_statespace(sys)
+    np.testing.assert_array_equal(back.A, full5.A)
+    assert back.output_names == full5.output_names
+
+
+def test_reduced_shuffle_frequency_within_3_percent_at_every_gear(params):
+    for gear, full, red in frequency_table(params):
+        assert abs(red / full - 1) <= 0.03, (gear, full, red)
+
+
+def test_lumped_values_follow_the_physics(params):
+    lo, hi = build_reduced(params, 1).lumped, build_reduced(params, 10).lumped
+    # reflected to the input, the wheel side grows as 1/ratio²
+    assert hi.inertia_wheel / lo.inertia_wheel == pytest.approx(
+        (lo.total_ratio / hi.total_ratio) ** 2, rel=0.05)
+    assert lo.half_gap > hi.half_gap  # the final drive's gap seen from the input shrinks
+
+
+def test_tip_in_through_both_backlashes_fits_the_full_plant(params):
+    cmp_ = tip_in_comparison(params, 5)
+    assert cmp_.fit_engine_speed >= 85.0
+    assert cmp_.fit_vehicle_acceleration >= 85.0
+    assert cmp_.closure_error <= 0.010
+
+
+def test_balanced_truncation_keeps_the_shuffle(full5):
+    red = balanced_truncation(full5, 4, ["engine_torque_demand"],
+                              ["engine_speed", "vehicle_acceleration"])
+    assert red.nstates == 4
+    assert shuffle_frequency_hz(red.A) == pytest.approx(shuffle_frequency_hz(full5.A), rel=0.01)
+
+
+@pytest.mark.parametrize("mode", ["positive", "gap", "negative"])
+@pytest.mark.parametrize("ts", [0.01, 0.012])  # 50 ms is 5 steps; at 12 ms a fractional delay
+def test_discrete_modes_match_the_continuous_affine_system(reduced5, mode, ts):
+    d = discretize(reduced5, ts)
+    m = reduced5.modes[mode]
+    rng = np.random.default_rng(3)
+    u_seq = rng.uniform(-50, 300, 15)
+    x0 = np.array([220.0, 219.0, 0.1 if mode == "positive" else (-0.1 if mode == "negative"
+                                                                  else 0.0), 20.0])
+    # continuous truth: the affine ODE with u delayed by τ, integrated finely
+    tau = reduced5.lumped.delay
+    fine = round(ts / 2e-6)  # 2 µs: the delayed input switches exactly on this grid
+    t_end = ts * len(u_seq)
+    tt = np.linspace(0.0, t_end, fine * len(u_seq) + 1)
+    x = x0.copy()
+    xs_true = [x0.copy()]
+    for k in range(len(tt) - 1):
+        tm = 0.5 * (tt[k] + tt[k + 1]) - tau
+        idx = math.floor(tm / ts + 1e-12)
+        u = u_seq[idx] if idx >= 0 else 0.0
+        h = tt[k + 1] - tt[k]
+        bu = m.B.ravel() * u + m.f
+        k1 = m.A @ x + bu
+        k2 = m.A @ (x + 0.5 * h * k1) + bu
+        k3 = m.A @ (x + 0.5 * h * k2) + bu
+        k4 = m.A @ (x + h * k3) + bu
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if (k + 1) % fine == 0:
+            xs_true.append(x.copy())
+    z = np.concatenate([x0, np.zeros(d.delay_steps)])
+    dm = d.modes[mode]
+    for k, u in enumerate(u_seq):
+        z = dm.A @ z + dm.B.ravel() * u + dm.f
+        np.testing.assert_allclose(z[:4], xs_true[k + 1], rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("ts", [0.0, -0.01, 0.5, math.nan])
+def test_bad_sample_time_is_refused(reduced5, ts):
+    with pytest.raises(ParameterError, match="sample_time"):
+        discretize(reduced5, ts)
+
+
+def test_bad_operating_points_are_refused(params):
+    with pytest.raises(ParameterError, match="gear"):
+        linearize_plant(params, 11, SPEED)
+    with pytest.raises(OperatingPointError):
+        linearize_plant(params, 5, SPEED, 150.0, contact="negative")
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory, reduced5):
+    out = tmp_path_factory.mktemp("export")
+    d = discretize(reduced5, 0.01)
+    export_all(reduced5, d, out, {"gear": 5})
+    return out, d
+
+
+def test_mat_file_loads_into_ss(exported):
+    out, d = exported
+    mat = scipy.io.loadmat(out / "reduced.mat")
+    sys = control.ss(mat["A"], mat["B"], mat["C"], mat["D"], mat["Ts"].item())
+    assert sys.dt == pytest.approx(0.01)
+    np.testing.assert_array_equal(sys.A, d.modes["positive"].A)
+    np.testing.assert_array_equal(mat["A_gap"], d.modes["gap"].A)
+
+
+def test_json_and_npz_carry_names_units_and_modes(exported):
+    out, d = exported
+    data = json.loads((out / "reduced.json").read_text())
+    assert data["sample_time_s"] == 0.01 and data["delay_steps"] == 5
+    assert set(data["modes"]) == {"positive", "gap", "negative"}
+    assert data["units"]["lash_angle"] == "rad"
+    np.testing.assert_array_equal(np.array(data["modes"]["gap"]["A_d"]), d.modes["gap"].A)
+    npz = np.load(out / "reduced.npz")
+    np.testing.assert_array_equal(npz["positive_A_d"], d.modes["positive"].A)
+
+
+def test_serialized_functions_load_and_agree(exported, reduced5):
+    out, d = exported
+    f = ca.Function.load(str(out / "reduced_f.casadi"))
+    x, u = np.array([220.0, 219.0, 0.3, 100.0]), np.array([150.0])
+    np.testing.assert_allclose(np.array(f(x, u)), np.array(reduced5.f(x, u)))
+    step = ca.Function.load(str(out / "reduced_step.casadi"))
+    z = np.concatenate([x, np.full(5, 100.0)])
+    np.testing.assert_allclose(np.array(step(z, 150.0)).ravel(), d.step(z, 150.0), rtol=1e-12)
+
+
+def test_generated_c_compiles_and_runs(exported, reduced5, tmp_path):
+    out, _ = exported
+    main = tmp_path / "main.c"
+    main.write_text("""
+#include <stdio.h>
+#include "torqueshape_reduced.h"
+int main(void) {
+  casadi_real x[4] = {220.0, 219.0, 0.3, 100.0}, u[1] = {150.0}, xdot[4];
+  const casadi_real* arg[2] = {x, u};
+  casadi_real* res[1] = {xdot};
+  casadi_int iw[64]; casadi_real w[512];
+  if (reduced_f(arg, res, iw, w, 0)) return 1;
+  for (int i = 0; i < 4; ++i) printf("%.17g\\n", xdot[i]);
+  return 0;
+}
+""")
+    exe = tmp_path / "smoke"
+    subprocess.run(["gcc", "-O2", "-I", str(out / "reduced_c"), str(main),
+                    str(out / "reduced_c" / "torqueshape_reduced.c"), "-lm", "-o", str(exe)],
+                   check=True)
+    got = np.array([float(v) for v in subprocess.run([str(exe)], check=True, capture_output=True,
+                                                      text=True).stdout.split()])
+    want = np.array(reduced5.f([220.0, 219.0, 0.3, 100.0], [150.0])).ravel()
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+
+
+def test_fmu_simulated_by_fmpy_matches_our_simulation(exported, reduced5):
+    fmpy = pytest.importorskip("fmpy")
+    out, _ = exported
+    L = reduced5.lumped
+    x0 = reduced5.steady_state(SPEED, 60.0, "positive")
+    t = np.arange(0.0, 1.5 + 1e-9, 1e-3)
+    demand = np.where(t < 0.3, 60.0, 160.0)  # a step, held: stays in positive contact
+    X, _ = simulate_reduced(reduced5, x0, t, demand, tol=1e-9)
+    names = list(reduced5.state_names)
+    start = dict(zip(names, x0, strict=True))
+    sig = np.array([(0.0, 60.0), (0.3, 60.0), (0.3, 160.0), (1.5, 160.0)],
+                   dtype=[("time", float), ("engine_torque_demand", float)])
+    res = fmpy.simulate_fmu(str(out / "reduced.fmu"), fmi_type="ModelExchange", start_values=start,
+                            input=sig, stop_time=1.5, output_interval=1e-3, solver="CVode",
+                            relative_tolerance=1e-9, output=names)
+    assert res["time"][-1] == pytest.approx(1.5)
+    for i, n in enumerate(names):
+        ours = np.interp(res["time"], t, X[i])
+        scale = np.max(np.abs(ours))
+        assert np.max(np.abs(res[n] - ours)) <= 1e-6 * scale, n
+    assert np.ptp(X[0]) > 1.0 and L.half_gap > 0  # the step really moved the model
+
+
+def test_reduce_cli_writes_everything_and_refuses_bad_input(tmp_path, capsys):
+    from experiments.cli import main
+
+    out = tmp_path / "red"
+    assert main(["reduce", "--gear", "3", "--out", str(out), "--no-fmu"]) == 0
+    assert (out / "reduced.mat").exists() and (out / "reduced_c" / "torqueshape_reduced.c").exists()
+    for argv, key in ((["--gear", "0"], "gear"), (["--sample-time", "-1"], "sample_time"),
+                      (["--engine-speed-rpm", "-5"], "engine_speed")):
+        bad = tmp_path / "bad"
+        assert main(["reduce", *argv, "--out", str(bad)]) == 2
+        assert key in capsys.readouterr().err
+        assert not bad.exists()
