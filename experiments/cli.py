@@ -71,7 +71,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                 else scenario_by_name("tip-in-traversal-500"))
     settings = SimulationSettings(step=args.step) if args.step else None
     base = _load_params(args)
-    trace = simulate_scenario(scenario, settings, base_params=base)
+    if args.controller:
+        from controllers import registry
+        from experiments.closed_loop import HarnessSettings, run_closed_loop
+
+        ctrl = registry.make(args.controller)
+        scenario = scenario.with_parameters(base)
+        trace = run_closed_loop(scenario, ctrl, HarnessSettings(
+            simulation=settings or SimulationSettings())).trace
+    else:
+        trace = simulate_scenario(scenario, settings, base_params=base)
     out = Path(args.out)
     # everything is computed before the first file is written
     fig = three_panel(trace, scenario.name)
@@ -126,6 +135,32 @@ def cmd_reduce(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    from controllers import registry
+    from experiments.closed_loop import HarnessSettings
+    from experiments.compare import default_scenarios, run_comparison, write_outputs
+    from experiments.scenario import load_scenario
+
+    names = [c.strip() for c in args.controllers.split(",")] if args.controllers else (
+        registry.names())
+    for n in names:
+        registry.make(n)  # unknown names fail here, before anything runs
+    scenarios = [load_scenario(p) for p in args.scenarios] if args.scenarios else (
+        default_scenarios())
+    settings = HarnessSettings(period=args.period)
+    results, rows, sweep_rows = run_comparison(scenarios, names, sweep=args.sweep,
+                                               settings=settings)
+    out = Path(args.out)
+    write_outputs(out, results, rows, sweep_rows)
+    for r in rows:
+        m = r.metrics
+        print(f"{r.scenario:24s} {r.controller:10s} clunk {m['clunk_rad_s']:6.2f} rad/s  "
+              f"jerk {m['jerk_peak_m_s3']:6.1f} m/s³  shuffle {m['shuffle_p2p_m_s2']:5.2f} m/s²  "
+              f"response {m['response_time_s']:.3f} s  fallbacks {int(m['fallbacks'])}")
+    print(f"wrote {out}/summary.md, metrics.csv, metrics.json, overlays and pareto.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="torqueshape", description="Model-predictive torque shaping of drivelines.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -144,8 +179,18 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("scenario", nargs="?", help="scenario TOML (default: seed 3.1.2.2 tip-in)")
     sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
     sp.add_argument("--step", type=float, help="RK4 sub-step [s] (default 5e-4)")
+    sp.add_argument("--controller", help="run closed loop with this controller")
     common(sp)
     sp.set_defaults(func=cmd_simulate)
+
+    sp = sub.add_parser("compare", help="every controller on every scenario, closed loop")
+    sp.add_argument("scenarios", nargs="*", help="scenario TOML files (default: seed traversals)")
+    sp.add_argument("--controllers", help="comma-separated names (default: all registered)")
+    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    sp.add_argument("--sweep", action="store_true",
+                    help="sweep each tunable controller's aggressiveness (pareto.png)")
+    sp.add_argument("--period", type=float, default=0.01, help="controller period [s]")
+    sp.set_defaults(func=cmd_compare)
 
     sp = sub.add_parser("reduce", help="derive, validate and export the reduced model")
     sp.add_argument("--gear", default="5", help="gear 1..10 or R (default 5)")

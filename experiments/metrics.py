@@ -65,3 +65,122 @@ def shuffle_p2p(trace: Trace, window_s: float = 1.0, cutoff_hz: float = DEFAULT_
     t0 = t[0] if t0 is None else t0
     osc = oscillation(t, trace["vehicle_acceleration"], cutoff_hz)
     return peak_to_peak(t, osc, t0, min(t0 + window_s, t[-1]))
+
+
+# ---- drivability metrics of a run ---------------------------------------------------------
+
+METRIC_NAMES = (
+    "clunk_rad_s", "clunk_transmission_rad_s", "clunk_final_drive_rad_s",
+    "impact_torque_rate_nm_s", "jerk_peak_m_s3", "jerk_rms_m_s3", "vdv_m_s175",
+    "shuffle_p2p_m_s2", "shuffle_settling_s", "response_time_s", "traversal_time_s",
+    "fallbacks", "solve_ms_median", "solve_ms_p99",
+)
+IMPACT_WINDOW_S = 0.05
+SHUFFLE_WINDOW_S = 1.0
+SETTLING_FRACTION = 0.1
+RESPONSE_FRACTION = 0.9
+
+
+def iso2631_wd_filter(fs: float):
+    """ISO 2631-1 Wd weighting (horizontal whole-body) as a digital filter (b, a) at ``fs``.
+
+    Band limiting: 2nd-order high-pass at 0.4 Hz and low-pass at 100 Hz (Butterworth, Q=1/√2);
+    acceleration-velocity transition H(s) = (1 + s/ω₃)/(1 + s/(Q₄ω₄) + s²/ω₄²) with
+    f₃ = f₄ = 2 Hz, Q₄ = 0.63. Bilinear transform with the 100 Hz corner pre-warped.
+    """
+    from scipy.signal import bilinear
+
+    w1, w2, w3, w4 = (2 * np.pi * f for f in (0.4, 100.0, 2.0, 2.0))
+    q4 = 0.63
+    w2 = 2 * fs * np.tan(w2 / (2 * fs))
+    q = 1 / np.sqrt(2)
+    num = np.polymul(np.polymul([1, 0, 0], [w2**2]), [1 / w3, 1])
+    den = np.polymul(np.polymul([1, w1 / q, w1**2], [1, w2 / q, w2**2]),
+                     [1 / w4**2, 1 / (q4 * w4), 1])
+    return bilinear(num, den, fs)
+
+
+def vdv(time: np.ndarray, acceleration: np.ndarray) -> float:
+    """Vibration dose value (∫ a_w⁴ dt)^¼ [m/s^1.75], a_w the Wd-weighted acceleration."""
+    from scipy.signal import lfilter
+
+    dt = float(time[1] - time[0])
+    b, a = iso2631_wd_filter(1.0 / dt)
+    aw = lfilter(b, a, acceleration - acceleration[0])
+    return float((np.sum(aw**4) * dt) ** 0.25)
+
+
+def response_time(time: np.ndarray, acceleration: np.ndarray, t_change: float,
+                  a_start: float, a_final: float) -> float:
+    """First time after ``t_change`` that a has covered 90% of (a_final − a_start), minus
+    ``t_change`` [s]; NaN if it never does."""
+    target = a_start + RESPONSE_FRACTION * (a_final - a_start)
+    after = time >= t_change
+    sign = 1.0 if a_final >= a_start else -1.0
+    hit = np.flatnonzero(after & (sign * (acceleration - target) >= 0))
+    return float(time[hit[0]] - t_change) if hit.size else float("nan")
+
+
+def settling_time(time: np.ndarray, osc: np.ndarray, t0: float, t_end: float) -> float:
+    """Time from t0 until |osc| stays below 10% of its peak after t0 [s]."""
+    sel = (time >= t0) & (time <= t_end)
+    if not np.any(sel):
+        return 0.0
+    t, y = time[sel], np.abs(osc[sel])
+    peak = y.max()
+    if peak == 0:
+        return 0.0
+    above = np.flatnonzero(y > SETTLING_FRACTION * peak)
+    return float(t[above[-1]] - t0)
+
+
+def drivability_metrics(trace: Trace, *, t_change: float, a_final: float, gear_ratio: float,
+                        window: tuple[float, float] | None = None, fallbacks: int = 0,
+                        solve_ms: list[float] | None = None) -> dict[str, float]:
+    """Every metric of METRIC_NAMES for one run (formulas in each helper's docstring).
+
+    Window [t0, t1] (default: request change → end). Clunk: the largest |relative speed|
+    at a closure inside the window, at the element's output shaft (transmission: its input-side
+    relative speed / i_t; final drive: at its output). Impact torque rate: peak |dT/dt| of the
+    half-shaft torque within 50 ms after each closure. Jerk peak/RMS: the model's jerk over the
+    window. Shuffle: peak-to-peak of the oscillating part of acceleration over 1 s after the
+    last closure, settling when it stays below 10% of its peak. Traversal: first gap opening to
+    last closure in the window.
+    """
+    t = trace.time
+    t0, t1 = window if window is not None else (t_change, float(t[-1]))
+    sel = (t >= t0) & (t <= t1)
+    closures = [e for e in trace.closures() if t0 <= e.time <= t1]
+    tx = [abs(e.rel_speed) / abs(gear_ratio) for e in closures if e.element == "transmission"]
+    fd = [abs(e.rel_speed) for e in closures if e.element == "final_drive"]
+    torque = trace["driveshaft_torque"]
+    rate = np.abs(np.gradient(torque, t))
+    impact = max((float(rate[(t >= e.time) & (t <= e.time + IMPACT_WINDOW_S)].max(initial=0.0))
+                  for e in closures), default=0.0)
+    jerk = trace["vehicle_jerk"][sel]
+    accel = trace["vehicle_acceleration"]
+    osc = oscillation(t, accel)
+    last = closures[-1].time if closures else t0
+    end = min(last + SHUFFLE_WINDOW_S, t1)
+    p2p = peak_to_peak(t, osc, last, end) if end - last > 3 * (t[1] - t[0]) else 0.0
+    openings = [e.time for e in trace.events if e.kind == "opening" and t0 <= e.time <= t1]
+    traversal = (closures[-1].time - openings[0]) if (closures and openings
+                                                       and openings[0] < closures[-1].time) else 0.0
+    a_start = float(np.interp(t_change, t, accel))
+    solve = np.asarray(solve_ms or [], dtype=float)
+    return {
+        "clunk_rad_s": max(tx + fd, default=0.0),
+        "clunk_transmission_rad_s": max(tx, default=0.0),
+        "clunk_final_drive_rad_s": max(fd, default=0.0),
+        "impact_torque_rate_nm_s": impact,
+        "jerk_peak_m_s3": float(np.max(np.abs(jerk))),
+        "jerk_rms_m_s3": float(np.sqrt(np.mean(jerk**2))),
+        "vdv_m_s175": vdv(t[sel], accel[sel]),
+        "shuffle_p2p_m_s2": p2p,
+        "shuffle_settling_s": settling_time(t, osc, last, t1),
+        "response_time_s": response_time(t, accel, t_change, a_start, a_final),
+        "traversal_time_s": float(traversal),
+        "fallbacks": float(fallbacks),
+        "solve_ms_median": float(np.median(solve)) if solve.size else float("nan"),
+        "solve_ms_p99": float(np.percentile(solve, 99)) if solve.size else float("nan"),
+    }

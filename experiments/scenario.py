@@ -102,6 +102,12 @@ class Scenario:
         moved = np.flatnonzero(np.abs(v - v[0]) > 1e-12)
         return float(t[moved[0] - 1]) if moved.size else 0.0
 
+    def with_parameters(self, base: DrivelineParams) -> Scenario:
+        """The same scenario on another base parameter set (its own overrides still win)."""
+        flat = {f"{g}.{k}": v for g, fields_ in base.to_dict().items()
+                for k, v in fields_.items()}
+        return _replace(self, parameter_overrides=flat | self.parameter_overrides)
+
     def with_request(self, points, name: str | None = None) -> Scenario:
         """The same scenario with another request (validated like a file's)."""
         pts = _points(points, "request.points", self.source, self.duration)

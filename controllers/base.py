@@ -1,0 +1,93 @@
+"""The one small interface every torque controller implements.
+
+A controller runs at a fixed period T. Each period the harness calls
+``step(t, measurement, driver_request) -> torque_command`` [N·m]; the command is held (ZOH)
+and goes through the engine's delay and lag. ``reset(context)`` starts a run.
+
+A controller sees only what a production vehicle measures (:class:`Measurement`: engine,
+transmission input/output and wheel speeds, a delivered-torque estimate) unless it declares
+``uses_oracle = True``, in which case ``measurement.state`` carries the plant's full true
+state (for development); reports say which each controller used.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from plant.parameters import DrivelineParams
+
+
+@dataclass(frozen=True)
+class ControllerContext:
+    """What a controller may know about the run: the gear, its period, the parameters."""
+
+    gear: int | str
+    sample_time: float  # s
+    params: DrivelineParams
+    initial_request: float = 0.0  # N·m, the request held before the run
+    state_names: tuple[str, ...] = ()
+
+    @property
+    def total_ratio(self) -> float:
+        return self.params.gear_ratio(self.gear) * self.params.final_drive.ratio
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """Production sensors (SI: rad/s, N·m), plus the true state for oracle controllers."""
+
+    engine_speed: float
+    transmission_input_speed: float
+    transmission_output_speed: float
+    wheel_speed_left: float
+    wheel_speed_right: float
+    delivered_torque_estimate: float
+    state: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def wheel_speed(self) -> float:
+        return 0.5 * (self.wheel_speed_left + self.wheel_speed_right)
+
+
+class Controller(ABC):
+    """Base class: subclasses set ``name`` and implement ``step``."""
+
+    name: str = "controller"
+    uses_oracle: bool = False
+    #: a short label of the controller's internal mode this period (logged in the trace)
+    mode: str = ""
+
+    def reset(self, context: ControllerContext) -> None:
+        self.context = context
+        self.mode = ""
+
+    @abstractmethod
+    def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
+        """The engine torque command [N·m] for the coming period."""
+
+    def solve_times_ms(self) -> list[float]:
+        """Per-step solve times, for optimizing controllers (empty otherwise)."""
+        return []
+
+    def describe(self) -> str:
+        return self.name
+
+
+def rate_limit(previous: float, target: float, rate: float, period: float) -> float:
+    """Move from ``previous`` towards ``target`` by at most rate·period [N·m]."""
+    step = rate * period
+    return previous + min(max(target - previous, -step), step)
+
+
+def check_positive(name: str, value: float) -> float:
+    """Validation at construction: one clear error naming the option and its range."""
+    from plant.errors import ParameterError
+
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+            math.isfinite(value) and value > 0):
+        raise ParameterError(name, value, "(0, inf)")
+    return float(value)

@@ -1,0 +1,138 @@
+"""The closed-loop harness: a discrete controller on the full plant.
+
+Every period T (default 10 ms): measure, call the controller, hold its command (ZOH); the
+command then passes through the engine's delay and lag while the plant advances T/h RK4
+sub-steps. Deterministic: the same scenario and controller give bit-identical traces (the
+time budget is the one exception, and its default is generous enough never to trigger on a
+healthy controller).
+
+A controller that raises, returns a non-finite or non-number command, or overruns its time
+budget is contained: the harness applies the safe fallback instead — the driver request,
+rate limited from the last applied command — counts it, and carries on.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controllers.base import Controller, ControllerContext, Measurement, rate_limit
+from experiments.open_loop import initial_point
+from experiments.scenario import Scenario
+from plant.errors import ParameterError
+from plant.simulate import SimulationSettings, Simulator
+from plant.trace import Trace
+
+
+@dataclass(frozen=True)
+class HarnessSettings:
+    """Validated at construction. ``period`` must be a whole number of plant sub-steps."""
+
+    period: float = 0.01  # s
+    fallback_rate: float = 1000.0  # N·m/s, rate limit of the safe fallback
+    time_budget: float = 0.5  # s of wall time per controller step
+    simulation: SimulationSettings = field(default_factory=SimulationSettings)
+
+    def __post_init__(self) -> None:
+        h = self.simulation.step
+        if not (isinstance(self.period, (int, float)) and math.isfinite(self.period)
+                and self.period > 0):
+            raise ParameterError("period", self.period, "(0, inf) s")
+        n = self.period / h
+        if abs(n - round(n)) > 1e-9 or round(n) < 1:
+            raise ParameterError("period", self.period,
+                                 f"a whole multiple of the plant step {h} s")
+        for name in ("fallback_rate", "time_budget"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ParameterError(name, v, "(0, inf)")
+
+    @property
+    def substeps(self) -> int:
+        return round(self.period / self.simulation.step)
+
+
+@dataclass
+class ClosedLoopResult:
+    scenario: Scenario
+    controller: str
+    description: str
+    uses_oracle: bool
+    trace: Trace
+    fallbacks: int
+    fallback_reasons: list[str]
+    solve_times_ms: list[float]
+    modes: list[str]
+
+
+def measure(sim: Simulator, x: np.ndarray, with_state: bool) -> Measurement:
+    s = sim.model.state_index
+    return Measurement(
+        engine_speed=float(x[s("engine_speed")]),
+        transmission_input_speed=float(x[s("turbine_speed")]),
+        transmission_output_speed=float(x[s("gearset_speed")] / sim.p[
+            sim.model.parameter_names.index("gear_ratio")]),
+        wheel_speed_left=float(x[s("hub_speed_left")]),
+        wheel_speed_right=float(x[s("hub_speed_right")]),
+        delivered_torque_estimate=float(x[s("delivered_torque")]),
+        state=x.copy() if with_state else None,
+    )
+
+
+def run_closed_loop(scenario: Scenario, controller: Controller,
+                    settings: HarnessSettings | None = None) -> ClosedLoopResult:
+    """Run ``controller`` on ``scenario`` from its settled initial state."""
+    settings = settings or HarnessSettings()
+    params = scenario.params()
+    sim = Simulator(params, scenario.gear, settings.simulation)
+    op = initial_point(scenario, params)
+    request = scenario.request()
+    tcc = float(scenario.tcc_capacity()(0.0))
+    req0 = float(request(0.0))
+    session = sim.session(op.x, initial_request=req0, tcc_capacity=tcc,
+                          grade_percent=scenario.grade_percent, wind_speed=scenario.wind_speed)
+    controller.reset(ControllerContext(scenario.gear, settings.period, params, req0,
+                                       sim.model.state_names))
+    n_periods = round(scenario.duration / settings.period)
+    last = req0
+    fallbacks, reasons, modes = 0, [], []
+    driver = np.empty(n_periods)
+    for k in range(n_periods):
+        t = k * settings.period
+        r = float(request(t))
+        meas = measure(sim, session.x, controller.uses_oracle)
+        reason = None
+        start = time.perf_counter()
+        try:
+            cmd = controller.step(t, meas, r)
+            if isinstance(cmd, bool) or not isinstance(cmd, (int, float, np.floating)):
+                reason = f"returned {type(cmd).__name__}"
+            elif not math.isfinite(cmd):
+                reason = f"returned {cmd}"
+        except Exception as exc:  # a failing controller must not stop the closed loop
+            reason = f"raised {type(exc).__name__}: {exc}"
+        if reason is None and time.perf_counter() - start > settings.time_budget:
+            reason = "over its time budget"
+        if reason is not None:
+            fallbacks += 1
+            reasons.append(f"t = {t:.3f} s: {reason}")
+            cmd = rate_limit(last, r, settings.fallback_rate, settings.period)
+        cmd = float(cmd)
+        modes.append("fallback" if reason else getattr(controller, "mode", ""))
+        driver[k] = r
+        session.advance(cmd, settings.substeps)
+        last = cmd
+    trace = session.trace()
+    # the driver's request on the trace grid (held over each period); the command is the
+    # trace's torque_request, the request that went to the engine
+    idx = np.clip(np.floor(trace.time / settings.period + 1e-9).astype(int), 0, n_periods - 1)
+    trace.signals["driver_request"] = driver[idx]
+    trace.units["driver_request"] = "N·m"
+    trace.info |= {"scenario": scenario.name, "controller": controller.name,
+                   "period_s": settings.period}
+    return ClosedLoopResult(scenario, controller.name, controller.describe(),
+                            controller.uses_oracle, trace, fallbacks, reasons,
+                            list(controller.solve_times_ms()), modes)

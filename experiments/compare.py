@@ -1,0 +1,238 @@
+"""``torqueshape compare``: every controller on every scenario, in closed loop, side by side."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controllers import registry
+from experiments.closed_loop import ClosedLoopResult, HarnessSettings, run_closed_loop
+from experiments.metrics import METRIC_NAMES, drivability_metrics
+from experiments.scenario import Scenario, scenario_by_name
+from plant.atomic import atomic_write_text
+from plant.steady_state import solve_operating_point
+
+DEFAULT_SCENARIOS = ("tip-in-traversal-500", "tip-in-traversal-1000", "tip-out-traversal-150")
+SWEEP_LEVELS = (0.05, 0.15, 0.3, 0.45, 0.6, 0.75, 0.9, 1.0)
+HEADLINE = ("clunk_rad_s", "impact_torque_rate_nm_s", "jerk_peak_m_s3", "shuffle_p2p_m_s2",
+            "vdv_m_s175", "response_time_s", "traversal_time_s", "fallbacks")
+
+
+def reference_acceleration(scenario: Scenario) -> tuple[float, float]:
+    """(t_change, a_final): when the request starts to change, and the quasi-steady vehicle
+    acceleration the final request gives at the scenario's engine speed — one reference for
+    every controller."""
+    params = scenario.params()
+    final = float(scenario.request()(scenario.duration))
+    e = params.engine
+    top = float(np.interp(scenario.engine_speed_rpm, e.full_load_speed_rpm, e.full_load_torque))
+    delivered = min(max(final, e.motoring_torque), top)
+    contact = "positive" if delivered >= 0 else "negative"
+    op = solve_operating_point(params, scenario.gear, scenario.engine_speed, delivered,
+                               contact=contact, tcc_capacity=float(scenario.tcc_capacity()(0.0)),
+                               grade_percent=scenario.grade_percent,
+                               wind_speed=scenario.wind_speed)
+    return scenario.request_change_time(), op.acceleration
+
+
+@dataclass
+class Row:
+    scenario: str
+    controller: str
+    description: str
+    measurement: str  # "production sensors" | "oracle (full state)"
+    aggressiveness: float | None
+    metrics: dict[str, float]
+
+    def flat(self) -> dict:
+        return {"scenario": self.scenario, "controller": self.controller,
+                "description": self.description, "measurement": self.measurement,
+                "aggressiveness": self.aggressiveness, **self.metrics}
+
+
+def _row(res: ClosedLoopResult, ref: tuple[float, float], aggressiveness=None) -> Row:
+    s = res.scenario
+    m = drivability_metrics(res.trace, t_change=ref[0], a_final=ref[1],
+                            gear_ratio=s.params().gear_ratio(s.gear), window=s.metrics_window,
+                            fallbacks=res.fallbacks, solve_ms=res.solve_times_ms)
+    return Row(s.name, res.controller, res.description,
+               "oracle (full state)" if res.uses_oracle else "production sensors",
+               aggressiveness, m)
+
+
+class Progress:
+    """A one-line text progress bar on stderr."""
+
+    def __init__(self, total: int, stream=sys.stderr) -> None:
+        self.total, self.done, self.stream = total, 0, stream
+
+    def __call__(self, label: str) -> None:
+        self.done += 1
+        width = 30
+        filled = round(width * self.done / self.total)
+        self.stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} "
+                          f"{label[:60]:<60}")
+        if self.done == self.total:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def run_comparison(scenarios: list[Scenario], controllers: list[str], *, sweep: bool = False,
+                   settings: HarnessSettings | None = None,
+                   progress: Callable[[str], None] | None = None):
+    """Runs, metric rows and sweep rows (the latter only with ``sweep``)."""
+    tunable = [c for c in controllers if registry.make_tuned(c, 1.0) is not None]
+    total = len(scenarios) * (len(controllers) + (len(tunable) * len(SWEEP_LEVELS) if sweep
+                                                  else 0))
+    progress = progress or Progress(total)
+    results: dict[tuple[str, str], ClosedLoopResult] = {}
+    rows, sweep_rows = [], []
+    for scn in scenarios:
+        ref = reference_acceleration(scn)
+        for name in controllers:
+            res = run_closed_loop(scn, registry.make(name), settings)
+            results[(scn.name, name)] = res
+            rows.append(_row(res, ref))
+            progress(f"{scn.name} × {name}")
+        if sweep:
+            for name in tunable:
+                for a in SWEEP_LEVELS:
+                    res = run_closed_loop(scn, registry.make_tuned(name, a), settings)
+                    sweep_rows.append(_row(res, ref, a))
+                    progress(f"{scn.name} × {name} @ {a:.2f}")
+    return results, rows, sweep_rows
+
+
+def _fmt(v: float) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "—"
+    return f"{v:.3g}"
+
+
+def summary_markdown(rows: list[Row]) -> str:
+    intro = ("Ranked per scenario by clunk (the largest relative speed at a backlash closure, "
+             "at the element's output shaft); each metric with its change against `none`. "
+             "Response time '—': the acceleration never reached 90% of its change in the run. "
+             "Formulas: `experiments/metrics.py`.")
+    out = ["# Closed-loop comparison", "", intro, ""]
+    for scn in dict.fromkeys(r.scenario for r in rows):
+        rs = [r for r in rows if r.scenario == scn]
+        base = next((r for r in rs if r.controller == "none"), None)
+        rs.sort(key=lambda r: (r.metrics["clunk_rad_s"], r.metrics["response_time_s"]))
+        out += [f"## {scn}", "", "| rank | controller | sensors | " + " | ".join(HEADLINE) + " |",
+                "|" + "---|" * (3 + len(HEADLINE))]
+        for i, r in enumerate(rs, 1):
+            cells = []
+            for k in HEADLINE:
+                v = r.metrics[k]
+                cell = _fmt(v)
+                if base is not None and r is not base and k != "fallbacks":
+                    b = base.metrics[k]
+                    if b and not math.isnan(b) and not math.isnan(v):
+                        cell += f" ({100 * (v / b - 1):+.0f}%)"
+                cells.append(cell)
+            out.append(f"| {i} | {r.description} | {r.measurement} | " + " | ".join(cells) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
+def rows_csv(rows: list[Row]) -> str:
+    buf = io.StringIO()
+    fields = ["scenario", "controller", "description", "measurement", "aggressiveness",
+              *METRIC_NAMES]
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.flat().items()})
+    return buf.getvalue()
+
+
+def overlay_figure(scn: str, results: dict[tuple[str, str], ClosedLoopResult]):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [(c, r) for (s, c), r in results.items() if s == scn]
+    fig, ax = plt.subplots(5, 1, figsize=(10, 13), sharex=True)
+    first = runs[0][1].trace
+    ax[0].plot(first.time, first["driver_request"], "k-", lw=2, label="driver request")
+    for c, r in runs:
+        tr = r.trace
+        ax[0].plot(tr.time, tr["torque_request"], label=c)
+        ax[1].plot(tr.time, tr["vehicle_acceleration"], label=c)
+        ax[2].plot(tr.time, tr.edge("engine_speed"), label=c)
+        ax[3].plot(tr.time, tr.edge("transmission_backlash_position"), label=c)
+        ax[4].plot(tr.time, tr.edge("final_drive_backlash_position"), label=c)
+    labels = ["torque command [N·m]", "vehicle acceleration [m/s²]", "engine speed [rpm]",
+              "transmission backlash [deg]", "final-drive backlash [deg]"]
+    for a, lab in zip(ax, labels, strict=True):
+        a.set_ylabel(lab)
+        a.grid(True, alpha=0.3)
+    ax[0].legend(loc="best", fontsize=8)
+    ax[0].set_title(scn)
+    ax[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    return fig
+
+
+def pareto_figure(rows: list[Row], sweep_rows: list[Row]):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scns = list(dict.fromkeys(r.scenario for r in rows))
+    fig, axes = plt.subplots(1, len(scns), figsize=(6 * len(scns), 5), squeeze=False)
+    for ax, scn in zip(axes[0], scns, strict=True):
+        for name in dict.fromkeys(r.controller for r in sweep_rows if r.scenario == scn):
+            pts = sorted((r.metrics["response_time_s"], r.metrics["clunk_rad_s"])
+                         for r in sweep_rows if r.scenario == scn and r.controller == name)
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=4, label=f"{name} sweep")
+        for r in rows:
+            if r.scenario == scn:
+                ax.plot(r.metrics["response_time_s"], r.metrics["clunk_rad_s"], "k*", ms=10)
+                ax.annotate(r.controller, (r.metrics["response_time_s"], r.metrics["clunk_rad_s"]),
+                            textcoords="offset points", xytext=(4, 4), fontsize=8)
+        ax.set_xlabel("response time [s]")
+        ax.set_ylabel("clunk [rad/s]")
+        ax.set_title(scn)
+        ax.grid(True, alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def write_outputs(out: Path, results, rows: list[Row], sweep_rows: list[Row]) -> None:
+    """Render everything first, then write each file atomically."""
+    from experiments.plots import save_figure
+
+    summary = summary_markdown(rows)
+    metrics_json = json.dumps({"runs": [r.flat() for r in rows],
+                               "sweep": [r.flat() for r in sweep_rows]}, indent=2,
+                              default=lambda v: None if isinstance(v, float) and math.isnan(v)
+                              else float(v))
+    metrics_csv = rows_csv(rows)
+    figures = {f"overlay_{s}.png": overlay_figure(s, results)
+               for s in dict.fromkeys(r.scenario for r in rows)}
+    figures["pareto.png"] = pareto_figure(rows, sweep_rows)
+    atomic_write_text(out / "metrics.csv", metrics_csv)
+    atomic_write_text(out / "metrics.json", metrics_json)
+    if sweep_rows:
+        atomic_write_text(out / "sweep.csv", rows_csv(sweep_rows))
+    atomic_write_text(out / "summary.md", summary)
+    for name, fig in figures.items():
+        save_figure(fig, out / name)
+
+
+def default_scenarios() -> list[Scenario]:
+    return [scenario_by_name(n) for n in DEFAULT_SCENARIOS]

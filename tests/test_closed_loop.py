@@ -1,0 +1,162 @@
+"""The closed-loop harness and the baselines on the seed's traversal scenarios."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controllers import registry
+from controllers.base import Controller
+from controllers.baselines import LashZone, PassThrough, RateLimit
+from experiments.closed_loop import HarnessSettings, run_closed_loop
+from experiments.compare import reference_acceleration, run_comparison
+from experiments.metrics import drivability_metrics
+from experiments.open_loop import simulate_scenario
+from experiments.scenario import scenario_by_name
+from plant.errors import ParameterError
+
+
+@pytest.fixture(scope="module")
+def tip_in():
+    return scenario_by_name("tip-in-traversal-500")
+
+
+def _metrics(res):
+    s = res.scenario
+    t0, a_final = reference_acceleration(s)
+    return drivability_metrics(res.trace, t_change=t0, a_final=a_final,
+                               gear_ratio=s.params().gear_ratio(s.gear),
+                               fallbacks=res.fallbacks)
+
+
+def test_pass_through_equals_the_open_loop_run_for_a_held_request(tip_in):
+    # with a request that only changes on the 10 ms grid, none == open loop
+    pts = [[0.0, -30.0], [1.0, -30.0], [1.0, 220.0], [3.0, 220.0]]
+    s = tip_in.with_request(pts)
+    closed = run_closed_loop(s, PassThrough()).trace
+    opened = simulate_scenario(s)
+    np.testing.assert_allclose(closed["engine_speed"], opened["engine_speed"], atol=1e-9)
+
+
+def test_runs_are_bit_identical(tip_in):
+    a = run_closed_loop(tip_in, LashZone()).trace
+    b = run_closed_loop(tip_in, LashZone()).trace
+    for name in ("engine_speed", "vehicle_acceleration", "torque_request"):
+        assert np.array_equal(a[name], b[name])
+    assert [e.time for e in a.events] == [e.time for e in b.events]
+
+
+def test_lashzone_and_ratelimit_reduce_clunk_against_none(tip_in):
+    base = _metrics(run_closed_loop(tip_in, PassThrough()))
+    for ctrl in (LashZone(), RateLimit()):
+        m = _metrics(run_closed_loop(tip_in, ctrl))
+        assert m["clunk_rad_s"] < base["clunk_rad_s"], ctrl.name
+        assert m["response_time_s"] >= base["response_time_s"]  # the price: slower
+
+
+class Flaky(Controller):
+    """Raises on every 7th step and returns NaN on every 7th+3 step."""
+
+    name = "flaky"
+
+    def reset(self, context):
+        super().reset(context)
+        self.k = 0
+
+    def step(self, t, measurement, driver_request):
+        self.k += 1
+        if self.k % 7 == 0:
+            raise RuntimeError("solver did not converge")
+        if self.k % 7 == 3:
+            return math.nan
+        return driver_request
+
+
+def test_a_failing_controller_is_contained_and_counted(tip_in):
+    res = run_closed_loop(tip_in, Flaky())
+    n = round(tip_in.duration / 0.01)
+    assert res.fallbacks == n // 7 + (n - 3) // 7 + 1
+    assert res.trace.time[-1] == pytest.approx(tip_in.duration)
+    assert np.all(np.isfinite(res.trace["torque_request"]))
+    assert any("raised RuntimeError" in r for r in res.fallback_reasons)
+    assert any("returned nan" in r for r in res.fallback_reasons)
+    assert _metrics(res)["fallbacks"] == res.fallbacks
+
+
+def test_the_fallback_is_the_rate_limited_request(tip_in):
+    class Broken(Controller):
+        name = "broken"
+
+        def step(self, t, m, r):
+            raise ValueError("always")
+
+    res = run_closed_loop(tip_in, Broken(), HarnessSettings(fallback_rate=500.0))
+    cmd = res.trace["torque_request"]
+    assert res.fallbacks == round(tip_in.duration / 0.01)
+    assert np.max(np.abs(np.diff(cmd))) <= 500.0 * 0.01 + 1e-9
+
+
+def test_oracle_controllers_get_the_state_and_others_do_not(tip_in):
+    seen = []
+
+    class Probe(Controller):
+        name = "probe"
+        uses_oracle = True
+
+        def step(self, t, m, r):
+            seen.append(m.state is not None and m.state.size == len(self.context.state_names))
+            return r
+
+    run_closed_loop(tip_in, Probe())
+    assert all(seen)
+    assert run_closed_loop(tip_in, PassThrough()).uses_oracle is False
+
+
+@pytest.mark.parametrize("kw,field", [({"period": 0.0}, "period"),
+                                      ({"period": 0.0103}, "period"),
+                                      ({"fallback_rate": -1.0}, "fallback_rate")])
+def test_harness_settings_are_validated(kw, field):
+    with pytest.raises(ParameterError, match=field):
+        HarnessSettings(**kw)
+
+
+def test_bad_controller_options_fail_at_construction():
+    with pytest.raises(ParameterError, match=r"lashzone\.band"):
+        LashZone(band=-5)
+    with pytest.raises(ParameterError, match="controllers"):
+        registry.make("pidd")
+
+
+def test_comparison_with_sweep_produces_rows(tip_in):
+    _, rows, sweep = run_comparison([tip_in], ["none", "lashzone"], sweep=True,
+                                    progress=lambda _: None)
+    assert [r.controller for r in rows] == ["none", "lashzone"]
+    lz = sorted((r.aggressiveness, r.metrics["response_time_s"], r.metrics["clunk_rad_s"])
+                for r in sweep if r.controller == "lashzone")
+    assert len(lz) >= 5
+    # the gentlest setting responds slowest (NaN: not within the run at all)
+    assert math.isnan(lz[0][1]) or lz[0][1] > lz[-1][1]
+    assert lz[0][2] < lz[-1][2]  # and clunks least
+
+
+def test_compare_cli_outputs_and_bad_input(tmp_path, capsys):
+    from experiments.cli import main
+
+    out = tmp_path / "cmp"
+    scn = tmp_path / "s.toml"
+    scn.write_text((scenario_path := __import__("experiments.scenario", fromlist=["x"])
+                    .SCENARIO_DIR / "seed-3.1.2.2-tip-in-traversal-500.toml").read_text())
+    assert scenario_path.exists()
+    assert main(["compare", str(scn), "--controllers", "none,ratelimit", "--out", str(out)]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert {"metrics.csv", "metrics.json", "summary.md", "pareto.png"} <= set(names)
+    assert any(n.startswith("overlay_") for n in names)
+    summary = (out / "summary.md").read_text()
+    assert "ratelimit" in summary and "%" in summary
+    bad = tmp_path / "bad"
+    assert main(["compare", "--controllers", "none,nope", "--out", str(bad)]) == 2
+    assert "nope" in capsys.readouterr().err and not bad.exists()
+    assert main(["compare", "--period", "0.0103", "--out", str(bad)]) == 2
+    assert not bad.exists()

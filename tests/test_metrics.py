@@ -1,0 +1,92 @@
+"""Metrics on signals whose answer is known analytically."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from experiments.metrics import (
+    dominant_frequency,
+    drivability_metrics,
+    oscillation,
+    response_time,
+    settling_time,
+    vdv,
+)
+from plant.trace import BacklashEvent, Trace
+
+T = np.arange(0.0, 4.0 + 1e-12, 1e-3)
+
+
+def _trace(accel, jerk=None, torque=None, events=()):
+    z = np.zeros_like(T)
+    sig = {"vehicle_acceleration": accel, "vehicle_jerk": z if jerk is None else jerk,
+           "driveshaft_torque": z if torque is None else torque}
+    units = {"vehicle_acceleration": "m/s²", "vehicle_jerk": "m/s³", "driveshaft_torque": "N·m"}
+    return Trace(T, sig, units, list(events))
+
+
+def test_shuffle_of_a_pure_sine_is_twice_its_amplitude_at_its_frequency():
+    a = 1.0 + 0.3 * np.sin(2 * np.pi * 7.5 * T)  # on top of a constant acceleration
+    osc = oscillation(T, a)
+    assert dominant_frequency(T, osc, 0.5, 3.5) == pytest.approx(7.5, abs=0.01)
+    closure = BacklashEvent(1.0, "final_drive", "closing", "positive", 1.0)
+    m = drivability_metrics(_trace(a, events=[closure]), t_change=0.5, a_final=1.0,
+                            gear_ratio=1.52)
+    assert m["shuffle_p2p_m_s2"] == pytest.approx(0.6, rel=0.02)
+
+
+def test_response_time_of_a_known_ramp():
+    # acceleration ramps from 0 to 2 m/s² between 1.0 and 1.5 s: 90% at 1.45 s
+    a = np.clip((T - 1.0) / 0.5, 0, 1) * 2.0
+    assert response_time(T, a, 1.0, 0.0, 2.0) == pytest.approx(0.45, abs=1.5e-3)
+    # a downward change is measured the same way
+    assert response_time(T, -a, 1.0, 0.0, -2.0) == pytest.approx(0.45, abs=1.5e-3)
+    assert math.isnan(response_time(T, a, 1.0, 0.0, 5.0))  # never reaches 90% of 5
+
+
+def test_clunk_is_the_largest_closure_speed_at_the_output_shaft():
+    ev = [BacklashEvent(1.1, "transmission", "opening", "negative", 0.1),
+          BacklashEvent(1.2, "transmission", "closing", "positive", 6.08),
+          BacklashEvent(1.3, "final_drive", "closing", "positive", 2.5),
+          BacklashEvent(3.9, "final_drive", "closing", "positive", 9.0)]  # outside the window
+    m = drivability_metrics(_trace(np.zeros_like(T), events=ev), t_change=1.0, a_final=0.0,
+                            gear_ratio=1.52, window=(1.0, 3.0))
+    assert m["clunk_transmission_rad_s"] == pytest.approx(4.0)  # 6.08 / 1.52
+    assert m["clunk_final_drive_rad_s"] == pytest.approx(2.5)
+    assert m["clunk_rad_s"] == pytest.approx(4.0)
+    assert m["traversal_time_s"] == pytest.approx(0.2)  # first opening → last closure
+
+
+def test_impact_torque_rate_after_a_synthetic_closure():
+    torque = np.where(T < 1.2, 0.0, np.minimum((T - 1.2) * 5000.0, 500.0))  # 5 kN·m/s for 0.1 s
+    ev = [BacklashEvent(1.2, "final_drive", "closing", "positive", 1.0)]
+    m = drivability_metrics(_trace(np.zeros_like(T), torque=torque, events=ev), t_change=1.0,
+                            a_final=0.0, gear_ratio=1.0)
+    assert m["impact_torque_rate_nm_s"] == pytest.approx(5000.0, rel=1e-6)
+
+
+def test_jerk_peak_and_rms_of_a_sine():
+    j = 10.0 * np.sin(2 * np.pi * 5 * T)
+    m = drivability_metrics(_trace(np.zeros_like(T), jerk=j), t_change=0.0, a_final=0.0,
+                            gear_ratio=1.0)
+    assert m["jerk_peak_m_s3"] == pytest.approx(10.0, rel=1e-4)
+    assert m["jerk_rms_m_s3"] == pytest.approx(10.0 / math.sqrt(2), rel=1e-3)
+
+
+def test_vdv_scales_linearly_and_ignores_a_constant():
+    a = 0.5 * np.sin(2 * np.pi * 2.0 * T)
+    v1, v2 = vdv(T, a), vdv(T, 2 * a)
+    assert v2 == pytest.approx(2 * v1, rel=1e-9)
+    assert vdv(T, np.full_like(T, 3.0)) == 0.0
+    # at 2 Hz, Wd is near 1/√2 of flat (the a-v transition corner): VDV ≈ (∫(0.7·a)^4)^¼
+    flat = (np.sum(a**4) * 1e-3) ** 0.25
+    assert 0.5 * flat < v1 < 0.9 * flat
+
+
+def test_settling_time_of_a_decaying_oscillation():
+    osc = np.where(T >= 1.0, np.exp(-(T - 1.0) / 0.2) * np.sin(2 * np.pi * 7 * (T - 1.0)), 0.0)
+    ts = settling_time(T, osc, 1.0, 4.0)
+    assert ts == pytest.approx(0.2 * math.log(10), abs=0.08)  # envelope reaches 10% at τ·ln10
