@@ -14,7 +14,11 @@ lumped value is computed from the full parameter set:
   by 24%-42%; Ritz stays within 2% at every gear.)
 - **Damping** c: Ritz modal damping of the relative dampers, Σ c_j·(Δs_j)²/ratio_j², with the
   converter's slip slope 2κω in parallel to the damper; c = 2·k·ζ/ω of the equivalent pair.
-  Absolute losses (spin drag, bearing) go to J₁, road-load slope to J₂.
+  Absolute viscous losses (spin drag, bearing) go to J₁, road-load slope to J₂. The
+  transmission's speed-independent spin loss (3 N·m) is left out: it sits on the gear set,
+  which is on the wheel side of the transmission gap during a tip-in's first traversal and on
+  the engine side after it, so either lumping is wrong for half the crossing (with it on J₁
+  the gap closes 9 ms late instead of 2 ms); controllers see it as a small disturbance.
 - **Backlash**: one half-gap α = b_tx + b_fd·i_t·i_fd (the final drive's gap seen from the
   input), in series with k, with the same non-sticking elastic law as the full plant.
 
