@@ -199,27 +199,8 @@ def solve_operating_point(
     fn, args = _residual(model, solve_torque), np.concatenate([[w_hub, given], p, u_rest])
     z = _newton(fn, z0, args)
     if z is None:
-        flipped = z0.copy()
-        flipped[:-1] *= -1.0
-        if _newton(fn, flipped, args) is not None:
-            raise OperatingPointError(
-                f"{'the cruise torque' if solve_torque else f'a delivered torque of {given} N·m'}"
-                " loads the driveline against the requested "
-                f"'{contact}' contact: choose the other contact side or another torque"
-            )
-        locked_args = args.copy()
-        locked_args[2 + len(p)] = 1e9  # same point with an unslippable clutch
-        z_locked = _newton(fn, z0, locked_args)
-        if z_locked is not None:
-            raise OperatingPointError(
-                f"the lock-up clutch slips at this point: capacity {tcc_capacity} N·m is below "
-                "the torque it must carry (an open or slipping converter has no such steady "
-                "state: raise tcc capacity)"
-            )
-        raise OperatingPointError(
-            f"no quasi-steady state at gear {gear}, {engine_speed:.1f} rad/s, torque "
-            f"{delivered_torque} N·m, '{contact}' contact (Newton did not converge)"
-        )
+        _explain_failure(fn, z0, args, len(p), solve_torque, given, contact, tcc_capacity, gear,
+                         engine_speed)
 
     x = np.zeros(model.nx)
     fac = _factors(i_t, i_fd, r)
@@ -236,19 +217,8 @@ def solve_operating_point(
     scale = 1.0 + abs(torque)
     resid = [xdot[model.state_index(n)] - fac[n] * accel / r for n in _SPEEDS]
     if max(abs(v) for v in resid) > 1e-6 * scale:
-        locked_args = args.copy()
-        locked_args[2 + len(p)] = 1e9  # same point with an unslippable clutch
-        z_locked = _newton(fn, z0, locked_args)
-        if z_locked is not None:
-            raise OperatingPointError(
-                f"the lock-up clutch slips at this point: capacity {tcc_capacity} N·m is below "
-                "the torque it must carry (an open or slipping converter has no such steady "
-                "state: raise tcc capacity)"
-            )
-        raise OperatingPointError(
-            f"no quasi-steady state at gear {gear}, {engine_speed:.1f} rad/s, "
-            f"torque {delivered_torque} N·m (Newton did not converge)"
-        )
+        _explain_failure(fn, z0, args, len(p), solve_torque, given, contact, tcc_capacity, gear,
+                         engine_speed)
     if sign * (x[model.state_index("transmission_rel_angle")]) <= b_tx or sign_fd * (
         x[model.state_index("final_drive_rel_angle")]
     ) <= b_fd:
@@ -262,6 +232,29 @@ def solve_operating_point(
         )
     _check_engine_range(params, engine_speed, torque)
     return OperatingPoint(x=x, u=u, acceleration=float(accel), delivered_torque=float(torque))
+
+
+def _explain_failure(fn, z0, args, n_p, solve_torque, given, contact, tcc_capacity, gear,
+                     engine_speed) -> None:
+    """Newton found no point: say why (wrong flank, slipping clutch, or neither) and raise."""
+    flipped = z0.copy()
+    flipped[:-1] *= -1.0
+    if _newton(fn, flipped, args) is not None:
+        what = "the cruise torque" if solve_torque else f"a delivered torque of {given} N·m"
+        raise OperatingPointError(
+            f"{what} loads the driveline against the requested '{contact}' contact: choose "
+            "the other contact side or another torque")
+    locked_args = args.copy()
+    locked_args[2 + n_p] = 1e9  # the same point with an unslippable clutch
+    if _newton(fn, z0, locked_args) is not None:
+        raise OperatingPointError(
+            f"the lock-up clutch slips at this point: capacity {tcc_capacity} N·m is below the "
+            "torque it must carry (an open or slipping converter has no such steady state: "
+            "raise tcc capacity)")
+    raise OperatingPointError(
+        f"no quasi-steady state at gear {gear}, {engine_speed:.1f} rad/s, "
+        f"{'cruise' if solve_torque else f'{given} N·m'}, '{contact}' contact "
+        "(Newton did not converge)")
 
 
 def _check_engine_range(params: DrivelineParams, engine_speed: float, torque: float) -> None:
