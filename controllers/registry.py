@@ -6,6 +6,7 @@ from collections.abc import Callable
 
 from controllers.base import Controller
 from controllers.baselines import LashZone, LowPass, PassThrough, RateLimit, TorqueDip
+from controllers.pid import ActiveDampingPid
 from plant.errors import ParameterError
 
 # name → (default factory, aggressiveness factory or None)
@@ -15,6 +16,7 @@ REGISTRY: dict[str, tuple[Callable[[], Controller], Callable[[float], Controller
     "lashzone": (LashZone, LashZone.with_aggressiveness),
     "filter": (LowPass, LowPass.with_aggressiveness),
     "dip": (TorqueDip, TorqueDip.with_aggressiveness),
+    "pid": (ActiveDampingPid, ActiveDampingPid.with_aggressiveness),
 }
 
 

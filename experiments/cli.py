@@ -161,6 +161,21 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_pid_design(args: argparse.Namespace) -> int:
+    from controllers.pid_design import design_gains
+    from plant.parameters import validate_gear
+
+    params = _load_params(args)
+    gears = range(1, 11) if args.gear == "all" else [validate_gear(args.gear)]
+    print("gear  Kp [N·m·s/rad]  Kd [N·m·s²/rad]  GM [dB]  PM [deg]  ζ open  ζ closed  shuffle")
+    for g in gears:
+        d = design_gains(params, g, args.sample_time)
+        print(f"{g!s:>4}  {d.kp:14.3f}  {d.kd:15.4f}  {d.gain_margin_db:7.1f}  "
+              f"{d.phase_margin_deg:8.1f}  {d.damping_open_loop:6.3f}  {d.damping_closed_loop:8.3f}"
+              f"  {d.shuffle_hz:5.2f} Hz")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="torqueshape", description="Model-predictive torque shaping of drivelines.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -191,6 +206,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="sweep each tunable controller's aggressiveness (pareto.png)")
     sp.add_argument("--period", type=float, default=0.01, help="controller period [s]")
     sp.set_defaults(func=cmd_compare)
+
+    sp = sub.add_parser("pid-design", help="active-damping gains and margins per gear")
+    sp.add_argument("--gear", default="all", help="gear 1..10, R, or all (default)")
+    sp.add_argument("--sample-time", type=float, default=0.01, help="controller period [s]")
+    common(sp)
+    sp.set_defaults(func=cmd_pid_design)
 
     sp = sub.add_parser("reduce", help="derive, validate and export the reduced model")
     sp.add_argument("--gear", default="5", help="gear 1..10 or R (default 5)")

@@ -1,0 +1,232 @@
+"""``pid``: active damping on the twist rate plus explicit backlash-traversal logic.
+
+Sensors only: engine speed ω_e, wheel speeds, the delivered-torque estimate. The twist rate
+y = ω_e − n·ω_w (n: overall ratio) is the oscillation signal; its integral, started from the
+preloaded flank, tracks where the driveline is in its lumped gap (φ̂, engine-side frame).
+
+State machine (``mode``, logged in the trace):
+
+- ``damping``: in contact. u = r + u_fb, u_fb the PID of :mod:`controllers.pid_design` on y.
+- ``push``: the request turned towards the other flank (or is about to: moving fast towards
+  it and within ``anticipation`` of zero). Drive the *predicted* relative speed — y plus the
+  impulse still in the engine's delay line and lag, over the moving inertia — to the landing
+  speed of the gap ahead (a Smith-type prediction compensates the engine delay).
+- ``approach``: hold that relative speed (hold torque for the drag, plus a P correction on
+  the predicted speed) until contact is detected: φ̂ at the flank, or the relative speed
+  collapsing near it. Transmission and final drive are crossed one after the other; each
+  lands at ``landing_clunk`` at its own output shaft, so the final drive (behind the axle
+  ratio) is crossed faster. Before the last flank the command rises to the contact preload,
+  timed by the delay and lag, so the torque that keeps the contact closed arrives with it.
+- ``ramp``: from contact, blend to the request over one shuffle period of the reduced model
+  (a ramp lasting one period leaves the undamped mode at rest), then hand over to ``damping``
+  bumplessly (derivative state from the current y, integral at zero).
+
+Torque limits (motoring … full load) and a torque-rate limit hold in every mode.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+from controllers.base import Controller, ControllerContext, Measurement, check_positive
+from controllers.pid_design import PidDesign, design_gains
+from reduced.validate import build_reduced
+
+
+@dataclass(frozen=True)
+class PidSettings:
+    """Tuning of the traversal logic; validated at construction."""
+
+    landing_clunk: float = 0.8  # rad/s at the element's output shaft when its gap closes
+    push_torque: float = 120.0  # N·m above the hold torque while pushing
+    anticipation: float = 30.0  # N·m: start the traversal this far before the request's zero
+    trigger_rate: float = 100.0  # N·m/s: ...when the request moves that fast towards it
+    torque_rate_limit: float = 5000.0  # N·m/s
+    push_gain_time: float = 0.01  # s: gain J/τ on the predicted relative speed while pushing
+    speed_gain_time: float = 0.03  # s: ... and while approaching
+    contact_preload: float = 12.0  # N·m above the hold torque that arrives with the contact
+    damping: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("landing_clunk", "push_torque", "anticipation", "trigger_rate",
+                     "torque_rate_limit", "push_gain_time", "speed_gain_time",
+                     "contact_preload"):
+            check_positive(f"pid.{name}", getattr(self, name))
+
+
+class ActiveDampingPid(Controller):
+    name = "pid"
+
+    def __init__(self, settings: PidSettings | None = None) -> None:
+        self.settings = settings or PidSettings()
+
+    @classmethod
+    def with_aggressiveness(cls, a: float) -> ActiveDampingPid:
+        return cls(PidSettings(landing_clunk=0.3 + 2.7 * a))
+
+    def describe(self) -> str:
+        return f"pid (lands at {self.settings.landing_clunk:.1f} rad/s)"
+
+    # ---- set-up ----------------------------------------------------------------------
+    def reset(self, context: ControllerContext) -> None:
+        super().reset(context)
+        p, g = context.params, context.gear
+        self.design: PidDesign = design_gains(p, g, context.sample_time)
+        red = build_reduced(p, g)
+        L = red.lumped
+        i_t = abs(p.gear_ratio(g))
+        n = L.total_ratio
+        tr, fd = p.transmission, p.final_drive
+        self._n = n if p.gear_ratio(g) > 0 else -n
+        self._i_t = i_t
+        self._alpha = L.half_gap
+        self._b_tx = math.radians(tr.backlash_deg)
+        # moving inertias: engine + turbine in the transmission gap, plus the gear set,
+        # propshaft and differential in the final-drive gap (engine-side frame)
+        j_a = p.engine.inertia + p.torque_converter.turbine_inertia
+        j_b = j_a + tr.input_inertia + tr.output_inertia / i_t**2 + p.propshaft.inertia / i_t**2 \
+            + fd.output_inertia / n**2
+        self._j_tx, self._j_fd = j_a, j_b
+        self._b_fd_input = math.radians(fd.backlash_deg) * n  # the final drive's gap, input side
+        self._drag = tr.drag_torque
+        self._drag_visc = tr.drag_damping
+        self._stiffness = L.stiffness
+        self._tau_lag = L.time_constant
+        self._delay_steps = max(1, round(L.delay / context.sample_time))
+        self._shuffle_period = 1.0 / L.shuffle_frequency_hz
+        self._lo, self._hi = L.motoring_torque, L.max_torque
+        self._last = context.initial_request
+        self._pipeline = deque([context.initial_request] * self._delay_steps,
+                               maxlen=self._delay_steps)
+        self._side = 1.0 if context.initial_request >= 0 else -1.0
+        self._phi = None  # lash estimate, set on the first step from the preload
+        self._y_prev = 0.0
+        self._d = 0.0
+        self._i = 0.0
+        self._prev_request = context.initial_request
+        self.mode = "damping"
+        self._target = self._side
+        self._stage = 0  # 0: transmission gap, 1: final-drive gap
+        self._t_mode = 0.0
+        self._ramp_from = 0.0
+
+    # ---- helpers ---------------------------------------------------------------------
+    def _predicted_speed(self, y: float, delivered: float, hold: float, j: float,
+                         loaded: bool) -> float:
+        """y plus the relative speed the torque already on its way will add. While the start
+        flank is still loaded (``loaded``), torque below the hold level only presses it, so
+        it does not count as a relative impulse."""
+        T = self.context.sample_time
+        s = self._target
+        parts = [(c - hold) * T for c in self._pipeline] + [(delivered - hold) * self._tau_lag]
+        if loaded:
+            parts = [p if s * p > 0 else 0.0 for p in parts]
+        return y + sum(parts) / j
+
+    def _hold_torque(self, w_e: float) -> float:
+        """Torque that keeps the relative speed constant in the gap (drag on the engine side)."""
+        return self._drag * (1.0 if w_e >= 0 else -1.0) + self._drag_visc * w_e
+
+    def _gaps(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """((gap, moving inertia, landing speed) crossed first, then second), engine side.
+        A tip-in opens the transmission first (the final drive stays loaded by the wheels), a
+        tip-out the final drive first. Each gap lands at ``landing_clunk`` at its own output
+        shaft: × i_t (transmission) or × i_t·i_fd (final drive) at the engine side."""
+        c = self.settings.landing_clunk
+        tx = (2 * self._b_tx, self._j_tx, c * self._i_t)
+        fd = (2 * self._b_fd_input, self._j_fd, c * abs(self._n))
+        return (tx, fd) if self._target > 0 else (fd, tx)
+
+    def _landing_speed(self) -> float:
+        return self._gaps()[self._stage][2]
+
+    def _inertia(self) -> float:
+        return self._gaps()[self._stage][1]
+
+    def _flank(self) -> float:
+        """Lash position of the next flank on the way to the target side."""
+        s = self._target
+        if self._stage == 0:
+            return -s * self._alpha + s * self._gaps()[0][0]
+        return s * self._alpha
+
+    def _limit(self, cmd: float) -> float:
+        step = self.settings.torque_rate_limit * self.context.sample_time
+        cmd = min(max(cmd, self._last - step), self._last + step)
+        return min(max(cmd, self._lo), self._hi)
+
+    # ---- the step --------------------------------------------------------------------
+    def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
+        T = self.context.sample_time
+        w_e = measurement.engine_speed
+        y = w_e - self._n * measurement.wheel_speed
+        delivered = measurement.delivered_torque_estimate
+        if self._phi is None:
+            self._phi = self._side * self._alpha + delivered / self._stiffness
+        else:
+            self._phi += T * y
+        rate = (driver_request - self._prev_request) / T
+        self._prev_request = driver_request
+        s = self.settings
+        hold = self._hold_torque(w_e)
+        cmd = driver_request
+
+        if self.mode in ("damping", "ramp"):
+            other = -self._side
+            heading = other * rate > s.trigger_rate and other * driver_request > -s.anticipation
+            if other * driver_request > 0 or heading:
+                self._target, self._stage = other, 0
+                self.mode, self._t_mode = "push", t
+        if self.mode in ("push", "approach"):
+            j = self._inertia()
+            loaded = self._stage == 0 and self.mode == "push"
+            v = self._predicted_speed(y, delivered, hold, j, loaded)
+            sg = self._target
+            speed = self._landing_speed()
+            if sg * v >= speed:
+                self.mode = "approach"
+            gain_time = s.push_gain_time if self.mode == "push" else s.speed_gain_time
+            correction = j / gain_time * (sg * speed - v)
+            correction = min(max(correction, -s.push_torque), s.push_torque)
+            cmd = hold + correction
+            remaining = sg * (self._flank() - self._phi)
+            lead = max(sg * y, 0.0) * (self._delay_steps * T + self._tau_lag)
+            if self._stage == 1 and remaining <= lead:
+                cmd = hold + sg * s.contact_preload  # the landing torque arrives with contact
+            past = remaining <= 0
+            collapsed = (remaining < 0.3 * self._gaps()[self._stage][0]
+                         and sg * y < 0.3 * speed and t - self._t_mode > 0.05
+                         and self.mode == "approach")
+            if past or collapsed:
+                if self._stage == 0:
+                    self._stage, self._t_mode = 1, t
+                else:
+                    self._side = sg
+                    self._phi = sg * self._alpha
+                    self.mode, self._t_mode = "ramp", t
+                    self._ramp_from = hold + sg * s.contact_preload
+            if sg * driver_request < -s.anticipation:  # the driver changed his mind
+                self.mode = "damping"
+        if self.mode == "ramp":
+            frac = min(1.0, (t - self._t_mode) / self._shuffle_period)
+            cmd = self._ramp_from + frac * (driver_request - self._ramp_from)
+            if frac >= 1.0:
+                self.mode = "damping"
+                self._y_prev, self._d, self._i = y, 0.0, 0.0
+        if self.mode == "damping":
+            d = self.design
+            a = d.derivative_filter / (d.derivative_filter + T)
+            b = 1.0 / (d.derivative_filter + T)
+            self._d = a * self._d + b * (y - self._y_prev)
+            self._y_prev = y
+            u_fb = -(d.kp * y + d.kd * self._d + d.ki * self._i) if s.damping else 0.0
+            raw = driver_request + u_fb
+            if self._lo < raw < self._hi:  # anti-windup: integrate only when unsaturated
+                self._i += T * y
+            cmd = raw
+        cmd = self._limit(cmd)
+        self._pipeline.append(cmd)
+        self._last = cmd
+        return cmd

@@ -1,0 +1,68 @@
+"""The active-damping PID: its design rule's margins, and its closed loop (work in progress on
+the issue's drivability targets: see the closing note for the measured table)."""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+
+from controllers.baselines import PassThrough
+from controllers.pid import ActiveDampingPid, PidSettings
+from controllers.pid_design import _design_model, design_gains, loop_response, margins
+from experiments.closed_loop import run_closed_loop
+from experiments.compare import reference_acceleration
+from experiments.metrics import drivability_metrics
+from experiments.scenario import scenario_by_name
+from plant.errors import ParameterError
+
+
+@pytest.mark.parametrize("gear", range(1, 11))
+def test_design_meets_the_margins_and_adds_damping_at_every_gear(params, gear):
+    d = design_gains(params, gear, 0.01)
+    assert d.gain_margin_db >= 6.0
+    assert d.phase_margin_deg >= 45.0
+    assert d.damping_closed_loop > 2 * d.damping_open_loop
+
+
+def test_margins_agree_with_python_control(params):
+    d = design_gains(params, 5, 0.01)
+    _, A, B, C = _design_model(params, 5, 0.01)
+    omega = np.logspace(-1, math.log10(0.999 * math.pi / 0.01), 4000)
+    L = loop_response(A, B, C, d.kp, d.ki, d.kd, d.derivative_filter, 0.01, omega)
+    gm, pm, *_ = control.stability_margins(control.frd(L, omega))
+    ours_gm, ours_pm = margins(L)
+    assert ours_gm == pytest.approx(20 * math.log10(gm), abs=0.2)
+    if math.isfinite(ours_pm):
+        assert ours_pm == pytest.approx(pm, abs=1.0)
+
+
+def _run(name, ctrl):
+    s = scenario_by_name(name)
+    res = run_closed_loop(s, ctrl)
+    t0, a_final = reference_acceleration(s)
+    return res, drivability_metrics(res.trace, t_change=t0, a_final=a_final,
+                                    gear_ratio=s.params().gear_ratio(s.gear),
+                                    fallbacks=res.fallbacks)
+
+
+@pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-out-traversal-150"])
+def test_pid_lands_softer_than_none_without_fallbacks(name):
+    res, m = _run(name, ActiveDampingPid())
+    _, base = _run(name, PassThrough())
+    assert res.fallbacks == 0
+    assert m["clunk_rad_s"] < 0.7 * base["clunk_rad_s"]
+    assert m["jerk_peak_m_s3"] < base["jerk_peak_m_s3"]
+
+
+def test_state_machine_runs_push_approach_ramp_damping_in_order():
+    res, _ = _run("tip-in-traversal-500", ActiveDampingPid())
+    order = [m for i, m in enumerate(res.modes) if i == 0 or m != res.modes[i - 1]]
+    assert order[:5] == ["damping", "push", "approach", "ramp", "damping"]
+
+
+def test_bad_settings_fail_at_construction():
+    with pytest.raises(ParameterError, match=r"pid\.landing_clunk"):
+        PidSettings(landing_clunk=0.0)
