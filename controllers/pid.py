@@ -47,12 +47,15 @@ class PidSettings:
     push_gain_time: float = 0.01  # s: gain J/τ on the predicted relative speed while pushing
     speed_gain_time: float = 0.03  # s: ... and while approaching
     contact_preload: float = 12.0  # N·m above the hold torque that arrives with the contact
+    brake_fraction: float = 0.7  # of the deceleration the motoring torque allows, for the
+    # braking curve v_ref(d) = sqrt(v_land² + 2·a·d) towards each flank
+    lead: float = 1.0  # fraction of (delay + lag)·dr/dt added to the request (feed-forward)
     damping: bool = True
 
     def __post_init__(self) -> None:
         for name in ("landing_clunk", "push_torque", "anticipation", "trigger_rate",
                      "torque_rate_limit", "push_gain_time", "speed_gain_time",
-                     "contact_preload"):
+                     "contact_preload", "brake_fraction"):
             check_positive(f"pid.{name}", getattr(self, name))
 
 
@@ -93,6 +96,8 @@ class ActiveDampingPid(Controller):
         self._drag = tr.drag_torque
         self._drag_visc = tr.drag_damping
         self._stiffness = L.stiffness
+        self._road = L.road_torque
+        self._j2 = L.inertia_wheel
         self._tau_lag = L.time_constant
         self._delay_steps = max(1, round(L.delay / context.sample_time))
         self._shuffle_period = 1.0 / L.shuffle_frequency_hz
@@ -115,19 +120,42 @@ class ActiveDampingPid(Controller):
     # ---- helpers ---------------------------------------------------------------------
     def _predicted_speed(self, y: float, delivered: float, hold: float, j: float,
                          loaded: bool) -> float:
-        """y plus the relative speed the torque already on its way will add. While the start
-        flank is still loaded (``loaded``), torque below the hold level only presses it, so
-        it does not count as a relative impulse."""
-        T = self.context.sample_time
-        s = self._target
-        parts = [(c - hold) * T for c in self._pipeline] + [(delivered - hold) * self._tau_lag]
-        if loaded:
-            parts = [p if s * p > 0 else 0.0 for p in parts]
-        return y + sum(parts) / j
+        """y plus the relative speed the torque already on its way will add.
 
-    def _hold_torque(self, w_e: float) -> float:
-        """Torque that keeps the relative speed constant in the gap (drag on the engine side)."""
-        return self._drag * (1.0 if w_e >= 0 else -1.0) + self._drag_visc * w_e
+        The lag is stepped exactly through the commands still in the delay line (each held one
+        period: T⁺ = c + (T − c)·e^{−T/τ}, its integral over the period in closed form), then
+        left to relax to the hold torque (residual impulse (T − hold)·τ). While the start flank
+        is still loaded (``loaded``), torque on the wrong side of the hold level only presses
+        it, so only the part beyond hold counts.
+        """
+        T, tau = self.context.sample_time, self._tau_lag
+        s = self._target
+        e = math.exp(-T / tau)
+        level, impulse = delivered, 0.0
+        for c in self._pipeline:
+            part = (c - hold) * T + (level - c) * tau * (1.0 - e)
+            impulse += max(s * part, 0.0) * s if loaded else part
+            level = c + (level - c) * e
+        tail = (level - hold) * tau
+        impulse += max(s * tail, 0.0) * s if loaded else tail
+        return y + impulse / j
+
+    def _hold_torque(self, w_e: float, w_wheel: float) -> float:
+        """Torque that keeps the relative speed constant in the gap ahead: the spin drag when
+        the gear set moves with the engine (the final-drive gap), plus what keeps the engine
+        side decelerating with the road-loaded wheel side (J·a_w, a_w = −T_road/J₂)."""
+        drag = 0.0
+        if self._stage_gap_is_fd():
+            drag = self._drag * (1.0 if w_e >= 0 else -1.0) + self._drag_visc * w_e
+        a_w = -float(self._road(self._n * w_wheel)) / self._j2
+        return drag + self._inertia() * a_w
+
+    def _brake_torque(self, sg: float) -> float:
+        """The torque that decelerates hardest towards a flank on side ``sg``."""
+        return self._lo if sg > 0 else self._hi
+
+    def _stage_gap_is_fd(self) -> bool:
+        return (self._stage == 1) == (self._target > 0)
 
     def _gaps(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """((gap, moving inertia, landing speed) crossed first, then second), engine side.
@@ -160,6 +188,7 @@ class ActiveDampingPid(Controller):
     # ---- the step --------------------------------------------------------------------
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
         T = self.context.sample_time
+        s = self.settings
         w_e = measurement.engine_speed
         y = w_e - self._n * measurement.wheel_speed
         delivered = measurement.delivered_torque_estimate
@@ -169,8 +198,10 @@ class ActiveDampingPid(Controller):
             self._phi += T * y
         rate = (driver_request - self._prev_request) / T
         self._prev_request = driver_request
-        s = self.settings
-        hold = self._hold_torque(w_e)
+        # feed-forward: the request extrapolated over the engine's delay and lag, so the
+        # delivered torque follows a ramping request instead of trailing it
+        ff = driver_request + s.lead * (self._delay_steps * T + self._tau_lag) * rate
+        hold = self._hold_torque(w_e, measurement.wheel_speed)
         cmd = driver_request
 
         if self.mode in ("damping", "ramp"):
@@ -184,22 +215,33 @@ class ActiveDampingPid(Controller):
             loaded = self._stage == 0 and self.mode == "push"
             v = self._predicted_speed(y, delivered, hold, j, loaded)
             sg = self._target
-            speed = self._landing_speed()
+            remaining = sg * (self._flank() - self._phi)
+            # braking curve: as fast as the motoring torque can still slow down to the landing
+            # speed by the flank, from where the engine side will be once the torque arrives
+            t_pipe = self._delay_steps * T + self._tau_lag
+            ahead = max(remaining - 0.5 * (max(sg * y, 0.0) + max(sg * v, 0.0)) * t_pipe, 0.0)
+            brake = s.brake_fraction * max(sg * (hold - self._brake_torque(sg)), 0.0) / j
+            speed = math.sqrt(self._landing_speed() ** 2 + 2.0 * brake * ahead)
             if sg * v >= speed:
                 self.mode = "approach"
             gain_time = s.push_gain_time if self.mode == "push" else s.speed_gain_time
             correction = j / gain_time * (sg * speed - v)
             correction = min(max(correction, -s.push_torque), s.push_torque)
             cmd = hold + correction
-            remaining = sg * (self._flank() - self._phi)
-            lead = max(sg * y, 0.0) * (self._delay_steps * T + self._tau_lag)
-            if self._stage == 1 and remaining <= lead:
-                cmd = hold + sg * s.contact_preload  # the landing torque arrives with contact
+            lead = max(sg * y, 0.0) * t_pipe
+            arriving = (self._stage == 1 and remaining <= lead
+                        and sg * y >= 0.5 * self._landing_speed())
             past = remaining <= 0
             collapsed = (remaining < 0.3 * self._gaps()[self._stage][0]
                          and sg * y < 0.3 * speed and t - self._t_mode > 0.05
                          and self.mode == "approach")
-            if past or collapsed:
+            if arriving:
+                # torque commanded now arrives with the contact: start the shaped rise here,
+                # from the preload, so the flanks are pressed together as they meet
+                self._side = sg
+                self.mode, self._t_mode = "ramp", t
+                self._ramp_from = hold + sg * s.contact_preload
+            elif past or collapsed:
                 if self._stage == 0:
                     self._stage, self._t_mode = 1, t
                 else:
@@ -211,7 +253,7 @@ class ActiveDampingPid(Controller):
                 self.mode = "damping"
         if self.mode == "ramp":
             frac = min(1.0, (t - self._t_mode) / self._shuffle_period)
-            cmd = self._ramp_from + frac * (driver_request - self._ramp_from)
+            cmd = self._ramp_from + frac * (ff - self._ramp_from)
             if frac >= 1.0:
                 self.mode = "damping"
                 self._y_prev, self._d, self._i = y, 0.0, 0.0
@@ -222,7 +264,7 @@ class ActiveDampingPid(Controller):
             self._d = a * self._d + b * (y - self._y_prev)
             self._y_prev = y
             u_fb = -(d.kp * y + d.kd * self._d + d.ki * self._i) if s.damping else 0.0
-            raw = driver_request + u_fb
+            raw = ff + u_fb
             if self._lo < raw < self._hi:  # anti-windup: integrate only when unsaturated
                 self._i += T * y
             cmd = raw

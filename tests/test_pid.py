@@ -66,3 +66,36 @@ def test_state_machine_runs_push_approach_ramp_damping_in_order():
 def test_bad_settings_fail_at_construction():
     with pytest.raises(ParameterError, match=r"pid\.landing_clunk"):
         PidSettings(landing_clunk=0.0)
+
+
+@pytest.mark.parametrize("backlash,stiffness,mass", [(0.7, 0.8, 0.85), (0.7, 1.2, 1.15),
+                                                     (1.3, 0.8, 1.15), (1.3, 1.2, 0.85)])
+def test_robust_to_plant_changes_with_nominal_tuning(params, backlash, stiffness, mass):
+    """Backlash ±30%, half-shaft stiffness ±20%, mass ±15%; the controller keeps the nominal
+    parameters (its context), the plant changes."""
+    from dataclasses import replace
+
+    from experiments.metrics import oscillation
+
+    ds = params.driveshaft
+    plant = params.with_overrides({
+        "transmission.backlash_deg": 5.0 * backlash, "final_drive.backlash_deg": 2.0 * backlash,
+        "driveshaft.stiffness_left": ds.stiffness_left * stiffness,
+        "driveshaft.stiffness_right": ds.stiffness_right * stiffness,
+        "vehicle.mass": params.vehicle.mass * mass})
+    s = scenario_by_name("tip-in-traversal-500").with_parameters(plant)
+
+    class Nominal(ActiveDampingPid):
+        def reset(self, context):
+            super().reset(replace(context, params=params))
+
+    t0, a_final = reference_acceleration(s)
+    out = {}
+    for name, ctrl in (("none", PassThrough()), ("pid", Nominal())):
+        res = run_closed_loop(s, ctrl)
+        m = drivability_metrics(res.trace, t_change=t0, a_final=a_final, gear_ratio=1.52)
+        late = res.trace.time > 2.5
+        osc = oscillation(res.trace.time, res.trace["vehicle_acceleration"])
+        out[name] = (m["clunk_rad_s"], float(np.ptp(osc[late])), res.fallbacks)
+    assert out["pid"][0] <= 0.6 * out["none"][0]  # at least 40% lower clunk
+    assert out["pid"][1] < 0.05 and out["pid"][2] == 0  # settled, no instability, no fallback
