@@ -48,7 +48,7 @@ class PidDesign:
     shuffle_hz: float
 
 
-def _design_model(params: DrivelineParams, gear, T: float):
+def design_model(params: DrivelineParams, gear, T: float):
     model = build_reduced(params, gear)
     d = discretize(model, T)
     m = d.modes["positive"]
@@ -122,7 +122,7 @@ def margins(L: np.ndarray, omega: np.ndarray | None = None) -> tuple[float, floa
 def design_gains(params: DrivelineParams, gear, sample_time: float = 0.01) -> PidDesign:
     """The design rule of the module docstring, for one gear."""
     gear = validate_gear(gear)
-    model, A, B, C = _design_model(params, gear, sample_time)
+    model, A, B, C = design_model(params, gear, sample_time)
     T, tf = sample_time, DERIVATIVE_FILTER_S
     omega = np.logspace(-1, math.log10(0.999 * math.pi / T), 1500)
     zeta_ol = _shuffle_damping(np.linalg.eigvals(A), T)

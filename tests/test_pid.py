@@ -11,7 +11,7 @@ import pytest
 
 from controllers.baselines import PassThrough
 from controllers.pid import ActiveDampingPid, PidSettings
-from controllers.pid_design import _design_model, design_gains, loop_response, margins
+from controllers.pid_design import design_gains, design_model, loop_response, margins
 from experiments.closed_loop import run_closed_loop
 from experiments.compare import reference_acceleration
 from experiments.metrics import drivability_metrics
@@ -29,7 +29,7 @@ def test_design_meets_the_margins_and_adds_damping_at_every_gear(params, gear):
 
 def test_margins_agree_with_python_control(params):
     d = design_gains(params, 5, 0.01)
-    _, A, B, C = _design_model(params, 5, 0.01)
+    _, A, B, C = design_model(params, 5, 0.01)
     omega = np.logspace(-1, math.log10(0.999 * math.pi / 0.01), 4000)
     L = loop_response(A, B, C, d.kp, d.ki, d.kd, d.derivative_filter, 0.01, omega)
     gm, pm, *_ = control.stability_margins(control.frd(L, omega))
