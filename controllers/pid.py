@@ -39,7 +39,9 @@ from reduced.validate import build_reduced
 class PidSettings:
     """Tuning of the traversal logic; validated at construction."""
 
-    landing_clunk: float = 0.8  # rad/s at the element's output shaft when its gap closes
+    landing_clunk: float = 0.8  # rad/s at the transmission's output shaft when its gap closes
+    final_drive_landing_clunk: float = 0.8  # rad/s at the final drive's output shaft
+    shaper: str = "ramp"  # post-contact rise: "ramp" over one shuffle period, or "zv" steps
     push_torque: float = 120.0  # N·m above the hold torque while pushing
     anticipation: float = 30.0  # N·m: start the traversal this far before the request's zero
     trigger_rate: float = 100.0  # N·m/s: ...when the request moves that fast towards it
@@ -53,9 +55,13 @@ class PidSettings:
     damping: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("landing_clunk", "push_torque", "anticipation", "trigger_rate",
-                     "torque_rate_limit", "push_gain_time", "speed_gain_time",
-                     "contact_preload", "brake_fraction"):
+        if self.shaper not in ("ramp", "zv"):
+            from plant.errors import ParameterError
+
+            raise ParameterError("pid.shaper", self.shaper, "'ramp' or 'zv'")
+        for name in ("landing_clunk", "final_drive_landing_clunk", "push_torque",
+                     "anticipation", "trigger_rate", "torque_rate_limit", "push_gain_time",
+                     "speed_gain_time", "contact_preload", "brake_fraction"):
             check_positive(f"pid.{name}", getattr(self, name))
 
 
@@ -101,6 +107,9 @@ class ActiveDampingPid(Controller):
         self._tau_lag = L.time_constant
         self._delay_steps = max(1, round(L.delay / context.sample_time))
         self._shuffle_period = 1.0 / L.shuffle_frequency_hz
+        zeta = self.design.damping_open_loop
+        k_zv = math.exp(-zeta * math.pi / math.sqrt(1.0 - zeta**2))
+        self._zv_first = 1.0 / (1.0 + k_zv)
         self._lo, self._hi = L.motoring_torque, L.max_torque
         self._last = context.initial_request
         self._pipeline = deque([context.initial_request] * self._delay_steps,
@@ -162,9 +171,9 @@ class ActiveDampingPid(Controller):
         A tip-in opens the transmission first (the final drive stays loaded by the wheels), a
         tip-out the final drive first. Each gap lands at ``landing_clunk`` at its own output
         shaft: × i_t (transmission) or × i_t·i_fd (final drive) at the engine side."""
-        c = self.settings.landing_clunk
-        tx = (2 * self._b_tx, self._j_tx, c * self._i_t)
-        fd = (2 * self._b_fd_input, self._j_fd, c * abs(self._n))
+        c_tx, c_fd = self.settings.landing_clunk, self.settings.final_drive_landing_clunk
+        tx = (2 * self._b_tx, self._j_tx, c_tx * self._i_t)
+        fd = (2 * self._b_fd_input, self._j_fd, c_fd * abs(self._n))
         return (tx, fd) if self._target > 0 else (fd, tx)
 
     def _landing_speed(self) -> float:
@@ -252,7 +261,10 @@ class ActiveDampingPid(Controller):
             if sg * driver_request < -s.anticipation:  # the driver changed his mind
                 self.mode = "damping"
         if self.mode == "ramp":
-            frac = min(1.0, (t - self._t_mode) / self._shuffle_period)
+            if s.shaper == "ramp":
+                frac = min(1.0, (t - self._t_mode) / self._shuffle_period)
+            else:  # zero-vibration shaper: A₁ = 1/(1+K) now, the rest half a period later
+                frac = 1.0 if t - self._t_mode >= 0.5 * self._shuffle_period else self._zv_first
             cmd = self._ramp_from + frac * (ff - self._ramp_from)
             if frac >= 1.0:
                 self.mode = "damping"
