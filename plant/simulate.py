@@ -1,9 +1,10 @@
 """Simulation of the full-order plant: a fast fixed-step RK4 and a tight CVODES reference.
 
 Fixed step: classic RK4, ``x_{j+1} = x_j + h/6·(k1 + 2k2 + 2k3 + k4)``, inputs held over each
-sub-step (zero-order hold at the sub-step, sampled at its midpoint). The step is rolled over a
-chunk of sub-steps with ``mapaccum`` and JIT-compiled to C once per chunk length, so a whole
-trajectory is a handful of compiled calls.
+sub-step (zero-order hold at the sub-step, sampled at its midpoint). Ten sub-steps are unrolled
+into one block, JIT-compiled to C once (with common subexpressions shared); ``mapaccum`` loops
+the block over a chunk, and CasADi's buffer interface binds the chunk to NumPy arrays, so a
+whole trajectory is a handful of compiled calls with no conversion in between.
 
 Step size. Default ``h = 0.5 ms``. The stiffest mode of the default truck (the final-drive
 contact against the differential, |λ| ≈ 1.6e3 rad/s, 250 Hz) sits at h·|λ| ≈ 0.8, inside
