@@ -104,7 +104,7 @@ class LinearMpc(Controller):
         self._u_prev_plan = np.full(N, context.initial_request)
         nv = 2 * N  # commands and slacks
         H = ca.Sparsity.dense(nv, nv)
-        A = ca.Sparsity.dense(3 * N, nv)
+        A = ca.Sparsity.dense(4 * N, nv)
         opts = {"printLevel": "none"} if st.solver == "qpoases" else {}
         if st.solver == "qrqp":
             opts = {"print_iter": False, "print_header": False, "print_info": False}
@@ -156,6 +156,9 @@ class LinearMpc(Controller):
         ck = np.zeros(nz)
         rows_dw = np.zeros((N, N))
         offs_dw = np.zeros(N)
+        rows_phi = np.zeros((N, N))
+        offs_phi = np.zeros(N)
+        arrive = np.zeros(N)  # the flank the plan must reach at that stage (0: none)
         contact = np.zeros(N, dtype=bool)
         landing = np.zeros(N, dtype=bool)
         for k in range(N):
@@ -168,9 +171,14 @@ class LinearMpc(Controller):
             dw_row[0], dw_row[1] = 1.0, -1.0
             rows_dw[k] = dw_row @ Gk
             offs_dw[k] = dw_row @ (Pk @ z0 + ck)
+            rows_phi[k] = Gk[2]
+            offs_phi[k] = (Pk @ z0 + ck)[2]
             contact[k] = modes[k + 1] != "gap"
             crosses = ((phis[k] < up <= phis[k + 1]) or (phis[k] > down >= phis[k + 1]))
-            landing[k] = (modes[k] == "gap" and modes[k + 1] != "gap") or crosses
+            lands = modes[k] == "gap" and modes[k + 1] != "gap"
+            landing[k] = lands or crosses
+            if lands:  # the plan must really get there, or the landing slides away forever
+                arrive[k] = L.half_gap if modes[k + 1] == "positive" else -L.half_gap
         # cost ½ vᵀHv + gᵀv over v = [U, S]
         H = np.zeros((2 * N, 2 * N))
         g = np.zeros(2 * N)
@@ -184,9 +192,9 @@ class LinearMpc(Controller):
         g[:N] += 2 * rows_dw.T @ W @ offs_dw
         H[N:, N:] += 2.0 * np.eye(N)  # small quadratic on slacks keeps H positive definite
         g[N:] += st.slack_penalty
-        # constraints: rate (N rows), landing ± (2N rows)
-        A = np.zeros((3 * N, 2 * N))
-        lba, uba = np.full(3 * N, -np.inf), np.full(3 * N, np.inf)
+        # constraints: rate (N rows), landing ± (2N rows), arrival (N rows)
+        A = np.zeros((4 * N, 2 * N))
+        lba, uba = np.full(4 * N, -np.inf), np.full(4 * N, np.inf)
         step = st.torque_rate_limit * T
         A[:N, :N] = D
         lba[:N], uba[:N] = -step, step
@@ -198,6 +206,12 @@ class LinearMpc(Controller):
                 uba[N + k] = st.landing_speed - offs_dw[k]
                 A[2 * N + k, :N], A[2 * N + k, N + k] = rows_dw[k], 1.0
                 lba[2 * N + k] = -st.landing_speed - offs_dw[k]
+            if arrive[k] > 0:  # φ_{k+1} + s ≥ α
+                A[3 * N + k, :N], A[3 * N + k, N + k] = rows_phi[k], 1.0
+                lba[3 * N + k] = arrive[k] - offs_phi[k]
+            elif arrive[k] < 0:  # φ_{k+1} − s ≤ −α
+                A[3 * N + k, :N], A[3 * N + k, N + k] = rows_phi[k], -1.0
+                uba[3 * N + k] = arrive[k] - offs_phi[k]
         lbx = np.concatenate([np.full(N, L.motoring_torque), np.zeros(N)])
         ubx = np.concatenate([np.full(N, L.max_torque), np.full(N, np.inf)])
         start = time.perf_counter()
