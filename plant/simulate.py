@@ -27,6 +27,7 @@ Two ways in: :meth:`Simulator.run` over a whole open-loop request trace, and
 
 from __future__ import annotations
 
+import bisect
 import functools
 import math
 import os
@@ -276,8 +277,11 @@ class _DelayLine:
         self.values.append(float(value))
 
     def __call__(self, t: np.ndarray) -> np.ndarray:
-        idx = np.searchsorted(np.asarray(self.times), t, side="right") - 1
-        return np.asarray(self.values)[np.clip(idx, 0, None)]
+        # bisect on the lists: a long closed loop must not copy its whole history every call
+        out = np.empty(np.shape(t))
+        for i, ti in enumerate(np.ravel(t)):
+            out.flat[i] = self.values[max(bisect.bisect_right(self.times, ti) - 1, 0)]
+        return out
 
 
 @dataclass
