@@ -1,5 +1,8 @@
 """``mpc``: linear MPC on the piecewise-affine reduced model (work in progress, issue 7).
 
+Registered, and declared an oracle (it reads the plant's full state); not yet the issue's
+finished controller: no C code generation, no estimator, targets not all met.
+
 Prediction model: the reduced two-inertia model discretized at the controller period with the
 engine delay as shift-register states (:mod:`reduced.discretize`), three affine modes switched
 by the lash angle. Each step the mode schedule along the horizon is re-derived by rolling the
@@ -10,7 +13,9 @@ QP (one per step, CasADi ``conic``, qpOASES by default, warm-started)::
 
     min  Σ w_r (u_k − r)² + w_du (u_k − u_{k−1})² + Σ_contact w_y Δω_k² + Σ ρ s_k + w_s s_k²
     s.t. T_motor ≤ u_k ≤ T_full,  |u_k − u_{k−1}| ≤ rate·T         (hard)
-         |Δω_k| ≤ ω_land + s_k,  s_k ≥ 0  at each predicted contact  (soft, exact penalty ρ)
+         |Δω_k| ≤ ω_land + s_k,  s_k ≥ 0  at each predicted contact, and all through the
+                                          first sub-gap, whose impact the lumped gap cannot see
+         φ_k ± s_k reaches the flank at a predicted contact      (soft: the contact is real)
 
 State: the full true state (declared oracle), mapped onto the reduced states: engine speed,
 wheel-side speed n·v/r, the lash angle as the sum of all twists from engine to road (engine
@@ -84,6 +89,10 @@ class LinearMpc(Controller):
     def __init__(self, settings: MpcSettings | None = None) -> None:
         self.settings = settings or MpcSettings()
         self._times: list[float] = []
+
+    @classmethod
+    def with_aggressiveness(cls, a: float) -> LinearMpc:
+        return cls(MpcSettings(landing_speed=0.3 + 2.7 * a))
 
     def describe(self) -> str:
         return f"mpc (N = {self.settings.horizon}, lands at {self.settings.landing_speed} rad/s)"
@@ -174,7 +183,11 @@ class LinearMpc(Controller):
             rows_phi[k] = Gk[2]
             offs_phi[k] = (Pk @ z0 + ck)[2]
             contact[k] = modes[k + 1] != "gap"
-            crosses = ((phis[k] < up <= phis[k + 1]) or (phis[k] > down >= phis[k + 1]))
+            # the first sub-gap (transmission on a tip-in, final drive on a tip-out) ends in an
+            # impact the lumped model cannot see: bound the speed all through it
+            a = L.half_gap
+            crosses = ((-a < phis[k + 1] <= up and phis[k + 1] > phis[k])
+                       or (down <= phis[k + 1] < a and phis[k + 1] < phis[k]))
             lands = modes[k] == "gap" and modes[k + 1] != "gap"
             landing[k] = lands or crosses
             if lands:  # the plan must really get there, or the landing slides away forever

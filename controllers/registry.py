@@ -6,6 +6,7 @@ from collections.abc import Callable
 
 from controllers.base import Controller
 from controllers.baselines import LashZone, LowPass, PassThrough, RateLimit, TorqueDip
+from controllers.mpc import LinearMpc
 from controllers.pid import ActiveDampingPid
 from plant.errors import ParameterError
 
@@ -17,6 +18,7 @@ REGISTRY: dict[str, tuple[Callable[[], Controller], Callable[[float], Controller
     "filter": (LowPass, LowPass.with_aggressiveness),
     "dip": (TorqueDip, TorqueDip.with_aggressiveness),
     "pid": (ActiveDampingPid, ActiveDampingPid.with_aggressiveness),
+    "mpc": (LinearMpc, LinearMpc.with_aggressiveness),
 }
 
 
