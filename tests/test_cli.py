@@ -57,3 +57,13 @@ def test_console_script_reports_usage_errors_with_exit_2():
                           capture_output=True, text=True, check=False)
     assert proc.returncode == 2
     assert "--out" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_simulate_one_closed_loop_and_refuse_an_unknown_controller(tmp_path, capsys):
+    out = tmp_path / "cl"
+    assert main(["simulate", "--controller", "lashzone", "--out", str(out)]) == 0
+    header = (out / "trace.csv").read_text().splitlines()[0]
+    assert "driver_request_nm" in header  # a closed-loop trace carries the driver's request
+    bad = tmp_path / "bad"
+    assert main(["simulate", "--controller", "nope", "--out", str(bad)]) == 2
+    assert "nope" in capsys.readouterr().err and not bad.exists()
