@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from plant.errors import ParameterError
 from plant.parameters import DrivelineParams
 
 
@@ -85,8 +86,6 @@ def rate_limit(previous: float, target: float, rate: float, period: float) -> fl
 
 def check_positive(name: str, value: float) -> float:
     """Validation at construction: one clear error naming the option and its range."""
-    from plant.errors import ParameterError
-
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
             math.isfinite(value) and value > 0):
         raise ParameterError(name, value, "(0, inf)")

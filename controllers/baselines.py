@@ -15,6 +15,7 @@ from controllers.base import (
     check_positive,
     rate_limit,
 )
+from plant.errors import ParameterError
 
 
 class PassThrough(Controller):
@@ -123,8 +124,6 @@ class TorqueDip(Controller):
 
     def __init__(self, level: float = -20.0, duration: float = 0.1) -> None:
         if not math.isfinite(level):
-            from plant.errors import ParameterError
-
             raise ParameterError("dip.level", level, "a finite torque in N·m")
         self.level = float(level)
         self.duration = check_positive("dip.duration", duration)

@@ -33,6 +33,7 @@ import casadi as ca
 import numpy as np
 
 from controllers.base import Controller, ControllerContext, Measurement, check_positive
+from plant.errors import ParameterError
 from reduced.discretize import discretize
 from reduced.validate import build_reduced
 
@@ -54,15 +55,11 @@ class MpcSettings:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and 5 <= self.horizon <= 200):
-            from plant.errors import ParameterError
-
             raise ParameterError("mpc.horizon", self.horizon, "an integer in [5, 200]")
         for name in ("w_request", "w_rate", "w_twist_rate", "landing_speed", "slack_penalty",
                      "torque_rate_limit"):
             check_positive(f"mpc.{name}", getattr(self, name))
         if self.solver not in SOLVERS:
-            from plant.errors import ParameterError
-
             raise ParameterError("mpc.solver", self.solver, f"one of {', '.join(SOLVERS)}")
 
 
@@ -170,14 +167,14 @@ class LinearMpc(Controller):
         arrive = np.zeros(N)  # the flank the plan must reach at that stage (0: none)
         contact = np.zeros(N, dtype=bool)
         landing = np.zeros(N, dtype=bool)
+        dw_row = np.zeros(nz)  # Δω = ω₁ − ω₂
+        dw_row[0], dw_row[1] = 1.0, -1.0
         for k in range(N):
             md = self._pwa.modes[modes[k]]
             Pk = md.A @ Pk
             Gk = md.A @ Gk
             Gk[:, k] += md.B.ravel()
             ck = md.A @ ck + md.f
-            dw_row = np.zeros(nz)
-            dw_row[0], dw_row[1] = 1.0, -1.0
             rows_dw[k] = dw_row @ Gk
             offs_dw[k] = dw_row @ (Pk @ z0 + ck)
             rows_phi[k] = Gk[2]

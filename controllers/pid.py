@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 from controllers.base import Controller, ControllerContext, Measurement, check_positive
 from controllers.pid_design import PidDesign, design_gains
+from plant.errors import ParameterError
 from reduced.validate import build_reduced
 
 
@@ -56,8 +57,6 @@ class PidSettings:
 
     def __post_init__(self) -> None:
         if self.shaper not in ("ramp", "zv"):
-            from plant.errors import ParameterError
-
             raise ParameterError("pid.shaper", self.shaper, "'ramp' or 'zv'")
         for name in ("landing_clunk", "final_drive_landing_clunk", "push_torque",
                      "anticipation", "trigger_rate", "torque_rate_limit", "push_gain_time",

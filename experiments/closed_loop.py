@@ -73,8 +73,7 @@ def measure(sim: Simulator, x: np.ndarray, with_state: bool) -> Measurement:
     return Measurement(
         engine_speed=float(x[s("engine_speed")]),
         transmission_input_speed=float(x[s("turbine_speed")]),
-        transmission_output_speed=float(x[s("gearset_speed")] / sim.p[
-            sim.model.parameter_names.index("gear_ratio")]),
+        transmission_output_speed=float(x[s("gearset_speed")] / sim.params.gear_ratio(sim.gear)),
         wheel_speed_left=float(x[s("hub_speed_left")]),
         wheel_speed_right=float(x[s("hub_speed_right")]),
         delivered_torque_estimate=float(x[s("delivered_torque")]),
