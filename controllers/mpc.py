@@ -1,30 +1,32 @@
-"""``mpc``: linear MPC on the piecewise-affine reduced model (work in progress, issue 7).
-
-Registered, and declared an oracle (it reads the plant's full state); not yet the issue's
-finished controller: no C code generation, no estimator, targets not all met.
+"""``mpc``: backlash-aware linear MPC on the piecewise-affine reduced model.
 
 Prediction model: the reduced two-inertia model discretized at the controller period with the
 engine delay as shift-register states (:mod:`reduced.discretize`), three affine modes switched
 by the lash angle. Each step the mode schedule along the horizon is re-derived by rolling the
 PWA model forward under the previous solution (shifted), and the QP is posed on the
-time-varying affine model along that schedule (condensed: the commands are the unknowns).
+time-varying affine model along that schedule (condensed: the commands are the unknowns); the
+maths and the one symbolic Function that builds it are in :mod:`controllers.mpc_qp`.
 
-QP (one per step, CasADi ``conic``, qpOASES by default, warm-started)::
+Objective: the delivered torque follows the driver's request (extrapolated along its current
+rate over the horizon, clipped to the engine's range), the command stays near it, command steps
+and the twist rate Δω in contact are penalized; hard torque and rate bounds; soft bounds on the
+relative speed at each predicted contact and all through the first sub-gap, with exact (ℓ₁)
+penalties, so the QP is always feasible.
 
-    min  Σ w_r (u_k − r)² + w_du (u_k − u_{k−1})² + Σ_contact w_y Δω_k² + Σ ρ s_k + w_s s_k²
-    s.t. T_motor ≤ u_k ≤ T_full,  |u_k − u_{k−1}| ≤ rate·T         (hard)
-         |Δω_k| ≤ ω_land + s_k,  s_k ≥ 0  at each predicted contact, and all through the
-                                          first sub-gap, whose impact the lumped gap cannot see
-         φ_k ± s_k reaches the flank at a predicted contact      (soft: the contact is real)
+Solver: one QP per step through CasADi ``conic`` (DAQP by default; qpOASES, OSQP, qrqp
+selectable; HPIPM needs stage-wise variables, not a condensed QP), built once per horizon
+and state size and bound to NumPy buffers; the previous plan warm-starts it. A failed solve
+raises, and the harness counts the fallback.
 
-State: the full true state (declared oracle), mapped onto the reduced states: engine speed,
-wheel-side speed n·v/r, the lash angle as the sum of all twists from engine to road (engine
-side frame), the delivered torque; the past commands come from the controller's own memory.
-A failed or over-budget solve returns the safe fallback (the harness counts it).
+State: the full true state (declared oracle), mapped onto the reduced states by
+:func:`reduced_state`; the past commands come from the controller's own memory. An estimator can
+fill the same four numbers from production sensors.
 """
 
 from __future__ import annotations
 
+import functools
+import math
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -33,11 +35,15 @@ import casadi as ca
 import numpy as np
 
 from controllers.base import Controller, ControllerContext, Measurement, check_positive
+from controllers.mpc_qp import PARAMETERS, QpShape, model_arguments, qp_data_function, shape_of
 from plant.errors import ParameterError
-from reduced.discretize import discretize
+from plant.jit import Buffered
+from reduced.discretize import DiscretePWA, discretize
+from reduced.two_inertia import TwoInertiaParams
 from reduced.validate import build_reduced
 
 SOLVERS = ("daqp", "qpoases", "osqp", "qrqp")
+PREVIEWS = ("hold", "ramp")
 
 
 @dataclass(frozen=True)
@@ -45,22 +51,95 @@ class MpcSettings:
     """Weights, horizon and solver, validated at construction."""
 
     horizon: int = 30  # steps (300 ms at 10 ms: the 50 ms delay plus two shuffle periods)
-    w_request: float = 1.0  # per (N·m)²: follow the driver's torque
+    w_request: float = 0.05  # per (N·m)² of command away from the request
+    w_delivered: float = 1.0  # per (N·m)² of delivered torque away from the request
     w_rate: float = 0.02  # per (N·m)² of command change
     w_twist_rate: float = 400.0  # per (rad/s)² of Δω in contact: no shaft oscillation
     landing_speed: float = 1.0  # rad/s engine side at a predicted contact (soft bound)
-    slack_penalty: float = 1e4  # exact (linear) penalty per rad/s over the landing speed
+    slack_penalty: float = 2e4  # exact (ℓ₁) penalty per rad/s over the landing speed
     torque_rate_limit: float = 5000.0  # N·m/s, hard
+    preview: str = "ramp"  # the request over the horizon: held, or extrapolated at its rate
     solver: str = "daqp"
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and 5 <= self.horizon <= 200):
             raise ParameterError("mpc.horizon", self.horizon, "an integer in [5, 200]")
-        for name in ("w_request", "w_rate", "w_twist_rate", "landing_speed", "slack_penalty",
-                     "torque_rate_limit"):
+        for name in ("w_request", "w_delivered", "w_rate", "w_twist_rate", "landing_speed",
+                     "slack_penalty", "torque_rate_limit"):
             check_positive(f"mpc.{name}", getattr(self, name))
+        if self.preview not in PREVIEWS:
+            raise ParameterError("mpc.preview", self.preview, f"one of {', '.join(PREVIEWS)}")
         if self.solver not in SOLVERS:
             raise ParameterError("mpc.solver", self.solver, f"one of {', '.join(SOLVERS)}")
+
+
+def solver_options(solver: str) -> dict:
+    """Quiet, exact settings per QP plugin; a failed solve raises (the caller falls back)."""
+    opts: dict = {"error_on_fail": True}
+    if solver == "qpoases":
+        opts["printLevel"] = "none"
+    elif solver == "qrqp":
+        opts.update(print_iter=False, print_header=False, print_info=False)
+    elif solver == "osqp":
+        opts["osqp"] = {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000,
+                        "polish": True}
+    return opts
+
+
+@functools.cache
+def step_function(shape: QpShape, solver: str, jit: bool = True) -> ca.Function:
+    """One MPC step as a Function: (z0, plan, request[N], u_{−1}, model…, p) → (U, modes).
+
+    ``plan`` is the previous solution shifted (it sets the mode schedule and warm-starts)."""
+    data = qp_data_function(shape, jit)
+    ins = data.mx_in()
+    H, g, A, lba, uba, lbx, ubx, modes = data.call(ins)
+    qp = ca.conic("mpc_qp", solver, {"h": H.sparsity(), "a": A.sparsity()},
+                  solver_options(solver))
+    x0 = ca.vertcat(ins[1], ca.DM.zeros(shape.n_slack))
+    sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
+    N = shape.horizon
+    return ca.Function("mpc_step", ins, [sol["x"][:N], modes],
+                       data.name_in(), ["commands", "modes"])
+
+
+def intermediate_flanks(lumped: TwoInertiaParams, params) -> tuple[float, float]:
+    """Inside the lumped gap, the flank met first: moving up (a tip-in) the transmission
+    closes 2·b_tx after the negative end; moving down (a tip-out) the final drive closes
+    2·n·b_fd after the positive end (engine-side frame) [rad]."""
+    a = lumped.half_gap
+    b_tx = math.radians(params.transmission.backlash_deg)
+    b_fd = math.radians(params.final_drive.backlash_deg) * lumped.total_ratio
+    return -a + 2 * b_tx, a - 2 * b_fd
+
+
+def parameter_vector(settings: MpcSettings, lumped: TwoInertiaParams, params,
+                     sample_time: float) -> np.ndarray:
+    """The QP's numbers in :data:`controllers.mpc_qp.PARAMETERS` order."""
+    up, down = intermediate_flanks(lumped, params)
+    values = {"half_gap": lumped.half_gap, "flank_up": up, "flank_down": down,
+              "rate_step": settings.torque_rate_limit * sample_time,
+              "torque_min": lumped.motoring_torque, "torque_max": lumped.max_torque}
+    return np.array([values[n] if n in values else getattr(settings, n) for n in PARAMETERS])
+
+
+@dataclass(frozen=True)
+class MpcProblem:
+    """Everything one gear's MPC step needs besides the state: built once per reset."""
+
+    pwa: DiscretePWA
+    lumped: TwoInertiaParams
+    shape: QpShape
+    model: list[np.ndarray]
+    p: np.ndarray
+
+
+def build_problem(settings: MpcSettings, params, gear, sample_time: float) -> MpcProblem:
+    red = build_reduced(params, gear)
+    pwa = discretize(red, sample_time)
+    shape = shape_of(pwa, settings.horizon)
+    return MpcProblem(pwa, red.lumped, shape, model_arguments(pwa),
+                      parameter_vector(settings, red.lumped, params, sample_time))
 
 
 def reduced_state(model_names: tuple[str, ...], x: np.ndarray, params, gear) -> np.ndarray:
@@ -100,140 +179,47 @@ class LinearMpc(Controller):
     def reset(self, context: ControllerContext) -> None:
         super().reset(context)
         st = self.settings
-        red = build_reduced(context.params, context.gear)
-        self._pwa = discretize(red, context.sample_time)
-        self._lumped = red.lumped
-        self._d = self._pwa.delay_steps
+        self.problem = build_problem(st, context.params, context.gear, context.sample_time)
+        self._d = self.problem.pwa.delay_steps
         self._past = deque([context.initial_request] * self._d, maxlen=self._d)
         self._last = context.initial_request
-        N = st.horizon
-        self._u_prev_plan = np.full(N, context.initial_request)
-        nv = 2 * N  # commands and slacks
-        H = ca.Sparsity.dense(nv, nv)
-        A = ca.Sparsity.dense(4 * N, nv)
-        opts = {"printLevel": "none"} if st.solver == "qpoases" else {}
-        if st.solver == "qrqp":
-            opts = {"print_iter": False, "print_header": False, "print_info": False}
-        if st.solver == "osqp":
-            opts = {"osqp": {"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7}}
-        self._qp = ca.conic("mpc_qp", st.solver, {"h": H, "a": A}, opts)
-        self._x0 = np.zeros(nv)
+        self._last_request = context.initial_request
+        self._plan = np.full(st.horizon, context.initial_request)
+        self._step = Buffered(step_function(self.problem.shape, st.solver))
         self._times = []
+        self.last_inputs: tuple | None = None
 
-    def _z0(self, measurement: Measurement) -> np.ndarray:
-        x = measurement.state
-        base = reduced_state(self.context.state_names, x, self.context.params, self.context.gear)
-        # shift register: u_{k-1} … u_{k-d}
+    def state(self, measurement: Measurement) -> np.ndarray:
+        """z0: the reduced state and the commands still in the delay, newest first."""
+        c = self.context
+        base = reduced_state(c.state_names, measurement.state, c.params, c.gear)
         return np.concatenate([base, list(reversed(self._past))])
 
-    def _schedule(self, z0: np.ndarray, plan: np.ndarray) -> tuple[list[str], np.ndarray]:
-        """Modes along the horizon under ``plan``, and the lash angle at every stage."""
-        modes, z, phis = [], z0.copy(), [z0[2]]
-        for u in plan:
-            m = self._pwa.mode_of(z)
-            modes.append(m)
-            z = self._pwa.modes[m].A @ z + self._pwa.modes[m].B.ravel() * u + self._pwa.modes[m].f
-            phis.append(z[2])
-        modes.append(self._pwa.mode_of(z))
-        return modes, np.array(phis)
-
-    def _intermediate_flanks(self) -> tuple[float, float]:
-        """Inside the lumped gap, the flank met first: moving up (a tip-in) the transmission
-        closes 2·b_tx after the negative end; moving down (a tip-out) the final drive closes
-        2·n·b_fd after the positive end (engine-side frame)."""
-        p = self.context.params
-        a = self._lumped.half_gap
-        b_tx = np.radians(p.transmission.backlash_deg)
-        b_fd = np.radians(p.final_drive.backlash_deg) * self._lumped.total_ratio
-        return -a + 2 * b_tx, a - 2 * b_fd
+    def reference(self, driver_request: float) -> np.ndarray:
+        """The request over the horizon: held, or extrapolated at its rate over the last period
+        and clipped to what the engine can deliver [N·m]."""
+        N, T = self.settings.horizon, self.context.sample_time
+        if self.settings.preview == "hold":
+            return np.full(N, driver_request)
+        rate = (driver_request - self._last_request) / T
+        L = self.problem.lumped
+        ref = driver_request + rate * T * np.arange(1, N + 1)
+        return np.clip(ref, L.motoring_torque, L.max_torque)
 
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
-        st = self.settings
-        N, T = st.horizon, self.context.sample_time
-        L = self._lumped
-        z0 = self._z0(measurement)
-        plan = np.concatenate([self._u_prev_plan[1:], self._u_prev_plan[-1:]])
-        modes, phis = self._schedule(z0, plan)
-        up, down = self._intermediate_flanks()
-        nz = z0.size
-        # condensed prediction z_k = P_k z0 + G_k U + c_k, k = 1..N (Δω row picked below)
-        Pk = np.eye(nz)
-        Gk = np.zeros((nz, N))
-        ck = np.zeros(nz)
-        rows_dw = np.zeros((N, N))
-        offs_dw = np.zeros(N)
-        rows_phi = np.zeros((N, N))
-        offs_phi = np.zeros(N)
-        arrive = np.zeros(N)  # the flank the plan must reach at that stage (0: none)
-        contact = np.zeros(N, dtype=bool)
-        landing = np.zeros(N, dtype=bool)
-        dw_row = np.zeros(nz)  # Δω = ω₁ − ω₂
-        dw_row[0], dw_row[1] = 1.0, -1.0
-        for k in range(N):
-            md = self._pwa.modes[modes[k]]
-            Pk = md.A @ Pk
-            Gk = md.A @ Gk
-            Gk[:, k] += md.B.ravel()
-            ck = md.A @ ck + md.f
-            rows_dw[k] = dw_row @ Gk
-            offs_dw[k] = dw_row @ (Pk @ z0 + ck)
-            rows_phi[k] = Gk[2]
-            offs_phi[k] = (Pk @ z0 + ck)[2]
-            contact[k] = modes[k + 1] != "gap"
-            # the first sub-gap (transmission on a tip-in, final drive on a tip-out) ends in an
-            # impact the lumped model cannot see: bound the speed all through it
-            a = L.half_gap
-            crosses = ((-a < phis[k + 1] <= up and phis[k + 1] > phis[k])
-                       or (down <= phis[k + 1] < a and phis[k + 1] < phis[k]))
-            lands = modes[k] == "gap" and modes[k + 1] != "gap"
-            landing[k] = lands or crosses
-            if lands:  # the plan must really get there, or the landing slides away forever
-                arrive[k] = L.half_gap if modes[k + 1] == "positive" else -L.half_gap
-        # cost ½ vᵀHv + gᵀv over v = [U, S]
-        H = np.zeros((2 * N, 2 * N))
-        g = np.zeros(2 * N)
-        H[:N, :N] += 2 * st.w_request * np.eye(N)
-        g[:N] += -2 * st.w_request * driver_request
-        D = np.eye(N) - np.eye(N, k=-1)
-        H[:N, :N] += 2 * st.w_rate * D.T @ D
-        g[0] += -2 * st.w_rate * self._last
-        W = np.diag(contact.astype(float) * st.w_twist_rate)
-        H[:N, :N] += 2 * rows_dw.T @ W @ rows_dw
-        g[:N] += 2 * rows_dw.T @ W @ offs_dw
-        H[N:, N:] += 2.0 * np.eye(N)  # small quadratic on slacks keeps H positive definite
-        g[N:] += st.slack_penalty
-        # constraints: rate (N rows), landing ± (2N rows), arrival (N rows)
-        A = np.zeros((4 * N, 2 * N))
-        lba, uba = np.full(4 * N, -np.inf), np.full(4 * N, np.inf)
-        step = st.torque_rate_limit * T
-        A[:N, :N] = D
-        lba[:N], uba[:N] = -step, step
-        lba[0] += self._last
-        uba[0] += self._last
-        for k in range(N):
-            if landing[k]:
-                A[N + k, :N], A[N + k, N + k] = rows_dw[k], -1.0
-                uba[N + k] = st.landing_speed - offs_dw[k]
-                A[2 * N + k, :N], A[2 * N + k, N + k] = rows_dw[k], 1.0
-                lba[2 * N + k] = -st.landing_speed - offs_dw[k]
-            if arrive[k] > 0:  # φ_{k+1} + s ≥ α
-                A[3 * N + k, :N], A[3 * N + k, N + k] = rows_phi[k], 1.0
-                lba[3 * N + k] = arrive[k] - offs_phi[k]
-            elif arrive[k] < 0:  # φ_{k+1} − s ≤ −α
-                A[3 * N + k, :N], A[3 * N + k, N + k] = rows_phi[k], -1.0
-                uba[3 * N + k] = arrive[k] - offs_phi[k]
-        lbx = np.concatenate([np.full(N, L.motoring_torque), np.zeros(N)])
-        ubx = np.concatenate([np.full(N, L.max_torque), np.full(N, np.inf)])
+        z0 = self.state(measurement)
+        plan = np.concatenate([self._plan[1:], self._plan[-1:]])
+        ref = self.reference(driver_request)
+        self._last_request = driver_request
+        self.last_inputs = (z0, plan, ref, self._last)
         start = time.perf_counter()
-        sol = self._qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=self._x0)
+        commands, modes = self._step(z0, plan, ref, self._last, *self.problem.model,
+                                     self.problem.p)
         self._times.append(1e3 * (time.perf_counter() - start))
-        if not self._qp.stats().get("success", False):
-            raise RuntimeError(f"QP failed: {self._qp.stats().get('return_status')}")
-        v = np.array(sol["x"]).ravel()
-        u = float(v[0])
-        self._x0 = v
-        self._u_prev_plan = v[:N]
+        commands = commands.ravel()
+        u = float(commands[0])
+        self._plan = commands
         self._past.append(u)
         self._last = u
-        self.mode = modes[0]
+        self.mode = {1: "positive", 0: "gap", -1: "negative"}[round(float(modes.ravel()[0]))]
         return u

@@ -135,6 +135,19 @@ def cmd_reduce(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def cmd_mpc_codegen(args: argparse.Namespace) -> int:
+    from controllers.mpc import MpcSettings
+    from controllers.mpc_codegen import generate
+
+    params = _load_params(args)
+    settings = MpcSettings(horizon=args.horizon)
+    written = generate(Path(args.out), args.gear, solver=args.solver, settings=settings,
+                       params=params, sample_time=args.sample_time)
+    print(f"gear {args.gear}: one MPC step (N = {args.horizon}, {args.solver}) as C; wrote "
+          + ", ".join(str(w) for w in written))
+    return 0
+
+
 def cmd_compare(args: argparse.Namespace) -> int:
     from controllers import registry
     from experiments.closed_loop import HarnessSettings
@@ -226,6 +239,15 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--no-fmu", action="store_true", help="skip the FMU")
     common(sp)
     sp.set_defaults(func=cmd_reduce)
+
+    sp = sub.add_parser("mpc-codegen", help="C code for one MPC step of one gear")
+    sp.add_argument("--gear", default="5", help="gear 1..10 or R (default 5)")
+    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    sp.add_argument("--solver", default="qrqp", help="QP solver in the C code: qrqp")
+    sp.add_argument("--horizon", type=int, default=30, help="horizon [steps] (default 30)")
+    sp.add_argument("--sample-time", type=float, default=0.01, help="controller period [s]")
+    common(sp)
+    sp.set_defaults(func=cmd_mpc_codegen)
 
     sp = sub.add_parser("reproduce", help="run the seed's seven scenarios and check its claims")
     sp.add_argument("--out", required=True, metavar="DIR", help="output folder")

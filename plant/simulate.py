@@ -30,9 +30,6 @@ from __future__ import annotations
 import bisect
 import functools
 import math
-import os
-import tempfile
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -40,6 +37,7 @@ import casadi as ca
 import numpy as np
 
 from plant.errors import ParameterError
+from plant.jit import Buffered, compile_function
 from plant.model import DrivelineModel, model_for
 from plant.modes import linearize
 from plant.parameters import DrivelineParams, validate_gear
@@ -110,30 +108,9 @@ def _as_signal(sig: Signal) -> Callable[[np.ndarray], np.ndarray]:
     return lambda t: np.full(np.shape(t), value)
 
 
-# Generated C goes to the temp folder (never the user's working folder), with a unique suffix.
-_JIT_OPTS = {
-    "cse": True,  # common subexpressions across the unrolled sub-steps: ~11% fewer operations
-    "jit": True,
-    "compiler": "shell",
-    "jit_name": "torqueshape_jit",
-    "jit_temp_suffix": True,
-    "jit_options": {"flags": ["-O3"], "verbose": False,
-                    "directory": tempfile.gettempdir() + os.sep},
-}
-
-
 # Sub-steps unrolled into one compiled block: a call through mapaccum costs about as much as a
 # whole RK4 step of this model, so the loop over blocks is what mapaccum runs.
 RK4_BLOCK = 10
-
-
-def _compile(name: str, ins: list, outs: list, jit: bool) -> ca.Function:
-    if jit:
-        try:
-            return ca.Function(name, ins, outs, _JIT_OPTS)
-        except RuntimeError as exc:  # no working C compiler: same maths on the VM
-            warnings.warn(f"JIT compilation failed, using CasADi's VM: {exc}", stacklevel=3)
-    return ca.Function(name, ins, outs)
 
 
 @functools.cache
@@ -152,7 +129,7 @@ def _rk4_block(model: DrivelineModel, n: int, jit: bool) -> ca.Function:
         k4 = model.f(x + h * k3, u, p)
         x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         cols.append(x)
-    return _compile(f"rk4_block{n}", [x0, U, p, h], [x, ca.horzcat(*cols)], jit)
+    return compile_function(f"rk4_block{n}", [x0, U, p, h], [x, ca.horzcat(*cols)], jit)
 
 
 @functools.cache
@@ -171,41 +148,18 @@ def rk4_chunk(model: DrivelineModel, n_steps: int, jit: bool = True) -> ca.Funct
     return ca.Function(f"rk4_chunk_{n_steps}", [x0, U, p, h], [X], ["x0", "U", "p", "h"], ["X"])
 
 
-class _Buffered:
-    """A Function bound once to NumPy arrays (CasADi's buffer interface): no conversion per call.
-
-    Matrices are column-major in CasADi, so an nr×nc argument is held as a C-ordered nc×nr array
-    (its transpose); ``arg(i)`` and ``res(i)`` hand back those arrays for filling and reading.
-    """
-
-    def __init__(self, fn: ca.Function) -> None:
-        self._buf, self._trigger = fn.buffer()
-        self._args = [np.zeros((fn.size2_in(i), fn.size1_in(i))) for i in range(fn.n_in())]
-        self._res = [np.zeros((fn.size2_out(i), fn.size1_out(i))) for i in range(fn.n_out())]
-        for i, a in enumerate(self._args):
-            self._buf.set_arg(i, memoryview(a))
-        for i, r in enumerate(self._res):
-            self._buf.set_res(i, memoryview(r))
-
-    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
-        for dst, src in zip(self._args, args, strict=False):
-            dst[...] = np.reshape(np.asarray(src, dtype=float).T, dst.shape)
-        self._trigger()
-        return [r.T.copy() for r in self._res]
-
-
 _OUTPUT_BLOCK = 1000
 
 
 @functools.cache
-def _output_block(model: DrivelineModel, jit: bool) -> _Buffered:
+def _output_block(model: DrivelineModel, jit: bool) -> Buffered:
     ins = model.h.sx_in()
-    h = _compile("outputs", ins, model.h.call(ins), jit).map(_OUTPUT_BLOCK)
+    h = compile_function("outputs", ins, model.h.call(ins), jit).map(_OUTPUT_BLOCK)
     X = ca.MX.sym("X", model.nx, _OUTPUT_BLOCK)
     U = ca.MX.sym("U", model.nu, _OUTPUT_BLOCK)
     p = ca.MX.sym("p", model.f.size1_in(2))
     fn = ca.Function("outputs_block", [X, U, p], [h(X, U, ca.repmat(p, 1, _OUTPUT_BLOCK))])
-    return _Buffered(fn)
+    return Buffered(fn)
 
 
 def evaluate_outputs(model: DrivelineModel, X: np.ndarray, U: np.ndarray, p: np.ndarray,
@@ -336,7 +290,7 @@ class Simulator:
         if method == "rk4":
             cache = self.__dict__.setdefault("_rk4_cache", {})
             if n not in cache:
-                cache[n] = _Buffered(rk4_chunk(self.model, n, self.settings.jit))
+                cache[n] = Buffered(rk4_chunk(self.model, n, self.settings.jit))
             return cache[n](x0, U, self.p, h)[0]
         if method == "cvodes":
             key = (n, h, self.settings.cvodes_tolerance)

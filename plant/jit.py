@@ -1,0 +1,59 @@
+"""Compiled CasADi Functions: JIT to C with a VM fallback, and NumPy-bound buffers.
+
+Shared by the plant simulator and the controllers, which evaluate one symbolic Function many
+times: compiling it once with ``-O3`` is worth seconds; the buffer interface removes the per-call
+conversion that would otherwise dominate a sub-millisecond call.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import warnings
+
+import casadi as ca
+import numpy as np
+
+# Generated C goes to the temp folder (never the user's working folder), with a unique suffix.
+_JIT_OPTS = {
+    "cse": True,  # shared subexpressions (unrolled RK4 sub-steps: ~11% fewer operations)
+    "jit": True,
+    "compiler": "shell",
+    "jit_name": "torqueshape_jit",
+    "jit_temp_suffix": True,
+    "jit_options": {"flags": ["-O3"], "verbose": False,
+                    "directory": tempfile.gettempdir() + os.sep},
+}
+
+
+def compile_function(name: str, ins: list, outs: list, jit: bool) -> ca.Function:
+    """``casadi.Function(name, ins, outs)``, compiled to C when ``jit`` and a compiler works."""
+    if jit:
+        try:
+            return ca.Function(name, ins, outs, _JIT_OPTS)
+        except RuntimeError as exc:  # no working C compiler: same maths on the VM
+            warnings.warn(f"JIT compilation failed, using CasADi's VM: {exc}", stacklevel=3)
+    return ca.Function(name, ins, outs)
+
+
+class Buffered:
+    """A Function bound once to NumPy arrays (CasADi's buffer interface): no conversion per call.
+
+    Matrices are column-major in CasADi, so an nr×nc argument is held as a C-ordered nc×nr array
+    (its transpose). Every input and output must be dense.
+    """
+
+    def __init__(self, fn: ca.Function) -> None:
+        self._buf, self._trigger = fn.buffer()
+        self._args = [np.zeros((fn.size2_in(i), fn.size1_in(i))) for i in range(fn.n_in())]
+        self._res = [np.zeros((fn.size2_out(i), fn.size1_out(i))) for i in range(fn.n_out())]
+        for i, a in enumerate(self._args):
+            self._buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self._res):
+            self._buf.set_res(i, memoryview(r))
+
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        for dst, src in zip(self._args, args, strict=False):
+            dst[...] = np.reshape(np.asarray(src, dtype=float).T, dst.shape)
+        self._trigger()
+        return [r.T.copy() for r in self._res]

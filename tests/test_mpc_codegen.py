@@ -1,0 +1,89 @@
+"""Generated C for one MPC step: compiled with gcc, it returns the Python step's command."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from controllers.mpc import LinearMpc
+from controllers.mpc_codegen import FUNCTION_NAME, compile_shared, generate
+from experiments.cli import main
+from experiments.closed_loop import run_closed_loop
+from experiments.scenario import scenario_by_name
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None,
+                                reason="no C compiler")
+
+
+class _Recording(LinearMpc):
+    def reset(self, context):
+        super().reset(context)
+        self.recorded = []
+
+    def step(self, t, measurement, driver_request):
+        u = super().step(t, measurement, driver_request)
+        self.recorded.append((self.last_inputs, u))
+        return u
+
+
+@pytest.fixture(scope="module")
+def compiled_and_recorded(tmp_path_factory):
+    out = tmp_path_factory.mktemp("codegen")
+    assert main(["mpc-codegen", "--gear", "5", "--out", str(out)]) == 0
+    meta = json.loads((out / f"{FUNCTION_NAME}.json").read_text())
+    lib = compile_shared(out / f"{FUNCTION_NAME}.c", meta["solver"], out / "libstep.so")
+    ctrl = _Recording()
+    run_closed_loop(scenario_by_name("tip-in-traversal-500"), ctrl)
+    # 200 periods from just before the tip-in through both closures and the settling
+    return ca.external(FUNCTION_NAME, str(lib)), ctrl.recorded[90:290], meta
+
+
+def _compare(fn, recorded, lo=-10.0, hi=473.6):
+    """Relative command errors where the compiled solver reports success and stays within the
+    torque bounds (what an ECU wrapper must check before applying it), and the other count."""
+    errors, rejected = [], 0
+    for (z0, plan, ref, last), u in recorded:
+        try:
+            commands, _ = fn(z0, plan, ref, last)
+        except RuntimeError:  # the C solver reported failure: the caller falls back
+            rejected += 1
+            continue
+        c = float(commands[0])
+        if not lo - 1e-9 <= c <= hi + 1e-9:
+            rejected += 1
+            continue
+        errors.append(abs(c - u) / max(1.0, abs(u)))
+    return np.array(errors), rejected
+
+
+def test_compiled_step_matches_the_python_step_where_it_converges(compiled_and_recorded):
+    fn, recorded, meta = compiled_and_recorded
+    assert len(recorded) == 200 and meta["inputs"]["plan"] == 30
+    errors, _ = _compare(fn, recorded)
+    # qrqp (C) against DAQP (Python): two active-set solvers, one exact optimum
+    assert errors.size >= 150
+    assert errors.max() <= 1e-6
+
+
+@pytest.mark.xfail(strict=True, reason="measured: qrqp fails on 8 of the 200 recorded states "
+                   "('failed to calculate search direction', all in the first 0.3 s of the "
+                   "traversal) and on one more returns 0.025 N·m below the torque bound; "
+                   "the other 191 agree with DAQP to 1e-15")
+def test_compiled_step_solves_every_recorded_state(compiled_and_recorded):
+    fn, recorded, _ = compiled_and_recorded
+    _, rejected = _compare(fn, recorded)
+    assert rejected == 0
+
+
+def test_codegen_rejects_a_bad_solver_and_writes_nothing(tmp_path):
+    from plant.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="solver"):
+        generate(tmp_path / "x", 5, solver="osqp")
+    assert not (tmp_path / "x").exists()
+    assert main(["mpc-codegen", "--gear", "11", "--out", str(tmp_path / "y")]) == 2
+    assert not (tmp_path / "y").exists()
