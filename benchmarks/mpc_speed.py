@@ -1,0 +1,182 @@
+"""MPC solve times in closed loop, and the same optimal control problem in do-mpc.
+
+    python benchmarks/mpc_speed.py            (do-mpc: pip install -e ".[bench]")
+
+1. Every solve of ``mpc`` in closed loop on the seed traversal scenarios: median, p99, max [ms]
+   (the whole step from Python: QP data, DAQP, read-back). Goals: median ≤ 0.3 ms, p99 ≤ 1 ms.
+2. From recorded closed-loop states, the same OCP posed in do-mpc (discrete model along the same
+   mode schedule as time-varying parameters, same horizon, weights, hard bounds, the same
+   per-stage slacks with the same penalties, solved by IPOPT as do-mpc does): the first commands
+   must agree within 1e-4 (relative), and the ratio of median solve times is printed, both
+   measured here in one run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import sys
+import time
+import warnings
+
+import casadi as ca
+import numpy as np
+
+from controllers.mpc import LinearMpc
+from controllers.mpc_qp import PARAMETERS, qp_data_function
+from experiments.closed_loop import run_closed_loop
+from experiments.scenario import scenario_by_name
+
+SCENARIOS = ("tip-in-traversal-500", "tip-in-traversal-1000", "tip-out-traversal-150")
+
+
+class _Recording(LinearMpc):
+    def reset(self, context):
+        super().reset(context)
+        self.recorded = []
+
+    def step(self, t, measurement, driver_request):
+        u = super().step(t, measurement, driver_request)
+        self.recorded.append((self.last_inputs, u))
+        return u
+
+
+def closed_loop_times() -> tuple[np.ndarray, _Recording]:
+    times, first = [], None
+    for name in SCENARIOS:
+        ctrl = _Recording()
+        res = run_closed_loop(scenario_by_name(name), ctrl)
+        assert res.fallbacks == 0, f"{name}: {res.fallbacks} fallbacks"
+        times += res.solve_times_ms
+        first = first or ctrl
+    return np.array(times), first
+
+
+def stage_data(ctrl: LinearMpc, inputs) -> dict[str, np.ndarray]:
+    """The schedule and flags our QP uses for these inputs, read off its data (so do-mpc gets
+    exactly the same problem)."""
+    pr = ctrl.problem
+    N = pr.shape.horizon
+    out = qp_data_function(pr.shape)(*inputs, *pr.model, pr.p)
+    lba, uba, modes = (np.array(ca.densify(out[i])).ravel() for i in (3, 4, 7))
+    return {
+        "positive": (modes[:N] > 0.5).astype(float), "negative": (modes[:N] < -0.5).astype(float),
+        "contact": (np.abs(modes[1:]) > 0.5).astype(float),
+        "landing": np.isfinite(uba[N:2 * N]).astype(float),
+        "arrive_pos": np.isfinite(lba[3 * N:]).astype(float),
+        "arrive_neg": np.isfinite(uba[3 * N:]).astype(float),
+    }
+
+
+def dompc_controller(ctrl: LinearMpc):
+    import do_mpc
+
+    pr = ctrl.problem
+    N, nz = pr.shape.horizon, pr.shape.n_state
+    P = dict(zip(PARAMETERS, pr.p, strict=True))
+    model = do_mpc.model.Model("discrete")
+    z = model.set_variable("_x", "z", shape=(nz, 1))
+    u = model.set_variable("_u", "u")
+    s = model.set_variable("_u", "s")
+    tv = {n: model.set_variable("_tvp", n) for n in
+          ("positive", "negative", "contact", "landing", "arrive_pos", "arrive_neg", "r")}
+    Ap, Ag, An = (ca.DM(m) for m in pr.model[:3])
+    Bp, Bg, Bn = (ca.DM(m) for m in pr.model[3:6])
+    fp, fg, fn = (ca.DM(m) for m in pr.model[6:9])
+    wp, wn = tv["positive"], tv["negative"]
+    wg = 1 - wp - wn
+    z_next = (wp * Ap + wg * Ag + wn * An) @ z + (wp * Bp + wg * Bg + wn * Bn) * u \
+        + wp * fp + wg * fg + wn * fn
+    model.set_rhs("z", z_next)
+    dw = z_next[0] - z_next[1]
+    phi = z_next[pr.shape.lash_index]
+    T = z_next[pr.shape.torque_index]
+    model.set_expression("stage_cost",
+                         P["w_request"] * (u - tv["r"]) ** 2 + P["w_delivered"] * (T - tv["r"]) ** 2
+                         + tv["contact"] * P["w_twist_rate"] * dw ** 2
+                         + P["slack_penalty"] * s + s ** 2)
+    for name, expr in {
+        "rate_up": u - z[4], "rate_down": z[4] - u,
+        "land_hi": tv["landing"] * (dw - P["landing_speed"] - s),
+        "land_lo": tv["landing"] * (-dw - P["landing_speed"] - s),
+        "arr_pos": tv["arrive_pos"] * (P["half_gap"] - phi - s),
+        "arr_neg": tv["arrive_neg"] * (phi + P["half_gap"] - s),
+    }.items():
+        model.set_expression(name, expr)
+    model.setup()
+    mpc = do_mpc.controller.MPC(model)
+    mpc.settings.n_horizon = N
+    mpc.settings.t_step = ctrl.context.sample_time
+    mpc.settings.store_full_solution = False
+    mpc.settings.nlpsol_opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.tol": 1e-12,
+                                "ipopt.acceptable_tol": 1e-12, "ipopt.sb": "yes"}
+    mpc.set_objective(lterm=model.aux["stage_cost"], mterm=ca.DM(0))
+    mpc.set_rterm(u=P["w_rate"], s=0.0)
+    mpc.bounds["lower", "_u", "u"] = P["torque_min"]
+    mpc.bounds["upper", "_u", "u"] = P["torque_max"]
+    mpc.bounds["lower", "_u", "s"] = 0.0
+    step = P["rate_step"]
+    mpc.set_nl_cons("rate_up", model.aux["rate_up"], ub=step)
+    mpc.set_nl_cons("rate_down", model.aux["rate_down"], ub=step)
+    for name in ("land_hi", "land_lo", "arr_pos", "arr_neg"):
+        mpc.set_nl_cons(name, model.aux[name], ub=0.0)
+    data = {"stage": {n: np.zeros(N) for n in ("positive", "negative", "contact", "landing",
+                                                "arrive_pos", "arrive_neg")},
+            "ref": np.zeros(N)}
+    template = mpc.get_tvp_template()
+
+    def tvp_fun(_t):
+        for k in range(N):
+            for n in ("positive", "negative", "contact", "landing", "arrive_pos", "arrive_neg"):
+                template["_tvp", k, n] = data["stage"][n][k]
+            template["_tvp", k, "r"] = data["ref"][k]
+        template["_tvp", N, "r"] = data["ref"][-1]
+        return template
+
+    mpc.set_tvp_fun(tvp_fun)
+    mpc.setup()
+    return mpc, data
+
+
+def main() -> int:
+    times, ctrl = closed_loop_times()
+    print(f"ours, closed loop on {', '.join(SCENARIOS)}: {times.size} solves, median "
+          f"{np.median(times):.3f} ms, p99 {np.percentile(times, 99):.3f} ms, max "
+          f"{times.max():.3f} ms (goals: median ≤ 0.3 ms, p99 ≤ 1 ms)")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            import do_mpc  # noqa: F401
+    except ImportError:
+        print("do-mpc is not installed (pip install -e '.[bench]'): comparison skipped")
+        return 0
+    mpc, data = dompc_controller(ctrl)
+    picks = ctrl.recorded[95:295:10]  # 20 states through the traversal and the settling
+    ours, theirs, errors = [], [], []
+    for inputs, u in picks:
+        z0, plan, ref, last = inputs
+        t0 = time.perf_counter()
+        ctrl._step(z0, plan, ref, last, *ctrl.problem.model, ctrl.problem.p)
+        ours.append(time.perf_counter() - t0)
+        data["stage"], data["ref"] = stage_data(ctrl, inputs), ref
+        mpc.reset_history()
+        mpc.x0 = z0
+        mpc.u0 = np.array([last, 0.0])
+        mpc.set_initial_guess()
+        t0 = time.perf_counter()
+        with contextlib.redirect_stdout(io.StringIO()):
+            u_dompc = float(np.ravel(mpc.make_step(z0))[0])
+        theirs.append(time.perf_counter() - t0)
+        errors.append(abs(u_dompc - u) / max(1.0, abs(u)))
+    errors = np.array(errors)
+    ratio = np.median(theirs) / np.median(ours)
+    print(f"do-mpc (IPOPT) on the same OCP from {len(picks)} recorded states: first command "
+          f"agrees within {errors.max():.2e} relative (goal 1e-4: "
+          f"{'met' if errors.max() <= 1e-4 else 'NOT met'})")
+    print(f"median solve: ours {1e3 * np.median(ours):.3f} ms, do-mpc "
+          f"{1e3 * np.median(theirs):.1f} ms: ours {ratio:.0f}× faster (goal ≥ 50×)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
