@@ -31,8 +31,11 @@ def test_backlash_torque_never_has_the_wrong_sign(extra, w, b, k, d):
 
 @given(extra=st.floats(0.0, 0.5), w=finite, b=gap, k=stiff, d=damp)
 def test_damping_torque_never_exceeds_the_spring_torque(extra, w, b, k, d):
-    tau = cp.elastic_backlash(b + extra, w, b, k, d)
-    assert tau <= 2.0 * k * extra * (1 + 1e-12) + 1e-12
+    phi = b + extra
+    tau = cp.elastic_backlash(phi, w, b, k, d)
+    # against the penetration the law sees: (b + extra) − b differs from extra by rounding
+    # (1e-10 on 0.125 comes back 8e-8 larger), which hypothesis found
+    assert tau <= 2.0 * k * (phi - b) * (1 + 1e-12) + 1e-12
 
 
 def test_torque_is_continuous_at_contact_onset():
