@@ -9,13 +9,13 @@ solution, shifted); along that schedule the model is affine in the commands U, s
 ``z_{k+1} = z_free,k+1 + Σ_{j≤k} G_{k+1,j} u_j`` (condensed: only the commands and one slack per
 stage are unknowns). With Δω = ω₁ − ω₂ (row ``R``) and the lash angle φ (row ``Φ``)::
 
-    min  Σ w_r (u_k − r)² + w_du (u_k − u_{k−1})² + Σ_{contact k+1} w_y Δω_{k+1}²
-         + Σ (ρ s_k + s_k²)
+    min  Σ w_r (u_k − r_k)² + w_T (T_{k+1} − r_k)² + w_du (u_k − u_{k−1})²
+         + Σ_{contact k+1} w_y Δω_{k+1}² + Σ (ρ s_k + s_k²)      (T: delivered torque)
     s.t. T_motor ≤ u_k ≤ T_full,  |u_k − u_{k−1}| ≤ rate·T                       (hard)
          |Δω_{k+1}| ≤ ω_land + s_k  where stage k lands (gap → contact), and all through the
                                     first sub-gap (its impact is invisible to the lumped gap)
          φ_{k+1} + s_k ≥ α  (or φ_{k+1} − s_k ≤ −α) where stage k lands: the contact is real
-         s_k ≥ 0
+         s_k ≥ 0        (no bound where the commands cannot reach yet: k < delay)
 
 Every flag (contact, landing, arrival) is a 0/1 expression of the rolled schedule, so the whole
 map (z0, plan, r, u_{−1}, model) → (H, g, A, bounds) is one branch-free ``casadi.Function``
