@@ -30,21 +30,10 @@ from experiments.scenario import scenario_by_name
 SCENARIOS = ("tip-in-traversal-500", "tip-in-traversal-1000", "tip-out-traversal-150")
 
 
-class _Recording(LinearMpc):
-    def reset(self, context):
-        super().reset(context)
-        self.recorded = []
-
-    def step(self, t, measurement, driver_request):
-        u = super().step(t, measurement, driver_request)
-        self.recorded.append((self.last_inputs, u))
-        return u
-
-
-def closed_loop_times() -> tuple[np.ndarray, _Recording]:
+def closed_loop_times() -> tuple[np.ndarray, LinearMpc]:
     times, first = [], None
     for name in SCENARIOS:
-        ctrl = _Recording()
+        ctrl = LinearMpc(record=True)
         res = run_closed_loop(scenario_by_name(name), ctrl)
         assert res.fallbacks == 0, f"{name}: {res.fallbacks} fallbacks"
         times += res.solve_times_ms

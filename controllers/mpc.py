@@ -162,8 +162,12 @@ class LinearMpc(Controller):
     name = "mpc"
     uses_oracle = True
 
-    def __init__(self, settings: MpcSettings | None = None) -> None:
+    def __init__(self, settings: MpcSettings | None = None, record: bool = False) -> None:
+        """``record``: keep every step's (inputs, command) in ``recorded`` — test vectors for
+        the generated C step."""
         self.settings = settings or MpcSettings()
+        self.record = record
+        self.recorded: list[tuple[tuple, float]] = []
         self._times: list[float] = []
 
     @classmethod
@@ -187,6 +191,7 @@ class LinearMpc(Controller):
         self._plan = np.full(st.horizon, context.initial_request)
         self._step = Buffered(step_function(self.problem.shape, st.solver))
         self._times = []
+        self.recorded = []
         self.last_inputs: tuple | None = None
 
     def state(self, measurement: Measurement) -> np.ndarray:
@@ -222,4 +227,6 @@ class LinearMpc(Controller):
         self._past.append(u)
         self._last = u
         self.mode = {1: "positive", 0: "gap", -1: "negative"}[round(float(modes.ravel()[0]))]
+        if self.record:
+            self.recorded.append((self.last_inputs, u))
         return u

@@ -19,24 +19,13 @@ pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc
                                 reason="no C compiler")
 
 
-class _Recording(LinearMpc):
-    def reset(self, context):
-        super().reset(context)
-        self.recorded = []
-
-    def step(self, t, measurement, driver_request):
-        u = super().step(t, measurement, driver_request)
-        self.recorded.append((self.last_inputs, u))
-        return u
-
-
 @pytest.fixture(scope="module")
 def compiled_and_recorded(tmp_path_factory):
     out = tmp_path_factory.mktemp("codegen")
     assert main(["mpc-codegen", "--gear", "5", "--out", str(out)]) == 0
     meta = json.loads((out / f"{FUNCTION_NAME}.json").read_text())
     lib = compile_shared(out / f"{FUNCTION_NAME}.c", meta["solver"], out / "libstep.so")
-    ctrl = _Recording()
+    ctrl = LinearMpc(record=True)
     run_closed_loop(scenario_by_name("tip-in-traversal-500"), ctrl)
     # 200 periods from just before the tip-in through both closures and the settling
     return ca.external(FUNCTION_NAME, str(lib)), ctrl.recorded[90:290], meta
