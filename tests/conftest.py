@@ -21,3 +21,16 @@ def params() -> DrivelineParams:
 def negative_point(params):
     """Seed 3.1.2.2 start: 5th gear, 2090 rpm, -10 N·m delivered, both flanks negative."""
     return solve_operating_point(params, 5, 2090 * RPM, -10.0, contact="negative")
+
+
+def perturbed_plant(params: DrivelineParams, backlash: float, stiffness: float,
+                    mass: float) -> DrivelineParams:
+    """The robustness corners: both backlashes, the half-shaft stiffnesses and the vehicle mass
+    scaled by the given factors."""
+    ds = params.driveshaft
+    return params.with_overrides({
+        "transmission.backlash_deg": params.transmission.backlash_deg * backlash,
+        "final_drive.backlash_deg": params.final_drive.backlash_deg * backlash,
+        "driveshaft.stiffness_left": ds.stiffness_left * stiffness,
+        "driveshaft.stiffness_right": ds.stiffness_right * stiffness,
+        "vehicle.mass": params.vehicle.mass * mass})

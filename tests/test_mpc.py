@@ -13,7 +13,7 @@ from plant.model import build_model
 from plant.steady_state import solve_operating_point
 from reduced.validate import build_reduced
 
-from conftest import RPM
+from conftest import RPM, perturbed_plant
 
 
 def test_full_state_maps_onto_the_reduced_state(params):
@@ -57,12 +57,7 @@ def _robustness_run(params, backlash, stiffness, mass):
     from experiments.compare import reference_acceleration
     from experiments.metrics import drivability_metrics, oscillation
 
-    ds = params.driveshaft
-    plant = params.with_overrides({
-        "transmission.backlash_deg": 5.0 * backlash, "final_drive.backlash_deg": 2.0 * backlash,
-        "driveshaft.stiffness_left": ds.stiffness_left * stiffness,
-        "driveshaft.stiffness_right": ds.stiffness_right * stiffness,
-        "vehicle.mass": params.vehicle.mass * mass})
+    plant = perturbed_plant(params, backlash, stiffness, mass)
     s = scenario_by_name("tip-in-traversal-500").with_parameters(plant)
 
     class Nominal(LinearMpc):

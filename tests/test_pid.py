@@ -18,6 +18,8 @@ from experiments.metrics import drivability_metrics
 from experiments.scenario import scenario_by_name
 from plant.errors import ParameterError
 
+from conftest import perturbed_plant
+
 
 @pytest.mark.parametrize("gear", range(1, 11))
 def test_design_meets_the_margins_and_adds_damping_at_every_gear(params, gear):
@@ -77,12 +79,7 @@ def test_robust_to_plant_changes_with_nominal_tuning(params, backlash, stiffness
 
     from experiments.metrics import oscillation
 
-    ds = params.driveshaft
-    plant = params.with_overrides({
-        "transmission.backlash_deg": 5.0 * backlash, "final_drive.backlash_deg": 2.0 * backlash,
-        "driveshaft.stiffness_left": ds.stiffness_left * stiffness,
-        "driveshaft.stiffness_right": ds.stiffness_right * stiffness,
-        "vehicle.mass": params.vehicle.mass * mass})
+    plant = perturbed_plant(params, backlash, stiffness, mass)
     s = scenario_by_name("tip-in-traversal-500").with_parameters(plant)
 
     class Nominal(ActiveDampingPid):
