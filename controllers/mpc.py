@@ -44,6 +44,7 @@ from reduced.validate import build_reduced
 
 SOLVERS = ("daqp", "qpoases", "osqp", "qrqp")
 PREVIEWS = ("hold", "ramp")
+_MODE_NAMES = {1: "positive", 0: "gap", -1: "negative"}  # the step's mode codes
 
 
 @dataclass(frozen=True)
@@ -96,7 +97,7 @@ def step_function(shape: QpShape, solver: str, jit: bool = True) -> ca.Function:
     H, g, A, lba, uba, lbx, ubx, modes = data.call(ins)
     qp = ca.conic("mpc_qp", solver, {"h": H.sparsity(), "a": A.sparsity()},
                   solver_options(solver))
-    x0 = ca.vertcat(ins[1], ca.DM.zeros(shape.n_slack))
+    x0 = ca.vertcat(ins[1], ca.DM.zeros(shape.horizon))  # commands: the plan; slacks: 0
     sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
     N = shape.horizon
     return ca.Function("mpc_step", ins, [sol["x"][:N], modes],
@@ -226,7 +227,7 @@ class LinearMpc(Controller):
         self._plan = commands
         self._past.append(u)
         self._last = u
-        self.mode = {1: "positive", 0: "gap", -1: "negative"}[round(float(modes.ravel()[0]))]
+        self.mode = _MODE_NAMES[round(float(modes.ravel()[0]))]
         if self.record:
             self.recorded.append((self.last_inputs, u))
         return u

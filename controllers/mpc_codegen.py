@@ -25,12 +25,12 @@ import os
 import shutil
 import subprocess
 import tempfile
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import casadi as ca
 
-from controllers.mpc import MpcSettings, build_problem, step_function
+from controllers.mpc import MpcProblem, MpcSettings, build_problem, step_function
 from plant.errors import ParameterError
 from plant.parameters import DrivelineParams, validate_gear
 
@@ -39,7 +39,7 @@ FUNCTION_NAME = "torqueshape_mpc_step"
 
 
 def step_for_gear(settings: MpcSettings, params: DrivelineParams, gear,
-                  sample_time: float = 0.01) -> tuple[ca.Function, object]:
+                  sample_time: float = 0.01) -> tuple[ca.Function, MpcProblem]:
     """The step with the gear's model and the settings as constants (inputs: the state only)."""
     problem = build_problem(settings, params, gear, sample_time)
     generic = step_function(problem.shape, settings.solver, jit=False)
@@ -53,11 +53,6 @@ def step_for_gear(settings: MpcSettings, params: DrivelineParams, gear,
     return fn, problem
 
 
-def build_flags(solver: str) -> list[str]:
-    """Extra gcc flags the generated file needs (none for qrqp)."""
-    return []
-
-
 def generate(out: Path, gear, *, solver: str = "qrqp", settings: MpcSettings | None = None,
              params: DrivelineParams | None = None, sample_time: float = 0.01) -> list[Path]:
     """Write ``torqueshape_mpc_step.c``/``.h`` and ``torqueshape_mpc_step.json`` into ``out``.
@@ -68,9 +63,8 @@ def generate(out: Path, gear, *, solver: str = "qrqp", settings: MpcSettings | N
         raise ParameterError("solver", solver, f"one of {', '.join(CODEGEN_SOLVERS)} "
                              "(code generation)")
     params = params or DrivelineParams()
-    validate_gear(gear)
-    base = settings or MpcSettings()
-    settings = MpcSettings(**{**asdict(base), "solver": solver})
+    gear = validate_gear(gear)
+    settings = replace(settings or MpcSettings(), solver=solver)
     fn, problem = step_for_gear(settings, params, gear, sample_time)
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out) as tmp:
@@ -88,7 +82,7 @@ def generate(out: Path, gear, *, solver: str = "qrqp", settings: MpcSettings | N
             "outputs": {"commands": problem.shape.horizon, "modes": problem.shape.horizon + 1},
             "units": "SI: rad/s, rad, N·m (engine-side frame)",
             "build": ["gcc", "-O2", "-fPIC", "-shared", f"{FUNCTION_NAME}.c",
-                      *build_flags(solver), "-o", f"lib{FUNCTION_NAME}.so", "-lm"],
+                      "-o", f"lib{FUNCTION_NAME}.so", "-lm"],
         }
         Path(tmp, f"{FUNCTION_NAME}.json").write_text(json.dumps(meta, indent=2) + "\n")
         written = []
@@ -99,12 +93,11 @@ def generate(out: Path, gear, *, solver: str = "qrqp", settings: MpcSettings | N
     return written
 
 
-def compile_shared(c_file: Path, solver: str, library: Path) -> Path:
+def compile_shared(c_file: Path, library: Path) -> Path:
     """gcc the generated file into a shared library (the test's and the user's build)."""
     gcc = shutil.which("gcc") or shutil.which("cc")
     if gcc is None:
         raise RuntimeError("no C compiler (gcc or cc) on PATH")
-    cmd = [gcc, "-O2", "-fPIC", "-shared", str(c_file), *build_flags(solver), "-o",
-           str(library), "-lm"]
+    cmd = [gcc, "-O2", "-fPIC", "-shared", str(c_file), "-o", str(library), "-lm"]
     subprocess.run(cmd, check=True, capture_output=True, text=True)
     return library

@@ -35,8 +35,8 @@ from reduced.discretize import DiscretePWA
 
 MODE_ORDER = ("positive", "gap", "negative")
 PARAMETERS = ("half_gap", "flank_up", "flank_down", "w_request", "w_delivered", "w_rate",
-              "w_twist_rate",
-              "landing_speed", "slack_penalty", "rate_step", "torque_min", "torque_max")
+              "w_twist_rate", "landing_speed", "slack_penalty", "rate_step", "torque_min",
+              "torque_max")
 QP_INPUTS = ("z0", "plan", "request", "last", "A_positive", "A_gap", "A_negative",
              "B_positive", "B_gap", "B_negative", "f_positive", "f_gap", "f_negative", "p")
 QP_OUTPUTS = ("h", "g", "a", "lba", "uba", "lbx", "ubx", "modes")
@@ -52,29 +52,20 @@ class QpShape:
     torque_index: int  # where the delivered engine torque sits in z
     delay_steps: int  # u_k first moves z_{k+d+1}
     a_pattern: tuple[tuple[int, int], ...]  # (row, col) of every possible non-zero of A_m
-    n_slack: int  # slacks on the landing/arrival bounds (stage k uses slack k·n_slack // N)
-
-    @property
-    def n_var(self) -> int:
-        return self.horizon + self.n_slack
-
-    @property
-    def n_con(self) -> int:
-        return 4 * self.horizon
 
     def sparsity(self) -> ca.Sparsity:
         rows, cols = zip(*self.a_pattern, strict=True)
         return ca.Sparsity.triplet(self.n_state, self.n_state, list(rows), list(cols))
 
 
-def shape_of(pwa: DiscretePWA, horizon: int, n_slack: int | None = None) -> QpShape:
+def shape_of(pwa: DiscretePWA, horizon: int) -> QpShape:
     nz = len(pwa.state_names)
     union = np.zeros((nz, nz), dtype=bool)
     for m in pwa.modes.values():
         union |= m.A != 0
     pattern = tuple((int(i), int(j)) for j in range(nz) for i in range(nz) if union[i, j])
     return QpShape(horizon, nz, pwa.lash_index, pwa.state_names.index("delivered_torque"),
-                   pwa.delay_steps, pattern, n_slack or horizon)
+                   pwa.delay_steps, pattern)
 
 
 def model_arguments(pwa: DiscretePWA) -> list[np.ndarray]:
@@ -136,7 +127,7 @@ def _flag_function() -> ca.Function:
     # a bound the commands cannot influence would only fix its own slack (a constant cost) and
     # leave the QP degenerate: bounds start where the commands reach
     lands = ca.logic_and(lands, reach)
-    landing = ca.logic_and(ca.logic_or(lands, crosses), reach)
+    landing = ca.logic_or(lands, ca.logic_and(crosses, reach))
     arr_pos, arr_neg = ca.logic_and(lands, w1[0]), ca.logic_and(lands, w1[2])
     inf = ca.inf
     outs = [contact, landing, arr_pos, arr_neg,
@@ -183,8 +174,7 @@ def qp_data_function(shape: QpShape, jit: bool = False) -> ca.Function:
     Phi = ca.project(Phit.T, tri)
     Trow = ca.project(Tt.T, tri)
 
-    D = ca.DM(np.eye(N) - np.eye(N, k=-1))
-    D = ca.sparsify(D)
+    D = ca.sparsify(ca.DM(np.eye(N) - np.eye(N, k=-1)))
     e0 = ca.DM.zeros(N)
     e0[0] = 1.0
     Wc = P["w_twist_rate"] * contact
@@ -194,29 +184,22 @@ def qp_data_function(shape: QpShape, jit: bool = False) -> ca.Function:
     g_u = (-2 * P["w_request"] * r - 2 * P["w_rate"] * last * e0
            + 2 * ca.mtimes(R.T, Wc * off_dw.T)
            + 2 * P["w_delivered"] * ca.mtimes(Trow.T, off_T.T - r))
-    # slacks: stage k's landing and arrival bounds share slack k·n_s // N; n_s = N is the
-    # per-stage ℓ₁ exact penalty, fewer slacks a smaller QP (ℓ∞ within each group)
-    ns = shape.n_slack
-    group = np.zeros((N, ns))
-    group[np.arange(N), np.arange(N) * ns // N] = 1.0
-    Sg = ca.sparsify(ca.DM(group))
-    H = ca.blockcat([[H_uu, ca.MX(N, ns)], [ca.MX(ns, N), 2 * ca.DM.eye(ns)]])
-    g = ca.vertcat(g_u, P["slack_penalty"] * ca.DM.ones(ns))
+    # one slack per stage, shared by its landing and arrival bounds (an ℓ₁ exact penalty)
+    H = ca.blockcat([[H_uu, ca.MX(N, N)], [ca.MX(N, N), 2 * ca.DM.eye(N)]])
+    g = ca.vertcat(g_u, P["slack_penalty"] * ca.DM.ones(N))
     land_rows = R * ca.repmat(landing, 1, N)
-    land_slack = Sg * ca.repmat(landing, 1, ns)
-    arrive = arr_pos + arr_neg
     A = ca.vertcat(
-        ca.horzcat(D, ca.MX(N, ns)),
-        ca.horzcat(land_rows, -land_slack),
-        ca.horzcat(land_rows, land_slack),
-        ca.horzcat(Phi * ca.repmat(arrive, 1, N), Sg * ca.repmat(arr_pos - arr_neg, 1, ns)),
+        ca.horzcat(D, ca.MX(N, N)),
+        ca.horzcat(land_rows, -ca.diag(landing)),
+        ca.horzcat(land_rows, ca.diag(landing)),
+        ca.horzcat(Phi * ca.repmat(arr_pos + arr_neg, 1, N), ca.diag(arr_pos - arr_neg)),
     )
     step = P["rate_step"]
     ones = ca.DM.ones(N)
     lba = ca.vertcat(-step * ones + last * e0, -ca.inf * ones, land_lo, arr_lo)
     uba = ca.vertcat(step * ones + last * e0, land_hi, ca.inf * ones, arr_hi)
-    lbx = ca.vertcat(P["torque_min"] * ones, ca.DM.zeros(ns))
-    ubx = ca.vertcat(P["torque_max"] * ones, ca.inf * ca.DM.ones(ns))
+    lbx = ca.vertcat(P["torque_min"] * ones, ca.DM.zeros(N))
+    ubx = ca.vertcat(P["torque_max"] * ones, ca.inf * ones)
     w_all = ca.horzcat(w_k, w_next[:, N - 1])
     modes = (w_all[0, :] - w_all[2, :]).T
     ins = [z0, plan, r, last, *A_in, *B_m, *f_m, p]

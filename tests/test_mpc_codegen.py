@@ -24,7 +24,7 @@ def compiled_and_recorded(tmp_path_factory):
     out = tmp_path_factory.mktemp("codegen")
     assert main(["mpc-codegen", "--gear", "5", "--out", str(out)]) == 0
     meta = json.loads((out / f"{FUNCTION_NAME}.json").read_text())
-    lib = compile_shared(out / f"{FUNCTION_NAME}.c", meta["solver"], out / "libstep.so")
+    lib = compile_shared(out / f"{FUNCTION_NAME}.c", out / "libstep.so")
     ctrl = LinearMpc(record=True)
     run_closed_loop(scenario_by_name("tip-in-traversal-500"), ctrl)
     # 200 periods from just before the tip-in through both closures and the settling
