@@ -5,8 +5,9 @@
 1. Every solve of ``mpc`` in closed loop on the seed traversal scenarios: median, p99, max [ms]
    (the whole step from Python: QP data, DAQP, read-back). Goals: median ≤ 0.3 ms, p99 ≤ 1 ms.
 2. From recorded closed-loop states, the same OCP posed in do-mpc (discrete model along the same
-   mode schedule as time-varying parameters, same horizon, weights, hard bounds, the same
-   per-stage slacks with the same penalties, solved by IPOPT as do-mpc does): the first commands
+   mode schedule, impacts and bound rows as time-varying parameters, same horizon, weights, hard
+   bounds, the same per-stage slacks with the same penalties, solved by IPOPT as do-mpc does):
+   the first commands
    must agree within 1e-4 (relative), and the ratio of median solve times is printed, both
    measured here in one run.
 """
@@ -23,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from controllers.mpc import LinearMpc
-from controllers.mpc_qp import PARAMETERS, qp_data_function
+from controllers.mpc_qp import MODE_ORDER, PARAMETERS, prediction_function, qp_data_function
 from experiments.closed_loop import run_closed_loop
 from experiments.scenario import scenario_by_name
 
@@ -41,17 +42,41 @@ def closed_loop_times() -> tuple[np.ndarray, LinearMpc]:
     return np.array(times), first
 
 
+FLAGS = ("w_positive", "w_gap_final_drive", "w_gap_transmission", "w_negative", "impact",
+         "contact", "coef", "hi_on", "hi", "lo_on", "lo", "arrive_pos", "arrive_neg")
+
+
 def stage_data(ctrl: LinearMpc, inputs) -> dict[str, np.ndarray]:
-    """The schedule and flags our QP uses for these inputs, read off its data (so do-mpc gets
-    exactly the same problem)."""
+    """The schedule, flags and bound values our QP uses for these inputs, read off its data and
+    its condensed prediction (so do-mpc gets exactly the same problem, in state form)."""
     pr = ctrl.problem
     N = pr.shape.horizon
-    out = qp_data_function(pr.shape)(*inputs, *pr.model, pr.p)
-    lba, uba, modes = (np.array(ca.densify(out[i])).ravel() for i in (3, 4, 7))
+    z0, plan, ref, last = inputs
+    args = (ref, last, *pr.model, pr.p)
+    out = qp_data_function(pr.shape)(z0, plan, *args)
+    A, lba, uba, modes = (np.array(ca.densify(out[i])) for i in (2, 3, 4, 7))
+    lba, uba, modes = lba.ravel(), uba.ravel(), modes.ravel()
+    predict = prediction_function(pr.shape)
+    off_dw, off_phi, _ = (np.array(x).ravel() for x in predict(z0, plan, np.zeros(N), *args))
+    # the rows' coefficients: R (∂Δω/∂U) and Φ (∂φ/∂U) from the prediction, A = on·R + c·Φ
+    cols = [predict(z0, plan, np.eye(N)[j], *args) for j in range(N)]
+    R = np.column_stack([np.array(c[0]).ravel() - off_dw for c in cols])
+    Phi = np.column_stack([np.array(c[1]).ravel() - off_phi for c in cols])
+    rows = A[N:2 * N, :N]
+    on = np.any(rows != 0, axis=1).astype(float)
+    coef = np.array([float(np.dot(rows[k] - on[k] * R[k], Phi[k]) / max(np.dot(Phi[k], Phi[k]),
+                                                                       1e-300)) for k in range(N)])
+    hi, lo = uba[N:2 * N], lba[2 * N:3 * N]
+    up = (modes[:N] == -1) & (modes[1:] > 0)
     return {
-        "positive": (modes[:N] > 0.5).astype(float), "negative": (modes[:N] < -0.5).astype(float),
-        "contact": (np.abs(modes[1:]) > 0.5).astype(float),
-        "landing": np.isfinite(uba[N:2 * N]).astype(float),
+        "w_positive": (modes[:N] == 2).astype(float), "w_gap_final_drive": (modes[:N] == 1) * 1.0,
+        "w_gap_transmission": (modes[:N] == -1) * 1.0, "w_negative": (modes[:N] == -2) * 1.0,
+        "impact": up.astype(float), "contact": (np.abs(modes[1:]) == 2).astype(float),
+        "coef": coef,
+        "hi_on": np.isfinite(hi) * 1.0,
+        "hi": np.where(np.isfinite(hi), hi + off_dw + coef * off_phi, 0.0),
+        "lo_on": np.isfinite(lo) * 1.0,
+        "lo": np.where(np.isfinite(lo), lo + off_dw + coef * off_phi, 0.0),
         "arrive_pos": np.isfinite(lba[3 * N:]).astype(float),
         "arrive_neg": np.isfinite(uba[3 * N:]).astype(float),
     }
@@ -67,15 +92,13 @@ def dompc_controller(ctrl: LinearMpc):
     z = model.set_variable("_x", "z", shape=(nz, 1))
     u = model.set_variable("_u", "u")
     s = model.set_variable("_u", "s")
-    tv = {n: model.set_variable("_tvp", n) for n in
-          ("positive", "negative", "contact", "landing", "arrive_pos", "arrive_neg", "r")}
-    Ap, Ag, An = (ca.DM(m) for m in pr.model[:3])
-    Bp, Bg, Bn = (ca.DM(m) for m in pr.model[3:6])
-    fp, fg, fn = (ca.DM(m) for m in pr.model[6:9])
-    wp, wn = tv["positive"], tv["negative"]
-    wg = 1 - wp - wn
-    z_next = (wp * Ap + wg * Ag + wn * An) @ z + (wp * Bp + wg * Bg + wn * Bn) * u \
-        + wp * fp + wg * fg + wn * fn
+    tv = {n: model.set_variable("_tvp", n) for n in (*FLAGS, "r")}
+    As, Bs, fs = ([ca.DM(m) for m in pr.model[4 * i:4 * i + 4]] for i in range(3))
+    w = [tv[f"w_{m}"] for m in MODE_ORDER]
+    pre = sum(wi * (Ai @ z + Bi * u + fi) for wi, Ai, Bi, fi in zip(w, As, Bs, fs, strict=True))
+    # the plastic impact where the transmission's sub-gap is left upwards: Δω⁺ = r·Δω
+    ratio = 1 + tv["impact"] * (P["impact_ratio"] - 1)
+    z_next = ca.vertcat(pre[1] + ratio * (pre[0] - pre[1]), pre[1:])
     model.set_rhs("z", z_next)
     dw = z_next[0] - z_next[1]
     phi = z_next[pr.shape.lash_index]
@@ -84,10 +107,11 @@ def dompc_controller(ctrl: LinearMpc):
                          P["w_request"] * (u - tv["r"]) ** 2 + P["w_delivered"] * (T - tv["r"]) ** 2
                          + tv["contact"] * P["w_twist_rate"] * dw ** 2
                          + P["slack_penalty"] * s + s ** 2)
+    speed = dw + tv["coef"] * phi
     for name, expr in {
         "rate_up": u - z[4], "rate_down": z[4] - u,
-        "land_hi": tv["landing"] * (dw - P["landing_speed"] - s),
-        "land_lo": tv["landing"] * (-dw - P["landing_speed"] - s),
+        "speed_hi": tv["hi_on"] * (speed - tv["hi"] - s),
+        "speed_lo": tv["lo_on"] * (tv["lo"] - speed - s),
         "arr_pos": tv["arrive_pos"] * (P["half_gap"] - phi - s),
         "arr_neg": tv["arrive_neg"] * (phi + P["half_gap"] - s),
     }.items():
@@ -107,16 +131,14 @@ def dompc_controller(ctrl: LinearMpc):
     step = P["rate_step"]
     mpc.set_nl_cons("rate_up", model.aux["rate_up"], ub=step)
     mpc.set_nl_cons("rate_down", model.aux["rate_down"], ub=step)
-    for name in ("land_hi", "land_lo", "arr_pos", "arr_neg"):
+    for name in ("speed_hi", "speed_lo", "arr_pos", "arr_neg"):
         mpc.set_nl_cons(name, model.aux[name], ub=0.0)
-    data = {"stage": {n: np.zeros(N) for n in ("positive", "negative", "contact", "landing",
-                                                "arrive_pos", "arrive_neg")},
-            "ref": np.zeros(N)}
+    data = {"stage": {n: np.zeros(N) for n in FLAGS}, "ref": np.zeros(N)}
     template = mpc.get_tvp_template()
 
     def tvp_fun(_t):
         for k in range(N):
-            for n in ("positive", "negative", "contact", "landing", "arrive_pos", "arrive_neg"):
+            for n in FLAGS:
                 template["_tvp", k, n] = data["stage"][n][k]
             template["_tvp", k, "r"] = data["ref"][k]
         template["_tvp", N, "r"] = data["ref"][-1]

@@ -1,22 +1,27 @@
 """``mpc``: backlash-aware linear MPC on the piecewise-affine reduced model.
 
 Prediction model: the reduced two-inertia model discretized at the controller period with the
-engine delay as shift-register states (:mod:`reduced.discretize`), three affine modes switched
-by the lash angle. Each step the mode schedule along the horizon is re-derived by rolling the
-PWA model forward under the previous solution (shifted), and the QP is posed on the
-time-varying affine model along that schedule (condensed: the commands are the unknowns); the
-maths and the one symbolic Function that builds it are in :mod:`controllers.mpc_qp`.
+engine delay as shift-register states (:mod:`reduced.discretize`), four affine modes switched
+by the lash angle: both contacts and the lumped gap split where the transmission's sub-gap ends
+(engine and turbine move alone below it; the gear set and its losses join them above it, after
+a plastic impact). Each step the mode schedule along the horizon is re-derived by rolling that
+model forward under the previous solution (shifted), never back against the side the driver
+asks for, and the QP is posed on the time-varying affine model along that schedule (condensed:
+the commands are the unknowns); the maths and the one symbolic Function that builds it are in
+:mod:`controllers.mpc_qp`.
 
 Objective: the delivered torque follows the driver's request (extrapolated along its current
 rate over the horizon, clipped to the engine's range), the command stays near it, command steps
-and the twist rate Δω in contact are penalized; hard torque and rate bounds; soft bounds on the
-relative speed at each predicted contact and all through the first sub-gap, with exact (ℓ₁)
-penalties, so the QP is always feasible.
+and the twist rate Δω in contact are penalized; hard torque and rate bounds; soft bounds, with
+exact (ℓ₁) penalties so the QP is always feasible: |Δω| at each predicted closure within the
+closing lash's landing speed (set at its output shaft, as the harness measures clunk), and
+inside the gap a braking curve towards the flank ahead.
 
 Solver: one QP per step through CasADi ``conic`` (DAQP by default; qpOASES, OSQP, qrqp
 selectable; HPIPM needs stage-wise variables, not a condensed QP), built once per horizon
-and state size and bound to NumPy buffers; the previous plan warm-starts it. A failed solve
-raises, and the harness counts the fallback.
+and state size and bound to NumPy buffers; the previous plan warm-starts it. Optionally
+(``max_solves``) the QP is posed again on its solution's own schedule. A failed solve raises,
+and the harness counts the fallback.
 
 State: the full true state (declared oracle), mapped onto the reduced states by
 :func:`reduced_state`; the past commands come from the controller's own memory. An estimator can
@@ -35,7 +40,16 @@ import casadi as ca
 import numpy as np
 
 from controllers.base import Controller, ControllerContext, Measurement, check_positive
-from controllers.mpc_qp import PARAMETERS, QpShape, model_arguments, qp_data_function, shape_of
+from controllers.mpc_qp import (
+    MODE_CODES,
+    MODE_ORDER,
+    PARAMETERS,
+    QpShape,
+    model_arguments,
+    qp_data_function,
+    schedule_function,
+    shape_of,
+)
 from plant.errors import ParameterError
 from plant.jit import Buffered
 from reduced.discretize import DiscretePWA, discretize
@@ -44,7 +58,7 @@ from reduced.validate import build_reduced
 
 SOLVERS = ("daqp", "qpoases", "osqp", "qrqp")
 PREVIEWS = ("hold", "ramp")
-_MODE_NAMES = {1: "positive", 0: "gap", -1: "negative"}  # the step's mode codes
+_MODE_NAMES = dict(zip(MODE_CODES, MODE_ORDER, strict=True))  # the step's mode codes
 
 
 @dataclass(frozen=True)
@@ -56,17 +70,30 @@ class MpcSettings:
     w_delivered: float = 1.0  # per (N·m)² of delivered torque away from the request
     w_rate: float = 0.02  # per (N·m)² of command change
     w_twist_rate: float = 400.0  # per (rad/s)² of Δω in contact: no shaft oscillation
-    landing_speed: float = 1.0  # rad/s engine side at a predicted contact (soft bound)
-    slack_penalty: float = 2e4  # exact (ℓ₁) penalty per rad/s over the landing speed
+    # rad/s at each lash's output shaft when it closes (soft bound), as the harness's clunk
+    landing_speed: float = 0.5
+    # rad/s² (engine side) of the braking curve towards the flank ahead, inside the gap …
+    approach_deceleration: float = 8.0
+    # … over this many stages past the delay: a curve bound far out, on a schedule rolled from
+    # a plan that idles in the gap, would make every push look like a run-away and pin it there
+    approach_stages: int = 10
+    slack_penalty: float = 5e4  # exact (ℓ₁) penalty per rad/s (engine side) over a bound
     torque_rate_limit: float = 5000.0  # N·m/s, hard
     preview: str = "ramp"  # the request over the horizon: held, or extrapolated at its rate
     solver: str = "daqp"
+    # QPs per step: re-posed on the solution's own mode schedule while it differs (1: never)
+    max_solves: int = 1
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and 5 <= self.horizon <= 200):
             raise ParameterError("mpc.horizon", self.horizon, "an integer in [5, 200]")
+        if not (isinstance(self.approach_stages, int) and 0 <= self.approach_stages <= 200):
+            raise ParameterError("mpc.approach_stages", self.approach_stages,
+                                 "an integer in [0, 200]")
+        if not (isinstance(self.max_solves, int) and 1 <= self.max_solves <= 10):
+            raise ParameterError("mpc.max_solves", self.max_solves, "an integer in [1, 10]")
         for name in ("w_request", "w_delivered", "w_rate", "w_twist_rate", "landing_speed",
-                     "slack_penalty", "torque_rate_limit"):
+                     "approach_deceleration", "slack_penalty", "torque_rate_limit"):
             check_positive(f"mpc.{name}", getattr(self, name))
         if self.preview not in PREVIEWS:
             raise ParameterError("mpc.preview", self.preview, f"one of {', '.join(PREVIEWS)}")
@@ -88,37 +115,62 @@ def solver_options(solver: str) -> dict:
 
 
 @functools.cache
-def step_function(shape: QpShape, solver: str, jit: bool = True) -> ca.Function:
-    """One MPC step as a Function: (z0, plan, request[N], u_{−1}, model…, p) → (U, modes).
+def step_function(shape: QpShape, solver: str, jit: bool = True,
+                  max_solves: int = 4) -> ca.Function:
+    """One MPC step as a Function: (z0, plan, request[N], u_{−1}, model…, p) →
+    (commands U, modes, solves).
 
-    ``plan`` is the previous solution shifted (it sets the mode schedule and warm-starts)."""
+    ``plan`` (the previous solution, shifted) sets the first mode schedule and warm-starts.
+    While the solution's own roll-out follows another schedule, the QP is posed again on that
+    one (at most ``max_solves`` QPs; the re-solves are conditional, so a step whose schedule
+    holds costs one QP and one roll-out). ``modes``: the schedule U was solved on; ``solves``:
+    how many QPs it took."""
     data = qp_data_function(shape, jit)
-    ins = data.mx_in()
-    H, g, A, lba, uba, lbx, ubx, modes = data.call(ins)
-    qp = ca.conic("mpc_qp", solver, {"h": H.sparsity(), "a": A.sparsity()},
-                  solver_options(solver))
-    x0 = ca.vertcat(ins[1], ca.DM.zeros(shape.horizon))  # commands: the plan; slacks: 0
-    sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
+    schedule = schedule_function(shape, jit)
     N = shape.horizon
-    return ca.Function("mpc_step", ins, [sol["x"][:N], modes],
-                       data.name_in(), ["commands", "modes"])
+    ins = data.mx_in()
+    z0, plan, rest = ins[0], ins[1], ins[2:]
+    model, p = ins[4:-1], ins[-1]
+    qp = None
 
+    def solve(first_plan):
+        nonlocal qp
+        H, g, A, lba, uba, lbx, ubx, modes = data(z0, first_plan, *rest)
+        if qp is None:
+            qp = ca.conic("mpc_qp", solver, {"h": H.sparsity(), "a": A.sparsity()},
+                          solver_options(solver))
+        x0 = ca.vertcat(first_plan, ca.DM.zeros(N))  # commands: the plan; slacks: 0
+        sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
+        return sol["x"][:N], modes
 
-def intermediate_flanks(lumped: TwoInertiaParams, params) -> tuple[float, float]:
-    """Inside the lumped gap, the flank met first: moving up (a tip-in) the transmission
-    closes 2·b_tx after the negative end; moving down (a tip-out) the final drive closes
-    2·n·b_fd after the positive end (engine-side frame) [rad]."""
-    a = lumped.half_gap
-    b_tx = math.radians(params.transmission.backlash_deg)
-    b_fd = math.radians(params.final_drive.backlash_deg) * lumped.total_ratio
-    return -a + 2 * b_tx, a - 2 * b_fd
+    U, modes = solve(plan)
+    once = ca.Function("mpc_solve", ins, [U, modes])
+    U_in, modes_in, count = ca.MX.sym("U", N), ca.MX.sym("modes", N + 1), ca.MX.sym("solves")
+    keep = ca.Function("mpc_keep", [U_in, modes_in, count, *ins],
+                       [U_in, modes_in, count])
+    again = ca.Function("mpc_again", [U_in, modes_in, count, *ins],
+                        [*once(z0, U_in, *rest), count + 1])
+    branch = ca.Function.conditional("mpc_resolve", [keep], again)
+    solves = ca.MX(1)
+    for _ in range(max_solves - 1):
+        own = schedule(z0, U, rest[0], *model, p)
+        changed = ca.sum1(ca.fabs(own - modes)) > 0
+        U, modes, solves = branch(changed, U, modes, solves, *ins)
+    return ca.Function("mpc_step", ins, [U, modes, solves], data.name_in(),
+                       ["commands", "modes", "solves"])
 
 
 def parameter_vector(settings: MpcSettings, lumped: TwoInertiaParams, params,
                      sample_time: float) -> np.ndarray:
-    """The QP's numbers in :data:`controllers.mpc_qp.PARAMETERS` order."""
-    up, down = intermediate_flanks(lumped, params)
-    values = {"half_gap": lumped.half_gap, "flank_up": up, "flank_down": down,
+    """The QP's numbers in :data:`controllers.mpc_qp.PARAMETERS` order. The landing speed is
+    set at each lash's output shaft (as ``clunk_rad_s`` measures it) and seen from the engine
+    side: ×i_t for the transmission, ×i_t·i_fd for the final drive."""
+    i_t = abs(params.gear_ratio(lumped.gear))
+    ratio = (lumped.inertia_upstream_transmission / lumped.inertia_upstream_final_drive
+             if lumped.inertia_upstream_final_drive > 0 else 1.0)
+    values = {"half_gap": lumped.half_gap, "flank": lumped.sub_gap_flank, "impact_ratio": ratio,
+              "landing_speed_transmission": settings.landing_speed * i_t,
+              "landing_speed_final_drive": settings.landing_speed * lumped.total_ratio,
               "rate_step": settings.torque_rate_limit * sample_time,
               "torque_min": lumped.motoring_torque, "torque_max": lumped.max_torque}
     return np.array([values[n] if n in values else getattr(settings, n) for n in PARAMETERS])
@@ -144,18 +196,31 @@ def build_problem(settings: MpcSettings, params, gear, sample_time: float) -> Mp
 
 
 def reduced_state(model_names: tuple[str, ...], x: np.ndarray, params, gear) -> np.ndarray:
-    """Full plant state → reduced (ω₁, ω₂, φ, T), engine-side frame."""
+    """Full plant state → reduced (ω₁, ω₂, φ, T), engine-side frame.
+
+    φ is the lumped lash angle, every relative angle in series reflected to the engine side
+    (damper, transmission lash, propshaft, final-drive lash, half-shafts, tires). Its sub-gap
+    follows the lashes, so the model's mode is the plant's: while the transmission rests on its
+    positive flank φ is not below the sub-gap flank φ_f, while only the final drive rests on
+    its negative flank not above it (the shafts' twist alone would move φ across φ_f and back).
+    """
     s = {n: x[i] for i, n in enumerate(model_names)}
     i_t = params.gear_ratio(gear)
     n = i_t * params.final_drive.ratio
     r = params.tire.rolling_radius
     w1 = s["engine_speed"]
     w2 = n * s["vehicle_speed"] / r
-    half = 0.5
-    phi = (s["damper_deflection"] + s["transmission_rel_angle"] + i_t * s["propshaft_twist"]
-           + n * s["final_drive_rel_angle"]
-           + n * half * (s["driveshaft_twist_left"] + s["driveshaft_twist_right"]
-                         + s["tire_twist_left"] + s["tire_twist_right"]))
+    tx, fd = s["transmission_rel_angle"], s["final_drive_rel_angle"]
+    phi = (s["damper_deflection"] + tx + i_t * s["propshaft_twist"] + n * fd
+           + n * 0.5 * (s["driveshaft_twist_left"] + s["driveshaft_twist_right"]
+                        + s["tire_twist_left"] + s["tire_twist_right"]))
+    b_tx = math.radians(params.transmission.backlash_deg)
+    b_fd = math.radians(params.final_drive.backlash_deg)
+    flank = b_tx - n * b_fd  # −α + 2·b_tx
+    if tx >= b_tx:
+        phi = max(phi, flank)
+    elif fd <= -b_fd:
+        phi = min(phi, flank)
     return np.array([w1, w2, phi, s["delivered_torque"]])
 
 
@@ -173,10 +238,11 @@ class LinearMpc(Controller):
 
     @classmethod
     def with_aggressiveness(cls, a: float) -> LinearMpc:
-        return cls(MpcSettings(landing_speed=0.3 + 2.7 * a))
+        return cls(MpcSettings(landing_speed=0.2 + 1.3 * a))
 
     def describe(self) -> str:
-        return f"mpc (N = {self.settings.horizon}, lands at {self.settings.landing_speed} rad/s)"
+        return (f"mpc (N = {self.settings.horizon}, lands at {self.settings.landing_speed:g} "
+                "rad/s)")
 
     def solve_times_ms(self) -> list[float]:
         return list(self._times)
@@ -190,8 +256,9 @@ class LinearMpc(Controller):
         self._last = context.initial_request
         self._last_request = context.initial_request
         self._plan = np.full(st.horizon, context.initial_request)
-        self._step = Buffered(step_function(self.problem.shape, st.solver))
+        self._step = Buffered(step_function(self.problem.shape, st.solver, True, st.max_solves))
         self._times = []
+        self.solves: list[int] = []  # QPs per step
         self.recorded = []
         self.last_inputs: tuple | None = None
 
@@ -219,8 +286,8 @@ class LinearMpc(Controller):
         self._last_request = driver_request
         self.last_inputs = (z0, plan, ref, self._last)
         start = time.perf_counter()
-        commands, modes = self._step(z0, plan, ref, self._last, *self.problem.model,
-                                     self.problem.p)
+        commands, modes, solves = self._step(z0, plan, ref, self._last, *self.problem.model,
+                                             self.problem.p)
         self._times.append(1e3 * (time.perf_counter() - start))
         commands = commands.ravel()
         u = float(commands[0])
@@ -228,6 +295,7 @@ class LinearMpc(Controller):
         self._past.append(u)
         self._last = u
         self.mode = _MODE_NAMES[round(float(modes.ravel()[0]))]
+        self.solves.append(round(float(solves.ravel()[0])))
         if self.record:
             self.recorded.append((self.last_inputs, u))
         return u

@@ -1,21 +1,24 @@
 """C code for one MPC step of one gear: the model, the condensing and the QP solver, generated
 by CasADi from the same symbolic Function the Python controller evaluates.
 
-The generated function ``torqueshape_mpc_step(z0, plan, request, last) → (commands, modes)``
-has the gear's matrices and the settings baked in as constants:
+The generated function ``torqueshape_mpc_step(z0, plan, request, last) → (commands, modes,
+solves)`` has the gear's matrices and the settings baked in as constants:
 
 - ``z0`` (nz): ω_engine [rad/s], ω_wheel·i [rad/s], lash angle [rad], delivered torque [N·m],
   then the commands still in the engine delay, newest first [N·m];
 - ``plan`` (N): the previous ``commands`` shifted by one (last repeated) [N·m];
 - ``request`` (N): the driver's request over the horizon [N·m]; ``last``: the previous command;
-- ``commands`` (N): the plan, apply ``commands[0]``; ``modes`` (N+1): +1/0/−1 per stage.
+- ``commands`` (N): the plan, apply ``commands[0]``; ``modes`` (N+1): the mode schedule
+  (+2 positive contact, +1 final drive's sub-gap, −1 transmission's, −2 negative contact);
+  ``solves``: QPs solved.
 
-QP solver: ``qrqp``, whose generated C is self-contained (no library to link). On the seed
-tip-in's recorded states it agrees with the Python step (DAQP) to ~1e-15 where it converges, and
-reports failure ("failed to calculate search direction") on a few near-degenerate states
-(tests/test_mpc_codegen.py); the C function then returns non-zero and the caller must fall back,
-as the Python harness does. DAQP's generated C compiles against the header and static library in
-the CasADi wheel but reported failure on every call here, so it is not offered.
+QP solver: ``daqp``, the Python controller's own: the generated C includes ``<daqp/api.h>`` and
+links DAQP's static library, both copied from the CasADi wheel into the output folder (DAQP is
+MIT-licensed), so the folder builds on its own with the gcc line in the JSON. It returns the
+Python step's command exactly on the seed tip-in's recorded states (tests/test_mpc_codegen.py).
+A failed solve makes the C function return non-zero: the caller falls back, as the harness does.
+(CasADi's self-contained ``qrqp`` is not offered: on the same 200 states it reported failure on
+14 and returned a command 3.6% off on one more.)
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ from controllers.mpc import MpcProblem, MpcSettings, build_problem, step_functio
 from plant.errors import ParameterError
 from plant.parameters import DrivelineParams, validate_gear
 
-CODEGEN_SOLVERS = ("qrqp",)
+CODEGEN_SOLVERS = ("daqp",)
 FUNCTION_NAME = "torqueshape_mpc_step"
 
 
@@ -42,20 +45,36 @@ def step_for_gear(settings: MpcSettings, params: DrivelineParams, gear,
                   sample_time: float = 0.01) -> tuple[ca.Function, MpcProblem]:
     """The step with the gear's model and the settings as constants (inputs: the state only)."""
     problem = build_problem(settings, params, gear, sample_time)
-    generic = step_function(problem.shape, settings.solver, jit=False)
+    generic = step_function(problem.shape, settings.solver, False, settings.max_solves)
     N, nz = problem.shape.horizon, problem.shape.n_state
     z0, plan = ca.MX.sym("z0", nz), ca.MX.sym("plan", N)
     request, last = ca.MX.sym("request", N), ca.MX.sym("last")
     consts = [ca.DM(m) for m in problem.model] + [ca.DM(problem.p)]
-    commands, modes = generic(z0, plan, request, last, *consts)
-    fn = ca.Function(FUNCTION_NAME, [z0, plan, request, last], [commands, modes],
-                     ["z0", "plan", "request", "last"], ["commands", "modes"])
+    commands, modes, solves = generic(z0, plan, request, last, *consts)
+    fn = ca.Function(FUNCTION_NAME, [z0, plan, request, last], [commands, modes, solves],
+                     ["z0", "plan", "request", "last"], ["commands", "modes", "solves"])
     return fn, problem
 
 
-def generate(out: Path, gear, *, solver: str = "qrqp", settings: MpcSettings | None = None,
+def _daqp_files() -> tuple[Path, Path]:
+    """DAQP's header folder and static library inside the CasADi wheel."""
+    root = Path(ca.__file__).parent
+    include, lib = root / "include" / "daqp", root / "libdaqpstat.a"
+    if not (include.is_dir() and lib.is_file()):
+        raise RuntimeError(f"DAQP's headers or static library are missing from {root}")
+    return include, lib
+
+
+def build_command(solver: str, c_name: str, library: str) -> list[str]:
+    """The gcc line that builds the generated folder into a shared library (run inside it)."""
+    extra = ["-I.", "libdaqpstat.a"] if solver == "daqp" else []
+    return ["gcc", "-O2", "-fPIC", "-shared", c_name, *extra, "-o", library, "-lm"]
+
+
+def generate(out: Path, gear, *, solver: str = "daqp", settings: MpcSettings | None = None,
              params: DrivelineParams | None = None, sample_time: float = 0.01) -> list[Path]:
-    """Write ``torqueshape_mpc_step.c``/``.h`` and ``torqueshape_mpc_step.json`` into ``out``.
+    """Write ``torqueshape_mpc_step.c``/``.h`` and ``torqueshape_mpc_step.json`` into ``out``
+    (with DAQP: also ``daqp/*.h`` and ``libdaqpstat.a``).
 
     Written to a temporary folder first and moved in file by file, so a failure leaves no
     half-written output."""
@@ -79,25 +98,40 @@ def generate(out: Path, gear, *, solver: str = "qrqp", settings: MpcSettings | N
             "settings": asdict(settings),
             "inputs": {"z0": list(problem.pwa.state_names), "plan": problem.shape.horizon,
                        "request": problem.shape.horizon, "last": 1},
-            "outputs": {"commands": problem.shape.horizon, "modes": problem.shape.horizon + 1},
+            "outputs": {"commands": problem.shape.horizon, "modes": problem.shape.horizon + 1,
+                        "solves": 1},
+            "mode_codes": {"positive": 2, "gap_final_drive": 1, "gap_transmission": -1,
+                           "negative": -2},
             "units": "SI: rad/s, rad, N·m (engine-side frame)",
-            "build": ["gcc", "-O2", "-fPIC", "-shared", f"{FUNCTION_NAME}.c",
-                      "-o", f"lib{FUNCTION_NAME}.so", "-lm"],
+            "build": build_command(solver, f"{FUNCTION_NAME}.c", f"lib{FUNCTION_NAME}.so"),
         }
+        names = [f"{FUNCTION_NAME}.c", f"{FUNCTION_NAME}.h", f"{FUNCTION_NAME}.json"]
+        if solver == "daqp":
+            include, lib = _daqp_files()
+            Path(tmp, "daqp").mkdir()
+            for h in sorted(include.glob("*.h")):
+                shutil.copyfile(h, Path(tmp, "daqp", h.name))
+                names.append(f"daqp/{h.name}")
+            shutil.copyfile(lib, Path(tmp, lib.name))
+            names.append(lib.name)
+            meta["third_party"] = "DAQP (MIT licence): daqp/*.h and libdaqpstat.a, from CasADi"
         Path(tmp, f"{FUNCTION_NAME}.json").write_text(json.dumps(meta, indent=2) + "\n")
         written = []
-        for name in (f"{FUNCTION_NAME}.c", f"{FUNCTION_NAME}.h", f"{FUNCTION_NAME}.json"):
+        if solver == "daqp":
+            (out / "daqp").mkdir(exist_ok=True)
+        for name in names:
             target = out / name
             os.replace(Path(tmp, name), target)
             written.append(target)
     return written
 
 
-def compile_shared(c_file: Path, library: Path) -> Path:
-    """gcc the generated file into a shared library (the test's and the user's build)."""
+def compile_shared(c_file: Path, library: Path, solver: str = "daqp") -> Path:
+    """gcc the generated folder into a shared library (the test's and the user's build)."""
     gcc = shutil.which("gcc") or shutil.which("cc")
     if gcc is None:
         raise RuntimeError("no C compiler (gcc or cc) on PATH")
-    cmd = [gcc, "-O2", "-fPIC", "-shared", str(c_file), "-o", str(library), "-lm"]
-    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    cmd = build_command(solver, c_file.name, str(Path(library).resolve()))
+    subprocess.run([gcc, *cmd[1:]], check=True, capture_output=True, text=True,
+                   cwd=c_file.parent)
     return library

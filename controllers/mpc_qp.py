@@ -2,7 +2,13 @@
 
 Prediction model, per stage k = 0 … N−1 (:mod:`reduced.discretize`, engine delay as states)::
 
-    z_{k+1} = A_{m_k} z_k + B_{m_k} u_k + f_{m_k},   m_k = positive | gap | negative by φ_k ≷ ±α
+    z_{k+1} = J_k (A_{m_k} z_k + B_{m_k} u_k + f_{m_k})
+
+four affine modes switched by the lash angle φ: negative contact (φ < −α), the transmission's
+sub-gap (−α ≤ φ < φ_f: engine and turbine move alone), the final drive's (φ_f ≤ φ ≤ α:
+everything up to the pinion moves), positive contact (φ > α); φ_f = −α + 2b_tx. J_k is the
+plastic impact where stage k crosses φ_f upwards, the engine group meeting the gear set at rest
+on the wheel side: Δω⁺ = r·Δω, r = J_e+t / J_up-to-pinion (identity otherwise).
 
 The mode schedule m_0 … m_N comes from rolling this model forward under ``plan`` (the previous
 solution, shifted); along that schedule the model is affine in the commands U, so
@@ -12,12 +18,14 @@ stage are unknowns). With Δω = ω₁ − ω₂ (row ``R``) and the lash angle 
     min  Σ w_r (u_k − r_k)² + w_T (T_{k+1} − r_k)² + w_du (u_k − u_{k−1})²
          + Σ_{contact k+1} w_y Δω_{k+1}² + Σ (ρ s_k + s_k²)      (T: delivered torque)
     s.t. T_motor ≤ u_k ≤ T_full,  |u_k − u_{k−1}| ≤ rate·T                       (hard)
-         |Δω_{k+1}| ≤ ω_land + s_k  where stage k lands (gap → contact), and all through the
-                                    first sub-gap (its impact is invisible to the lumped gap)
-         φ_{k+1} + s_k ≥ α  (or φ_{k+1} − s_k ≤ −α) where stage k lands: the contact is real
+         |Δω_{k+1}| ≤ ω_e + s_k    where stage k closes element e: the transmission crossing
+                                   φ_f upwards or landing at −α, the final drive crossing φ_f
+                                   downwards or landing at +α (ω_e: its landing speed, engine
+                                   side; upwards through φ_f the bound is on r·Δω, after impact)
+         φ_{k+1} + s_k ≥ α or φ_f  (upwards; ≤ −α or φ_f downwards) there: the closure is real
          s_k ≥ 0        (no bound where the commands cannot reach yet: k < delay)
 
-Every flag (contact, landing, arrival) is a 0/1 expression of the rolled schedule, so the whole
+Every flag (mode, closure, arrival) is a 0/1 expression of the rolled schedule, so the whole
 map (z0, plan, r, u_{−1}, model) → (H, g, A, bounds) is one branch-free ``casadi.Function``
 with fixed sparsity: compiled once for every gear and truck, generated to C for an ECU.
 """
@@ -33,12 +41,14 @@ import numpy as np
 from plant.jit import compile_function
 from reduced.discretize import DiscretePWA
 
-MODE_ORDER = ("positive", "gap", "negative")
-PARAMETERS = ("half_gap", "flank_up", "flank_down", "w_request", "w_delivered", "w_rate",
-              "w_twist_rate", "landing_speed", "slack_penalty", "rate_step", "torque_min",
-              "torque_max")
-QP_INPUTS = ("z0", "plan", "request", "last", "A_positive", "A_gap", "A_negative",
-             "B_positive", "B_gap", "B_negative", "f_positive", "f_gap", "f_negative", "p")
+MODE_ORDER = ("positive", "gap_final_drive", "gap_transmission", "negative")
+MODE_CODES = (2.0, 1.0, -1.0, -2.0)  # how a schedule reports each mode
+PARAMETERS = ("half_gap", "flank", "impact_ratio", "w_request", "w_delivered", "w_rate",
+              "w_twist_rate", "landing_speed_transmission", "landing_speed_final_drive",
+              "approach_deceleration", "approach_stages", "slack_penalty", "rate_step",
+              "torque_min", "torque_max")
+QP_INPUTS = ("z0", "plan", "request", "last",
+             *(f"{x}_{m}" for x in "ABf" for m in MODE_ORDER), "p")
 QP_OUTPUTS = ("h", "g", "a", "lba", "uba", "lbx", "ubx", "modes")
 
 
@@ -61,86 +71,158 @@ class QpShape:
 def shape_of(pwa: DiscretePWA, horizon: int) -> QpShape:
     nz = len(pwa.state_names)
     union = np.zeros((nz, nz), dtype=bool)
-    for m in pwa.modes.values():
-        union |= m.A != 0
+    for m in MODE_ORDER:
+        union |= _mode(pwa, m).A != 0
     pattern = tuple((int(i), int(j)) for j in range(nz) for i in range(nz) if union[i, j])
     return QpShape(horizon, nz, pwa.lash_index, pwa.state_names.index("delivered_torque"),
                    pwa.delay_steps, pattern)
 
 
+def _mode(pwa: DiscretePWA, name: str):
+    # a model without the sub-gap split: both halves of the gap are the lumped gap
+    return pwa.modes.get(name) or pwa.sub_gap_modes.get(name) or pwa.modes["gap"]
+
+
 def model_arguments(pwa: DiscretePWA) -> list[np.ndarray]:
-    """A, B, f of the three modes in :data:`QP_INPUTS` order."""
-    As = [pwa.modes[m].A for m in MODE_ORDER]
-    Bs = [pwa.modes[m].B.ravel() for m in MODE_ORDER]
-    fs = [pwa.modes[m].f for m in MODE_ORDER]
-    return [*As, *Bs, *fs]
+    """A, B, f of the four modes in :data:`QP_INPUTS` order."""
+    ms = [_mode(pwa, m) for m in MODE_ORDER]
+    return [*(m.A for m in ms), *(m.B.ravel() for m in ms), *(m.f for m in ms)]
+
+
+def _code(phi, a, flank):
+    """The mode of lash angle φ as its :data:`MODE_CODES` value."""
+    pos, neg = phi > a, phi < -a
+    low = (1 - pos - neg) * (phi < flank)
+    return 2 * pos - 2 * neg + (1 - pos - neg) - 2 * low
+
+
+def _ratchet(code_prev, phi, a, flank, direction):
+    """The next stage's mode code: φ's own, but never back against the direction of travel
+    (+1: towards positive contact). A schedule rolled from a plan that idles in the gap would
+    otherwise drift back over a flank and back again, and its bounds would pin the QP there."""
+    raw = _code(phi, a, flank)
+    return ca.if_else(direction >= 0, ca.fmax(code_prev, raw), ca.fmin(code_prev, raw))
+
+
+def _weights(code) -> list:
+    """0/1 weights in :data:`MODE_ORDER` of a mode code."""
+    return [code > 1.5, (code > 0) * (code < 1.5), (code < 0) * (code > -1.5), code < -1.5]
 
 
 def _stage_function(shape: QpShape) -> ca.Function:
     """One stage of the schedule roll-out and of the condensing, as a small SX function::
 
-        z⁺ = A_m z + B_m u_plan + f_m          (schedule under the previous plan; m from z)
-        G⁺ = A_m G + B_m e_kᵀ,  z_free⁺ = A_m z_free + f_m       (z_{k+1} = z_free⁺ + G⁺ U)
+        z⁺ = J (A_m z + B_m u_plan + f_m)      (schedule under the previous plan; m from z)
+        G⁺ = J (A_m G + B_m e_kᵀ),  z_free⁺ = J (A_m z_free + f_m)   (z_{k+1} = z_free⁺ + G⁺ U)
+
+    m follows :func:`_ratchet`; J is the impact map where the stage crosses the sub-gap flank
+    upwards (module docstring).
     """
     N, nz, li, ti = shape.horizon, shape.n_state, shape.lash_index, shape.torque_index
     z, zf = ca.SX.sym("z", nz), ca.SX.sym("z_free", nz)
     G = ca.SX.sym("G", nz, N)
+    m = ca.SX.sym("mode")
     u, e = ca.SX.sym("u_plan"), ca.SX.sym("e_k", N)
     A_in = [ca.SX.sym(f"A_{m}", nz, nz) for m in MODE_ORDER]
     A_m = [ca.project(Ai, shape.sparsity()) for Ai in A_in]  # structural zeros: fewer ops
     B_m = [ca.SX.sym(f"B_{m}", nz) for m in MODE_ORDER]
     f_m = [ca.SX.sym(f"f_{m}", nz) for m in MODE_ORDER]
-    a = ca.SX.sym("half_gap")
+    a, flank, ratio = ca.SX.sym("half_gap"), ca.SX.sym("flank"), ca.SX.sym("impact_ratio")
+    direction = ca.SX.sym("direction")
 
-    def weights(x: ca.SX) -> list[ca.SX]:
-        pos, neg = x[li] > a, x[li] < -a
-        return [pos, 1 - pos - neg, neg]
-
-    w = weights(z)
+    w = _weights(m)
     Ak = sum(wi * Ai for wi, Ai in zip(w, A_m, strict=True))
     Bk = sum(wi * Bi for wi, Bi in zip(w, B_m, strict=True))
     fk = sum(wi * fi for wi, fi in zip(w, f_m, strict=True))
-    z_next = ca.mtimes(Ak, z) + Bk * u + fk
-    G_next = ca.mtimes(Ak, G) + ca.mtimes(Bk, e.T)
-    zf_next = ca.mtimes(Ak, zf) + fk
+    z_pre = ca.mtimes(Ak, z) + Bk * u + fk
+    m_next = _ratchet(m, z_pre[li], a, flank, direction)
+    up = ca.logic_and(m < 0, m > -1.5) * (m_next > 0)
+    # J = I + (r − 1)·e₀(e₀ − e₁)ᵀ where the stage crosses upwards: ω₁⁺ = ω₂ + r(ω₁ − ω₂)
     dw = ca.DM.zeros(1, nz)
     dw[0], dw[1] = 1.0, -1.0  # Δω = ω₁ − ω₂
-    outs = [z_next, G_next, zf_next, ca.vertcat(*w), z_next[li], ca.vertcat(*weights(z_next)),
+    e0 = ca.DM.zeros(nz)
+    e0[0] = 1.0
+    Jk = ca.DM.eye(nz) + up * (ratio - 1) * ca.mtimes(e0, dw)
+    z_next = ca.mtimes(Jk, z_pre)
+    G_next = ca.mtimes(Jk, ca.mtimes(Ak, G) + ca.mtimes(Bk, e.T))
+    zf_next = ca.mtimes(Jk, ca.mtimes(Ak, zf) + fk)
+    outs = [z_next, G_next, zf_next, m_next, ca.vertcat(*w), z_next[li], ca.mtimes(dw, z_next),
+            ca.vertcat(*_weights(m_next)),
             ca.mtimes(dw, G_next).T, G_next[li, :].T, G_next[ti, :].T,
             ca.mtimes(dw, zf_next), zf_next[li], zf_next[ti]]
-    return ca.Function("mpc_stage", [z, G, zf, u, e, *A_in, *B_m, *f_m, a], outs)
+    return ca.Function("mpc_stage", [z, G, zf, m, u, e, *A_in, *B_m, *f_m, a, flank, ratio,
+                                     direction], outs)
 
 
 def _flag_function() -> ca.Function:
-    """Per stage k, from φ_k, φ_{k+1} and the mode weights at k and k+1: the contact, landing
-    and arrival flags and the landing/arrival bounds (module docstring)."""
-    ph0, ph1 = ca.SX.sym("phi_k"), ca.SX.sym("phi_next")
+    """Per stage k, from φ and Δω of the rolled schedule and the mode weights at k and k+1:
+    which element closes, where the speed bounds apply, their rows and values (module
+    docstring). Between closures the bound is the braking curve towards the next flank,
+    Δω ≤ √(ω_e² + 2·a_b·d) (d: the distance left), linearized at the rolled φ̄::
+
+        Δω + c·φ ≤ s̄ + c·φ̄   (moving up; ≥ −s̄ + c·φ̄ moving down),  s̄ = √(ω_e² + 2a_b d̄),
+        c = a_b/s̄
+
+    — a tangent of the concave curve, so where the schedule is right it is the curve itself,
+    and a crossing the schedule places a step late still meets its bound on the way in."""
+    ph1, dw1 = ca.SX.sym("phi_next"), ca.SX.sym("dw_next")
     reach = ca.SX.sym("reach")  # 1 where the commands reach z_{k+1} (beyond the delay)
-    w0, w1 = ca.SX.sym("w_k", 3), ca.SX.sym("w_next", 3)
+    near = ca.SX.sym("near")  # 1 where the braking curve applies (reach, and not too far)
+    w0, w1 = ca.SX.sym("w_k", 4), ca.SX.sym("w_next", 4)  # MODE_ORDER
     off_dw, off_phi = ca.SX.sym("off_dw"), ca.SX.sym("off_phi")
-    a, up, down, w_land = (ca.SX.sym(n) for n in ("half_gap", "flank_up", "flank_down",
-                                                   "landing_speed"))
-    contact = 1 - w1[1]
-    lands = ca.logic_and(w0[1], contact)
-    crosses = ca.logic_or(ca.logic_and(ca.logic_and(ph1 > -a, ph1 <= up), ph1 > ph0),
-                          ca.logic_and(ca.logic_and(ph1 >= down, ph1 < a), ph1 < ph0))
+    a, flank, ratio, v_tx, v_fd, a_b = (ca.SX.sym(n) for n in (
+        "half_gap", "flank", "impact_ratio", "landing_speed_transmission",
+        "landing_speed_final_drive", "approach_deceleration"))
+    contact = w1[0] + w1[3]
+    in_gap, gap_next, low_next = w0[1] + w0[2], w1[1] + w1[2], w1[2]
     # a bound the commands cannot influence would only fix its own slack (a constant cost) and
     # leave the QP degenerate: bounds start where the commands reach
-    lands = ca.logic_and(lands, reach)
-    landing = ca.logic_or(lands, ca.logic_and(crosses, reach))
-    arr_pos, arr_neg = ca.logic_and(lands, w1[0]), ca.logic_and(lands, w1[2])
+    land_pos = ca.logic_and(ca.logic_and(in_gap, w1[0]), reach)  # final drive closes at +α
+    land_neg = ca.logic_and(ca.logic_and(in_gap, w1[3]), reach)  # transmission at −α
+    up = ca.logic_and(ca.logic_and(w0[2], w1[0] + w1[1]), reach)  # transmission at φ_f
+    down = ca.logic_and(ca.logic_and(w0[1], w1[2] + w1[3]), reach)  # final drive at φ_f
+    closes = ca.logic_or(ca.logic_or(land_pos, land_neg), ca.logic_or(up, down))
+    speed = ca.if_else(up, ratio * v_tx, ca.if_else(ca.logic_or(land_neg, down), v_tx, v_fd))
+    # the braking curve inside a sub-gap, towards the flank ahead
+    approach = ca.logic_and(ca.logic_and(gap_next, near), 1 - closes)
+    env_up, env_down = ca.logic_and(approach, dw1 > 0), ca.logic_and(approach, dw1 <= 0)
+    ahead = ca.if_else(dw1 > 0, ca.if_else(low_next, flank, a) - ph1,
+                       ph1 - ca.if_else(low_next, -a, flank))
+    v_end = ca.if_else(low_next, v_tx, v_fd)  # the transmission's sub-gap ends on its closure
+    s_bar = ca.sqrt(v_end**2 + 2 * a_b * ca.fmax(ahead, 0))
+    c = a_b / s_bar
+    coef = ca.if_else(approach, c, 0)
+    on = ca.logic_or(closes, approach)
+    base = -off_dw - coef * off_phi
     inf = ca.inf
-    outs = [contact, landing, arr_pos, arr_neg,
-            ca.if_else(landing, w_land - off_dw, inf), ca.if_else(landing, -w_land - off_dw, -inf),
-            ca.if_else(arr_pos, a - off_phi, -inf), ca.if_else(arr_neg, -a - off_phi, inf)]
-    return ca.Function("mpc_flags", [ph0, ph1, w0, w1, off_dw, off_phi, reach, a, up, down,
-                                     w_land], outs)
+    hi = ca.if_else(closes, speed + base, ca.if_else(env_up, s_bar + c * ph1 + base, inf))
+    lo = ca.if_else(closes, -speed + base, ca.if_else(env_down, -s_bar + c * ph1 + base, -inf))
+    # arrival where a contact is predicted: φ_{k+1} past the flank, so the spring it leans on is
+    # real (a sub-gap flank has no spring: no arrival bound there; it would pin the schedule)
+    arr_lo, arr_hi = land_pos, land_neg
+    outs = [contact, on, coef, arr_lo, arr_hi, hi, lo,
+            ca.if_else(arr_lo, a - off_phi, -inf), ca.if_else(arr_hi, -a - off_phi, inf)]
+    return ca.Function("mpc_flags", [ph1, dw1, w0, w1, off_dw, off_phi, reach, near, a, flank,
+                                     ratio, v_tx, v_fd, a_b], outs)
 
 
 @functools.cache
 def qp_data_function(shape: QpShape, jit: bool = False) -> ca.Function:
     """(z0, plan, r, u_{−1}, A/B/f per mode, p) → (H, g, A, lba, uba, lbx, ubx, modes), modes
-    coded +1 positive, 0 gap, −1 negative per stage 0 … N; module docstring for the maths.
+    the schedule as :data:`MODE_CODES` per stage 0 … N; module docstring for the maths."""
+    return _build(shape, jit)[0]
+
+
+@functools.cache
+def prediction_function(shape: QpShape) -> ca.Function:
+    """(z0, plan, commands U, r, u_{−1}, A/B/f per mode, p) → (Δω, φ, T) at stages 1 … N: the
+    condensed model the QP optimizes, z_free + G·U along ``plan``'s schedule."""
+    return _build(shape, False)[1]
+
+
+@functools.cache
+def _build(shape: QpShape, jit: bool) -> tuple[ca.Function, ca.Function]:
+    """The QP data and the condensed prediction from one graph (:func:`qp_data_function`).
 
     The per-stage work is two small compiled SX functions looped by ``mapaccum``/``map``; the
     O(N³) products are single MX matrix nodes. (One flat SX graph of the same maths is ~54k
@@ -158,16 +240,20 @@ def qp_data_function(shape: QpShape, jit: bool = False) -> ca.Function:
     f_m = [ca.MX.sym(f"f_{m}", nz) for m in MODE_ORDER]
     p = ca.MX.sym("p", len(PARAMETERS))
     P = dict(zip(PARAMETERS, ca.vertsplit(p), strict=True))
-    a = P["half_gap"]
+    a, flank, ratio = P["half_gap"], P["flank"], P["impact_ratio"]
 
-    roll = stage.mapaccum("mpc_horizon", N, 3)
-    out = roll(z0, ca.MX.zeros(nz, N), z0, plan.T, ca.DM.eye(N), *A_in, *B_m, *f_m, a)
-    w_k, phi_next, w_next, Rt, Phit, Tt, off_dw, off_phi, off_T = out[3:]
-    phi = ca.horzcat(z0[shape.lash_index], phi_next)  # 1 × (N+1)
+    direction = ca.if_else(r[N - 1] >= 0, 1, -1)  # the side the driver asks for
+    roll = stage.mapaccum("mpc_horizon", N, 4)
+    out = roll(z0, ca.MX.zeros(nz, N), z0, _code(z0[shape.lash_index], a, flank), plan.T,
+               ca.DM.eye(N), *A_in, *B_m, *f_m, a, flank, ratio, direction)
+    w_k, phi_next, dw_next, w_next, Rt, Phit, Tt, off_dw, off_phi, off_T = out[4:]
     reach = ca.DM((np.arange(N) >= shape.delay_steps).astype(float)).T
-    fl = flags.map(N)(phi[:, :N], phi_next, w_k, w_next, off_dw, off_phi, reach, a,
-                      P["flank_up"], P["flank_down"], P["landing_speed"])
-    contact, landing, arr_pos, arr_neg, land_hi, land_lo, arr_lo, arr_hi = (x.T for x in fl)
+    stages = np.arange(N)
+    near = ca.logic_and(reach, ca.DM(stages[None, :]) < shape.delay_steps + P["approach_stages"])
+    fl = flags.map(N)(phi_next, dw_next, w_k, w_next, off_dw, off_phi, reach, near,
+                      a, flank, ratio, P["landing_speed_transmission"],
+                      P["landing_speed_final_drive"], P["approach_deceleration"])
+    contact, on, coef, arr_up, arr_down, land_hi, land_lo, arr_lo, arr_hi = (x.T for x in fl)
     # the commands u_j only reach the plant d stages later: R, Φ are lower triangular
     tri = ca.Sparsity.lower(N)
     R = ca.project(Rt.T, tri)
@@ -187,12 +273,12 @@ def qp_data_function(shape: QpShape, jit: bool = False) -> ca.Function:
     # one slack per stage, shared by its landing and arrival bounds (an ℓ₁ exact penalty)
     H = ca.blockcat([[H_uu, ca.MX(N, N)], [ca.MX(N, N), 2 * ca.DM.eye(N)]])
     g = ca.vertcat(g_u, P["slack_penalty"] * ca.DM.ones(N))
-    land_rows = R * ca.repmat(landing, 1, N)
+    speed_rows = R * ca.repmat(on, 1, N) + Phi * ca.repmat(coef, 1, N)
     A = ca.vertcat(
         ca.horzcat(D, ca.MX(N, N)),
-        ca.horzcat(land_rows, -ca.diag(landing)),
-        ca.horzcat(land_rows, ca.diag(landing)),
-        ca.horzcat(Phi * ca.repmat(arr_pos + arr_neg, 1, N), ca.diag(arr_pos - arr_neg)),
+        ca.horzcat(speed_rows, -ca.diag(on)),
+        ca.horzcat(speed_rows, ca.diag(on)),
+        ca.horzcat(Phi * ca.repmat(arr_up + arr_down, 1, N), ca.diag(arr_up - arr_down)),
     )
     step = P["rate_step"]
     ones = ca.DM.ones(N)
@@ -200,8 +286,47 @@ def qp_data_function(shape: QpShape, jit: bool = False) -> ca.Function:
     uba = ca.vertcat(step * ones + last * e0, land_hi, ca.inf * ones, arr_hi)
     lbx = ca.vertcat(P["torque_min"] * ones, ca.DM.zeros(N))
     ubx = ca.vertcat(P["torque_max"] * ones, ca.inf * ones)
-    w_all = ca.horzcat(w_k, w_next[:, N - 1])
-    modes = (w_all[0, :] - w_all[2, :]).T
+    modes = ca.mtimes(ca.DM(MODE_CODES).T, ca.horzcat(w_k, w_next[:, N - 1])).T
     ins = [z0, plan, r, last, *A_in, *B_m, *f_m, p]
-    return ca.Function("mpc_qp_data", ins, [H, g, A, lba, uba, lbx, ubx, modes],
+    data = ca.Function("mpc_qp_data", ins, [H, g, A, lba, uba, lbx, ubx, modes],
                        list(QP_INPUTS), list(QP_OUTPUTS))
+    U = ca.MX.sym("commands", N)
+    pred = [ca.mtimes(M, U) + off.T for M, off in ((R, off_dw), (Phi, off_phi), (Trow, off_T))]
+    predict = ca.Function("mpc_prediction", [z0, plan, U, *ins[2:]], pred,
+                          ["z0", "plan", "commands", *QP_INPUTS[2:]],
+                          ["twist_rate", "lash_angle", "delivered_torque"])
+    return data, predict
+
+
+@functools.cache
+def schedule_function(shape: QpShape, jit: bool = False) -> ca.Function:
+    """(z0, U, request, A/B/f per mode, p) → the mode schedule (:data:`MODE_CODES`, stages
+    0 … N) of rolling the model forward under the commands U: the roll-out of
+    :func:`qp_data_function` without the condensing."""
+    N, nz, li = shape.horizon, shape.n_state, shape.lash_index
+    z, u, m = ca.SX.sym("z", nz), ca.SX.sym("u"), ca.SX.sym("mode")
+    A_in = [ca.SX.sym(f"A_{m}", nz, nz) for m in MODE_ORDER]
+    A_m = [ca.project(Ai, shape.sparsity()) for Ai in A_in]
+    B_m = [ca.SX.sym(f"B_{m}", nz) for m in MODE_ORDER]
+    f_m = [ca.SX.sym(f"f_{m}", nz) for m in MODE_ORDER]
+    a, flank, ratio = ca.SX.sym("half_gap"), ca.SX.sym("flank"), ca.SX.sym("impact_ratio")
+    direction = ca.SX.sym("direction")
+    w = _weights(m)
+    pre = sum(wi * (ca.mtimes(Ai, z) + Bi * u + fi)
+              for wi, Ai, Bi, fi in zip(w, A_m, B_m, f_m, strict=True))
+    m_next = _ratchet(m, pre[li], a, flank, direction)
+    up = ca.logic_and(m < 0, m > -1.5) * (m_next > 0)
+    nxt = ca.vertcat(pre[1] + ca.if_else(up, ratio, 1) * (pre[0] - pre[1]), pre[1:])
+    ins = [z, m, u, *A_in, *B_m, *f_m, a, flank, ratio, direction]
+    stage = compile_function("mpc_schedule_stage", ins, [nxt, m_next], jit)
+    z0, U, r = ca.MX.sym("z0", nz), ca.MX.sym("commands", N), ca.MX.sym("request", N)
+    model = [ca.MX.sym(f"A_{m}", nz, nz) for m in MODE_ORDER] + [
+        ca.MX.sym(f"B_{m}", nz) for m in MODE_ORDER] + [ca.MX.sym(f"f_{m}", nz) for m in MODE_ORDER]
+    p = ca.MX.sym("p", len(PARAMETERS))
+    P = dict(zip(PARAMETERS, ca.vertsplit(p), strict=True))
+    m0 = _code(z0[li], P["half_gap"], P["flank"])
+    direction = ca.if_else(r[N - 1] >= 0, 1, -1)
+    _, codes = stage.mapaccum("mpc_schedule", N, 2)(z0, m0, U.T, *model, P["half_gap"],
+                                                     P["flank"], P["impact_ratio"], direction)
+    return ca.Function("mpc_schedule", [z0, U, r, *model, p], [ca.horzcat(m0, codes).T],
+                       ["z0", "commands", "request", *QP_INPUTS[4:]], ["modes"])

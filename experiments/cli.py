@@ -144,7 +144,8 @@ def cmd_mpc_codegen(args: argparse.Namespace) -> int:
     written = generate(Path(args.out), args.gear, solver=args.solver, settings=settings,
                        params=params, sample_time=args.sample_time)
     print(f"gear {args.gear}: one MPC step (N = {args.horizon}, {args.solver}) as C; wrote "
-          + ", ".join(str(w) for w in written))
+          + ", ".join(str(w) for w in written if w.parent == Path(args.out))
+          + (f" and {len(written) - 3} DAQP files" if len(written) > 3 else ""))
     return 0
 
 
@@ -243,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("mpc-codegen", help="C code for one MPC step of one gear")
     sp.add_argument("--gear", default="5", help="gear 1..10 or R (default 5)")
     sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    sp.add_argument("--solver", default="qrqp", help="QP solver in the C code: qrqp")
+    sp.add_argument("--solver", default="daqp", help="QP solver in the C code: daqp")
     sp.add_argument("--horizon", type=int, default=30, help="horizon [steps] (default 30)")
     sp.add_argument("--sample-time", type=float, default=0.01, help="controller period [s]")
     common(sp)

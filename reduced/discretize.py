@@ -15,7 +15,7 @@ z_{k+1} = A_z z_k + B_z u_k + f_z is delay-free, ready for an MPC.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import expm
@@ -43,6 +43,9 @@ class DiscretePWA:
     input_names: tuple[str, ...]
     half_gap: float
     lash_index: int
+    # the gap split at the sub-gap flank (TwoInertiaModel.sub_gap_modes), same discretization
+    sub_gap_modes: dict[str, DiscreteMode] = field(default_factory=dict)
+    sub_gap_flank: float = 0.0
 
     def mode_of(self, z: np.ndarray) -> str:
         phi = float(z[self.lash_index])
@@ -83,9 +86,8 @@ def discretize(model: TwoInertiaModel, sample_time: float) -> DiscretePWA:
     frac = d * T - tau  # τ' in [0, T)
     nx = len(model.state_names)
     nz = nx + d
-    modes = {}
-    for name, mode in model.modes.items():
-        A, B, f = mode.A, mode.B, mode.f
+
+    def one(name: str, A: np.ndarray, B: np.ndarray, f: np.ndarray) -> DiscreteMode:
         Phi, _ = _integrals(A, B, T)
         _, Gf = _integrals(A, f[:, None], T)
         Ez = np.zeros((nz, nz))
@@ -107,7 +109,11 @@ def discretize(model: TwoInertiaModel, sample_time: float) -> DiscretePWA:
             for j in range(1, d):
                 Ez[nx + j, nx + j - 1] = 1.0  # shift
         fz = np.concatenate([Gf.ravel(), np.zeros(d)])
-        modes[name] = DiscreteMode(name, Ez, Bz, fz)
+        return DiscreteMode(name, Ez, Bz, fz)
+
+    modes = {name: one(name, m.A, m.B, m.f) for name, m in model.modes.items()}
+    sub = {name: one(name, m.A, m.B, m.f) for name, m in model.sub_gap_modes().items()}
     names = model.state_names + tuple(f"demand_delayed_{j}" for j in range(1, d + 1))
     return DiscretePWA(T, d, modes, names, model.input_names, model.lumped.half_gap,
-                       model.state_names.index("lash_angle"))
+                       model.state_names.index("lash_angle"), sub,
+                       model.lumped.sub_gap_flank)

@@ -84,6 +84,19 @@ class TwoInertiaParams:
     air_density: float
     frontal_area: float
     drag_coefficient: float
+    # what the lumped gap hides (for controllers that land each lash on its own, see
+    # TwoInertiaModel.sub_gap_modes); zeros mean "not known"
+    transmission_half_gap: float = 0.0  # b_tx [rad]
+    inertia_upstream_transmission: float = 0.0  # what moves on its own, transmission open
+    inertia_upstream_final_drive: float = 0.0  # … and with only the final drive open [kg·m²]
+    spin_loss_torque: float = 0.0  # speed-independent spin loss at the gear set [N·m]
+
+    @property
+    def sub_gap_flank(self) -> float:
+        """φ = −α + 2·b_tx: below it the transmission lash is open (the final drive rests on
+        its negative flank), above it the final drive's (the transmission rests on its
+        positive flank), whichever the direction of travel [rad]."""
+        return -self.half_gap + 2.0 * self.transmission_half_gap
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -156,7 +169,11 @@ def lumped_parameters(params: DrivelineParams, gear: int | str,
         gravity=v.gravity, rolling_resistance=v.rolling_resistance,
         rolling_resistance_quadratic=v.rolling_resistance_quadratic,
         air_density=v.air_density, frontal_area=v.frontal_area,
-        drag_coefficient=v.drag_coefficient)
+        drag_coefficient=v.drag_coefficient,
+        transmission_half_gap=math.radians(tr.backlash_deg),
+        inertia_upstream_transmission=float(sum(nodes[:2])),
+        inertia_upstream_final_drive=float(sum(nodes[:4])),
+        spin_loss_torque=tr.drag_torque)
 
 
 @dataclass(frozen=True)
@@ -203,6 +220,44 @@ class TwoInertiaModel:
             B = np.array([[0.0], [0.0], [0.0], [1.0 / L.time_constant]])
             shaft0 = on * k * sign * L.half_gap  # the constant part of T_s, moved to f
             f = np.array([shaft0 / J1, -shaft0 / J2 - (t0 - slope * w0) / J2, 0.0, 0.0])
+            out[name] = AffineMode(name, A, B, f)
+        return out
+
+    def sub_gap_modes(self) -> dict[str, AffineMode]:
+        """The gap mode split at the sub-gap flank, each side with its own inertias and losses:
+
+        - ``gap_transmission`` (−α < φ < −α + 2b_tx): J₁ = J_e + J_turbine moves alone, free of
+          loss, J₁ ω̇₁ = T; the gear set and its losses ride with the wheels,
+          (ΣJ − J₁) ω̇₂ = −c₁ ω₂ − T_spin − T_road(ω₂).
+        - ``gap_final_drive`` (−α + 2b_tx < φ < α): J₁ = everything up to the pinion,
+          J₁ ω̇₁ = T − c₁ ω₁ − T_spin; (ΣJ − J₁) ω̇₂ = −T_road(ω₂).
+
+        T_spin assumes forward motion (ω > 0). Empty when the lumped values lack the split.
+        """
+        L = self.lumped
+        if not L.inertia_upstream_transmission > 0:
+            return {}
+        w0 = self.wheel_speed_ref
+        t0 = float(L.road_torque(w0))
+        eps = 1e-4
+        slope = float((L.road_torque(w0 + eps) - L.road_torque(w0 - eps)) / (2 * eps))
+        j_tot = L.inertia_engine + L.inertia_wheel
+        out = {}
+        for name, j1, gearset_upstream in (
+                ("gap_transmission", L.inertia_upstream_transmission, 0.0),
+                ("gap_final_drive", L.inertia_upstream_final_drive, 1.0)):
+            j2 = j_tot - j1
+            c1, c2 = gearset_upstream * L.engine_damping, (1 - gearset_upstream) * L.engine_damping
+            spin1, spin2 = gearset_upstream * L.spin_loss_torque, (
+                1 - gearset_upstream) * L.spin_loss_torque
+            A = np.array([
+                [-c1 / j1, 0.0, 0.0, 1 / j1],
+                [0.0, -(c2 + slope) / j2, 0.0, 0.0],
+                [1.0, -1.0, 0.0, 0.0],
+                [0.0, 0.0, 0.0, -1.0 / L.time_constant],
+            ])
+            B = np.array([[0.0], [0.0], [0.0], [1.0 / L.time_constant]])
+            f = np.array([-spin1 / j1, -(spin2 + t0 - slope * w0) / j2, 0.0, 0.0])
             out[name] = AffineMode(name, A, B, f)
         return out
 

@@ -81,44 +81,96 @@ def test_mpc_stays_stable_on_a_changed_plant(params, backlash, stiffness, mass):
     assert out["mpc"][0] < out["none"][0]
 
 
-@pytest.mark.xfail(strict=True, reason="measured on the four +30%-backlash corners: the MPC "
-                   "cuts clunk by only 16-20% (4.1-4.2 -> 3.4 rad/s; target 60%): the real flank "
-                   "comes after the predicted contact, past the soft landing")
-def test_mpc_cuts_clunk_60_percent_with_more_backlash(params):
-    out = _robustness_run(params, 1.3, 1.0, 1.0)
+@pytest.mark.parametrize(("backlash", "stiffness", "mass"), [(1.3, 0.8, 0.85), (1.3, 1.2, 1.15),
+                                                             (0.7, 1.2, 0.85)])
+def test_mpc_cuts_clunk_60_percent_on_a_changed_plant(params, backlash, stiffness, mass):
+    """The issue's robustness bound on the corners that were hardest (all eight: the closing
+    note): with +30% backlash the real flank comes after the nominal one, and the MPC holds the
+    approach until the lashes, not the nominal angle, say contact."""
+    out = _robustness_run(params, backlash, stiffness, mass)
     assert out["mpc"][0] <= 0.4 * out["none"][0]
 
 
-def test_condensed_prediction_equals_rolling_the_pwa_model(params):
-    """The QP's Δω rows, applied to the plan itself, reproduce the PWA roll-out under it: an
-    independent NumPy simulation of the same modes."""
-    import casadi as ca
+def _pwa_rollout(pr, z0, plan, direction):
+    """An independent NumPy roll-out of the four-mode model: modes by φ, never back against
+    ``direction``, the plastic impact where the transmission's sub-gap is left upwards."""
+    pwa = pr.pwa
+    a, flank = pwa.half_gap, pwa.sub_gap_flank
+    order = {"negative": -2, "gap_transmission": -1, "gap_final_drive": 1, "positive": 2}
+    names = {v: k for k, v in order.items()}
 
-    from controllers.mpc import MpcSettings, build_problem
-    from controllers.mpc_qp import qp_data_function
+    def code(phi):
+        return 2 if phi > a else -2 if phi < -a else (-1 if phi < flank else 1)
+
+    L = pr.lumped
+    ratio = L.inertia_upstream_transmission / L.inertia_upstream_final_drive
+    z, m = np.array(z0, float), code(z0[pwa.lash_index])
+    modes, states = [m], []
+    for u in plan:
+        name = names[m]
+        mode = pwa.modes[name] if name in pwa.modes else pwa.sub_gap_modes[name]
+        z = mode.A @ z + mode.B.ravel() * u + mode.f
+        raw = code(z[pwa.lash_index])
+        m_next = max(m, raw) if direction > 0 else min(m, raw)
+        if m == -1 and m_next > 0:
+            z[0] = z[1] + ratio * (z[0] - z[1])
+        m = m_next
+        modes.append(m)
+        states.append(z.copy())
+    return np.array(modes), np.array(states)
+
+
+def test_condensed_prediction_equals_rolling_the_pwa_model(params):
+    """The QP's condensed model, applied to the plan itself, reproduces a NumPy roll-out of the
+    same four modes under it (schedule, Δω, φ, T), through both sub-gaps and the contact."""
+    from controllers.mpc import build_problem
+    from controllers.mpc_qp import prediction_function, qp_data_function
 
     pr = build_problem(MpcSettings(), params, 5, 0.01)
     N = pr.shape.horizon
     rng = np.random.default_rng(3)
     z0 = np.concatenate([[220.0, 219.0, -0.29, -10.0], np.full(pr.pwa.delay_steps, -10.0)])
     plan = np.clip(np.cumsum(rng.uniform(-5, 30, N)), -10, 400)
+    request = np.full(N, 100.0)
+    args = (request, -10.0, *pr.model, pr.p)
+    modes = np.array(qp_data_function(pr.shape)(z0, plan, *args)[7]).ravel()
+    dw, phi, T = (np.array(x).ravel()
+                  for x in prediction_function(pr.shape)(z0, plan, plan, *args))
+    want_modes, states = _pwa_rollout(pr, z0, plan, +1)
+    assert modes.tolist() == want_modes.tolist()
+    assert {-2, -1, 1, 2} <= set(want_modes.tolist())  # a real test: every mode on the way
+    np.testing.assert_allclose(dw, states[:, 0] - states[:, 1], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(phi, states[:, pr.pwa.lash_index], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(T, states[:, 3], rtol=1e-9, atol=1e-9)
+
+
+def test_speed_bounds_sit_where_the_schedule_closes_a_lash(params):
+    """Closure rows bound |Δω| by each lash's landing speed seen from the engine (×i_t for the
+    transmission after the impact ratio, ×i_t·i_fd for the final drive); none inside the
+    delay."""
+    import casadi as ca
+
+    from controllers.mpc import build_problem
+    from controllers.mpc_qp import PARAMETERS, qp_data_function
+
+    st = MpcSettings()
+    pr = build_problem(st, params, 5, 0.01)
+    N, d = pr.shape.horizon, pr.pwa.delay_steps
+    z0 = np.concatenate([[220.0, 219.0, -0.29, -10.0], np.full(d, -10.0)])
+    plan = np.clip(-10 + 12.0 * np.arange(N), -10, 400)
     out = qp_data_function(pr.shape)(z0, plan, np.full(N, 100.0), -10.0, *pr.model, pr.p)
-    A, uba, modes = (np.array(ca.densify(out[i])) for i in (2, 4, 7))
-    z, dws = z0.copy(), []
-    for u in plan:
-        z = pr.pwa.step(z, u)
-        dws.append(z[0] - z[1])
-    code = {"positive": 1, "gap": 0, "negative": -1}
-    want_modes = [code[pr.pwa.mode_of(z0)]]
-    zz = z0.copy()
-    for u in plan:
-        zz = pr.pwa.step(zz, u)
-        want_modes.append(code[pr.pwa.mode_of(zz)])
-    assert modes.ravel().tolist() == want_modes
-    assert 1 in want_modes and 0 in want_modes  # the plan crosses the gap: a real test
-    # landing rows: R·U − s ≤ ω − off  ⇒  R·U + off = Δω predicted; with U = plan it is exact
-    rows = A[N:2 * N, :N]
-    land = np.isfinite(uba[N:2 * N].ravel())
-    assert land.any()
-    pred = rows @ plan + (0.0 - (uba[N:2 * N].ravel() - MpcSettings().landing_speed))
-    np.testing.assert_allclose(pred[land], np.array(dws)[land], rtol=1e-9, atol=1e-9)
+    uba, lba, modes = (np.array(ca.densify(out[i])).ravel() for i in (4, 3, 7))
+    hi, lo = uba[N:2 * N], lba[2 * N:3 * N]
+    P = dict(zip(PARAMETERS, pr.p, strict=True))
+    i_t = params.gear_ratio(5)
+    assert P["landing_speed_transmission"] == pytest.approx(st.landing_speed * i_t)
+    assert P["landing_speed_final_drive"] == pytest.approx(st.landing_speed * i_t
+                                                           * params.final_drive.ratio)
+    assert np.all(np.isinf(hi[:d])) and np.all(np.isinf(lo[:d]))
+    up = [k for k in range(N) if modes[k] == -1 and modes[k + 1] > 0]
+    land = [k for k in range(N) if abs(modes[k]) == 1 and modes[k + 1] == 2]
+    assert up and land and up[0] < land[0]
+    # a closure row is two-sided and symmetric about the predicted offset: hi − lo = 2·speed
+    assert hi[up[0]] - lo[up[0]] == pytest.approx(2 * P["impact_ratio"]
+                                                  * P["landing_speed_transmission"])
+    assert hi[land[0]] - lo[land[0]] == pytest.approx(2 * P["landing_speed_final_drive"])

@@ -20,15 +20,19 @@ pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc
 
 
 @pytest.fixture(scope="module")
-def compiled_and_recorded(tmp_path_factory):
-    out = tmp_path_factory.mktemp("codegen")
-    assert main(["mpc-codegen", "--gear", "5", "--out", str(out)]) == 0
-    meta = json.loads((out / f"{FUNCTION_NAME}.json").read_text())
-    lib = compile_shared(out / f"{FUNCTION_NAME}.c", out / "libstep.so")
+def recorded():
     ctrl = LinearMpc(record=True)
     run_closed_loop(scenario_by_name("tip-in-traversal-500"), ctrl)
     # 200 periods from just before the tip-in through both closures and the settling
-    return ca.external(FUNCTION_NAME, str(lib)), ctrl.recorded[90:290], meta
+    return ctrl.recorded[90:290]
+
+
+def _build(tmp_path_factory, solver: str):
+    out = tmp_path_factory.mktemp(f"codegen_{solver}")
+    assert main(["mpc-codegen", "--gear", "5", "--out", str(out), "--solver", solver]) == 0
+    meta = json.loads((out / f"{FUNCTION_NAME}.json").read_text())
+    lib = compile_shared(out / f"{FUNCTION_NAME}.c", out / "libstep.so", solver)
+    return ca.external(FUNCTION_NAME, str(lib)), meta
 
 
 def _compare(fn, recorded, lo=-10.0, hi=473.6):
@@ -37,7 +41,7 @@ def _compare(fn, recorded, lo=-10.0, hi=473.6):
     errors, rejected = [], 0
     for (z0, plan, ref, last), u in recorded:
         try:
-            commands, _ = fn(z0, plan, ref, last)
+            commands, _, _ = fn(z0, plan, ref, last)
         except RuntimeError:  # the C solver reported failure: the caller falls back
             rejected += 1
             continue
@@ -49,30 +53,21 @@ def _compare(fn, recorded, lo=-10.0, hi=473.6):
     return np.array(errors), rejected
 
 
-def test_compiled_step_matches_the_python_step_where_it_converges(compiled_and_recorded):
-    fn, recorded, meta = compiled_and_recorded
+def test_compiled_daqp_step_returns_the_python_command_on_every_recorded_state(
+        tmp_path_factory, recorded):
+    fn, meta = _build(tmp_path_factory, "daqp")
     assert len(recorded) == 200 and meta["inputs"]["plan"] == 30
-    errors, _ = _compare(fn, recorded)
-    # qrqp (C) against DAQP (Python): two active-set solvers, one exact optimum
-    assert errors.size >= 150
-    assert errors.max() <= 1e-6
-
-
-@pytest.mark.xfail(strict=True, reason="measured: qrqp fails on 8 of the 200 recorded states "
-                   "('failed to calculate search direction', all in the first 0.3 s of the "
-                   "traversal) and on one more returns 0.025 N·m below the torque bound; "
-                   "the other 191 agree with DAQP to 1e-15")
-def test_compiled_step_solves_every_recorded_state(compiled_and_recorded):
-    fn, recorded, _ = compiled_and_recorded
-    _, rejected = _compare(fn, recorded)
+    assert meta["solver"] == "daqp" and "libdaqpstat.a" in meta["build"]
+    errors, rejected = _compare(fn, recorded)
     assert rejected == 0
+    assert errors.max() <= 1e-6
 
 
 def test_codegen_rejects_a_bad_solver_and_writes_nothing(tmp_path):
     from plant.errors import ParameterError
 
     with pytest.raises(ParameterError, match="solver"):
-        generate(tmp_path / "x", 5, solver="osqp")
+        generate(tmp_path / "x", 5, solver="qrqp")
     assert not (tmp_path / "x").exists()
     assert main(["mpc-codegen", "--gear", "11", "--out", str(tmp_path / "y")]) == 2
     assert not (tmp_path / "y").exists()

@@ -241,3 +241,33 @@ def test_reduce_cli_writes_everything_and_refuses_bad_input(tmp_path, capsys):
         assert main(["reduce", *argv, "--out", str(bad)]) == 2
         assert key in capsys.readouterr().err
         assert not bad.exists()
+
+
+def test_transmission_sub_gap_mode_is_the_engine_group_moving_alone(params):
+    """While the transmission lash is open the engine and turbine move on their own: in the full
+    plant d(J_e ω_e + J_t ω_t)/dt = T (the converter locked, no loss on that side), and the
+    reduced ``gap_transmission`` mode predicts that acceleration; the lumped gap mode, which
+    puts the gear set's inertia and spin loss on the engine side, misses it by a quarter."""
+    from controllers.baselines import PassThrough
+    from experiments.closed_loop import run_closed_loop
+    from experiments.scenario import scenario_by_name
+
+    tr = run_closed_loop(scenario_by_name("tip-in-traversal-500"), PassThrough()).trace
+    tx = [e for e in tr.events if e.element == "transmission"]
+    t0 = next(e.time for e in tx if e.kind == "opening")
+    t1 = next(e.time for e in tx if e.kind == "closing" and e.time > t0)
+    sel = (tr.time > t0 + 0.005) & (tr.time < t1 - 0.005)
+    assert sel.sum() > 50
+    je, jt = params.engine.inertia, params.torque_converter.turbine_inertia
+    group = np.gradient(je * tr["engine_speed"] + jt * tr["turbine_speed"], tr.time)[sel]
+    T = tr["delivered_torque"][sel]
+    np.testing.assert_allclose(group, T, atol=0.02 * np.abs(T).max())
+    red = build_reduced(params, 5)
+    x = np.vstack([tr["engine_speed"][sel], tr["wheel_speed_reflected"][sel], 0 * T, T])
+
+    def rms_error(mode):
+        return np.sqrt(np.mean((mode.A[0] @ x + mode.f[0] - group / (je + jt)) ** 2))
+
+    scale = np.sqrt(np.mean((group / (je + jt)) ** 2))
+    assert rms_error(red.sub_gap_modes()["gap_transmission"]) < 0.01 * scale
+    assert rms_error(red.modes["gap"]) > 0.15 * scale
