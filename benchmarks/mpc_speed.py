@@ -66,7 +66,7 @@ def stage_data(ctrl: LinearMpc, inputs) -> dict[str, np.ndarray]:
     on = np.any(rows != 0, axis=1).astype(float)
     coef = np.array([float(np.dot(rows[k] - on[k] * R[k], Phi[k]) / max(np.dot(Phi[k], Phi[k]),
                                                                        1e-300)) for k in range(N)])
-    hi, lo = uba[N:2 * N], lba[2 * N:3 * N]
+    hi, lo = uba[N:2 * N], lba[N:2 * N]
     up = (modes[:N] == -1) & (modes[1:] > 0)
     return {
         "w_positive": (modes[:N] == 2).astype(float), "w_gap_final_drive": (modes[:N] == 1) * 1.0,
@@ -77,8 +77,8 @@ def stage_data(ctrl: LinearMpc, inputs) -> dict[str, np.ndarray]:
         "hi": np.where(np.isfinite(hi), hi + off_dw + coef * off_phi, 0.0),
         "lo_on": np.isfinite(lo) * 1.0,
         "lo": np.where(np.isfinite(lo), lo + off_dw + coef * off_phi, 0.0),
-        "arrive_pos": np.isfinite(lba[3 * N:]).astype(float),
-        "arrive_neg": np.isfinite(uba[3 * N:]).astype(float),
+        "arrive_pos": np.isfinite(lba[2 * N:]).astype(float),
+        "arrive_neg": np.isfinite(uba[2 * N:]).astype(float),
     }
 
 

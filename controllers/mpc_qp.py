@@ -185,7 +185,6 @@ def _flag_function() -> ca.Function:
     speed = ca.if_else(up, ratio * v_tx, ca.if_else(ca.logic_or(land_neg, down), v_tx, v_fd))
     # the braking curve inside a sub-gap, towards the flank ahead
     approach = ca.logic_and(ca.logic_and(gap_next, near), 1 - closes)
-    env_up, env_down = ca.logic_and(approach, dw1 > 0), ca.logic_and(approach, dw1 <= 0)
     ahead = ca.if_else(dw1 > 0, ca.if_else(low_next, flank, a) - ph1,
                        ph1 - ca.if_else(low_next, -a, flank))
     v_end = ca.if_else(low_next, v_tx, v_fd)  # the transmission's sub-gap ends on its closure
@@ -193,14 +192,17 @@ def _flag_function() -> ca.Function:
     c = a_b / s_bar
     coef = ca.if_else(approach, c, 0)
     on = ca.logic_or(closes, approach)
+    # one-sided, in the direction of travel: a closure bounds the speed it closes with
+    rising = ca.if_else(closes, ca.logic_or(land_pos, up), dw1 > 0)
+    value = ca.if_else(closes, speed, s_bar) * ca.if_else(rising, 1, -1) + coef * ph1
     base = -off_dw - coef * off_phi
     inf = ca.inf
-    hi = ca.if_else(closes, speed + base, ca.if_else(env_up, s_bar + c * ph1 + base, inf))
-    lo = ca.if_else(closes, -speed + base, ca.if_else(env_down, -s_bar + c * ph1 + base, -inf))
+    hi = ca.if_else(ca.logic_and(on, rising), value + base, inf)
+    lo = ca.if_else(ca.logic_and(on, 1 - rising), value + base, -inf)
     # arrival where a contact is predicted: φ_{k+1} past the flank, so the spring it leans on is
     # real (a sub-gap flank has no spring: no arrival bound there; it would pin the schedule)
     arr_lo, arr_hi = land_pos, land_neg
-    outs = [contact, on, coef, arr_lo, arr_hi, hi, lo,
+    outs = [contact, on, coef, ca.if_else(rising, -1, 1) * on, arr_lo, arr_hi, hi, lo,
             ca.if_else(arr_lo, a - off_phi, -inf), ca.if_else(arr_hi, -a - off_phi, inf)]
     return ca.Function("mpc_flags", [ph1, dw1, w0, w1, off_dw, off_phi, reach, near, a, flank,
                                      ratio, v_tx, v_fd, a_b], outs)
@@ -253,7 +255,7 @@ def _build(shape: QpShape, jit: bool) -> tuple[ca.Function, ca.Function]:
     fl = flags.map(N)(phi_next, dw_next, w_k, w_next, off_dw, off_phi, reach, near,
                       a, flank, ratio, P["landing_speed_transmission"],
                       P["landing_speed_final_drive"], P["approach_deceleration"])
-    contact, on, coef, arr_up, arr_down, land_hi, land_lo, arr_lo, arr_hi = (x.T for x in fl)
+    contact, on, coef, slack_sign, arr_up, arr_down, hi, lo, arr_lo, arr_hi = (x.T for x in fl)
     # the commands u_j only reach the plant d stages later: R, Φ are lower triangular
     tri = ca.Sparsity.lower(N)
     R = ca.project(Rt.T, tri)
@@ -276,14 +278,13 @@ def _build(shape: QpShape, jit: bool) -> tuple[ca.Function, ca.Function]:
     speed_rows = R * ca.repmat(on, 1, N) + Phi * ca.repmat(coef, 1, N)
     A = ca.vertcat(
         ca.horzcat(D, ca.MX(N, N)),
-        ca.horzcat(speed_rows, -ca.diag(on)),
-        ca.horzcat(speed_rows, ca.diag(on)),
+        ca.horzcat(speed_rows, ca.diag(slack_sign)),
         ca.horzcat(Phi * ca.repmat(arr_up + arr_down, 1, N), ca.diag(arr_up - arr_down)),
     )
     step = P["rate_step"]
     ones = ca.DM.ones(N)
-    lba = ca.vertcat(-step * ones + last * e0, -ca.inf * ones, land_lo, arr_lo)
-    uba = ca.vertcat(step * ones + last * e0, land_hi, ca.inf * ones, arr_hi)
+    lba = ca.vertcat(-step * ones + last * e0, lo, arr_lo)
+    uba = ca.vertcat(step * ones + last * e0, hi, arr_hi)
     lbx = ca.vertcat(P["torque_min"] * ones, ca.DM.zeros(N))
     ubx = ca.vertcat(P["torque_max"] * ones, ca.inf * ones)
     modes = ca.mtimes(ca.DM(MODE_CODES).T, ca.horzcat(w_k, w_next[:, N - 1])).T

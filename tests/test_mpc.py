@@ -145,22 +145,24 @@ def test_condensed_prediction_equals_rolling_the_pwa_model(params):
 
 
 def test_speed_bounds_sit_where_the_schedule_closes_a_lash(params):
-    """Closure rows bound |Δω| by each lash's landing speed seen from the engine (×i_t for the
-    transmission after the impact ratio, ×i_t·i_fd for the final drive); none inside the
-    delay."""
+    """Closure rows bound Δω, in the direction of travel, by each lash's landing speed seen
+    from the engine (×i_t for the transmission, after the impact ratio; ×i_t·i_fd for the final
+    drive); none inside the delay."""
     import casadi as ca
 
     from controllers.mpc import build_problem
-    from controllers.mpc_qp import PARAMETERS, qp_data_function
+    from controllers.mpc_qp import PARAMETERS, prediction_function, qp_data_function
 
     st = MpcSettings()
     pr = build_problem(st, params, 5, 0.01)
     N, d = pr.shape.horizon, pr.pwa.delay_steps
     z0 = np.concatenate([[220.0, 219.0, -0.29, -10.0], np.full(d, -10.0)])
     plan = np.clip(-10 + 12.0 * np.arange(N), -10, 400)
-    out = qp_data_function(pr.shape)(z0, plan, np.full(N, 100.0), -10.0, *pr.model, pr.p)
+    args = (np.full(N, 100.0), -10.0, *pr.model, pr.p)
+    out = qp_data_function(pr.shape)(z0, plan, *args)
     uba, lba, modes = (np.array(ca.densify(out[i])).ravel() for i in (4, 3, 7))
-    hi, lo = uba[N:2 * N], lba[2 * N:3 * N]
+    hi, lo = uba[N:2 * N], lba[N:2 * N]
+    off_dw = np.array(prediction_function(pr.shape)(z0, plan, np.zeros(N), *args)[0]).ravel()
     P = dict(zip(PARAMETERS, pr.p, strict=True))
     i_t = params.gear_ratio(5)
     assert P["landing_speed_transmission"] == pytest.approx(st.landing_speed * i_t)
@@ -170,7 +172,33 @@ def test_speed_bounds_sit_where_the_schedule_closes_a_lash(params):
     up = [k for k in range(N) if modes[k] == -1 and modes[k + 1] > 0]
     land = [k for k in range(N) if abs(modes[k]) == 1 and modes[k + 1] == 2]
     assert up and land and up[0] < land[0]
-    # a closure row is two-sided and symmetric about the predicted offset: hi − lo = 2·speed
-    assert hi[up[0]] - lo[up[0]] == pytest.approx(2 * P["impact_ratio"]
-                                                  * P["landing_speed_transmission"])
-    assert hi[land[0]] - lo[land[0]] == pytest.approx(2 * P["landing_speed_final_drive"])
+    # closing upwards: an upper bound only, on Δω itself (row R·U ≤ v − off)
+    assert np.isinf(lo[up[0]]) and np.isinf(lo[land[0]])
+    assert hi[up[0]] + off_dw[up[0]] == pytest.approx(P["impact_ratio"]
+                                                      * P["landing_speed_transmission"])
+    assert hi[land[0]] + off_dw[land[0]] == pytest.approx(P["landing_speed_final_drive"])
+
+
+def test_four_mode_prediction_follows_the_full_plant_through_both_sub_gaps(params):
+    """From the state at the start of the seed tip-in, the MPC's model rolled forward 300 ms
+    under the commands then applied follows the full plant's Δω through both sub-gaps and the
+    transmission's impact; the lumped gap mode does not."""
+    from controllers.mpc_qp import prediction_function
+
+    ctrl = LinearMpc(record=True)
+    run_closed_loop(scenario_by_name("tip-in-traversal-500"), ctrl)
+    pr, N, k0 = ctrl.problem, ctrl.settings.horizon, 105
+    z0, _, req, last = ctrl.recorded[k0][0]
+    applied = np.array([u for _, u in ctrl.recorded[k0:k0 + N]])
+    dw = np.array(prediction_function(pr.shape)(z0, applied, applied, req, last, *pr.model,
+                                                pr.p)[0]).ravel()
+    actual = np.array([ctrl.recorded[k0 + j][0][0][:2] for j in range(1, N + 1)])
+    actual_dw = actual[:, 0] - actual[:, 1]
+    assert actual_dw.max() > 2.0  # a real crossing, not a creep
+    z, lumped = np.array(z0, float), []
+    for u in applied:
+        z = pr.pwa.step(z, u)
+        lumped.append(z[0] - z[1])
+    # measured: 0.20 rad/s at worst (the impact step), 0.06 typical; the lumped mode is off by 1.3
+    assert np.abs(dw - actual_dw).max() < 0.1 * actual_dw.max()
+    assert np.abs(np.array(lumped) - actual_dw).max() > 0.3 * actual_dw.max()
