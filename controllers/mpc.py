@@ -72,6 +72,9 @@ class MpcSettings:
     w_twist_rate: float = 400.0  # per (rad/s)² of Δω in contact: no shaft oscillation
     # rad/s at each lash's output shaft when it closes (soft bound), as the harness's clunk
     landing_speed: float = 0.5
+    # … for the final drive: its impact shows less at the wheels per rad/s (measured: above
+    # 0.7 the jerk rises faster than the response improves)
+    landing_speed_final_drive: float = 0.7
     # rad/s² (engine side) of the braking curve towards the flank ahead, inside the gap …
     approach_deceleration: float = 8.0
     # … over this many stages past the delay: a curve bound far out, on a schedule rolled from
@@ -93,7 +96,8 @@ class MpcSettings:
         if not (isinstance(self.max_solves, int) and 1 <= self.max_solves <= 10):
             raise ParameterError("mpc.max_solves", self.max_solves, "an integer in [1, 10]")
         for name in ("w_request", "w_delivered", "w_rate", "w_twist_rate", "landing_speed",
-                     "approach_deceleration", "slack_penalty", "torque_rate_limit"):
+                     "landing_speed_final_drive", "approach_deceleration", "slack_penalty",
+                     "torque_rate_limit"):
             check_positive(f"mpc.{name}", getattr(self, name))
         if self.preview not in PREVIEWS:
             raise ParameterError("mpc.preview", self.preview, f"one of {', '.join(PREVIEWS)}")
@@ -170,7 +174,8 @@ def parameter_vector(settings: MpcSettings, lumped: TwoInertiaParams, params,
              if lumped.inertia_upstream_final_drive > 0 else 1.0)
     values = {"half_gap": lumped.half_gap, "flank": lumped.sub_gap_flank, "impact_ratio": ratio,
               "landing_speed_transmission": settings.landing_speed * i_t,
-              "landing_speed_final_drive": settings.landing_speed * lumped.total_ratio,
+              "landing_speed_final_drive": settings.landing_speed_final_drive
+              * lumped.total_ratio,
               "rate_step": settings.torque_rate_limit * sample_time,
               "torque_min": lumped.motoring_torque, "torque_max": lumped.max_torque}
     return np.array([values[n] if n in values else getattr(settings, n) for n in PARAMETERS])
@@ -238,7 +243,8 @@ class LinearMpc(Controller):
 
     @classmethod
     def with_aggressiveness(cls, a: float) -> LinearMpc:
-        return cls(MpcSettings(landing_speed=0.2 + 1.3 * a))
+        return cls(MpcSettings(landing_speed=0.2 + 1.3 * a,
+                               landing_speed_final_drive=0.3 + 1.7 * a))
 
     def describe(self) -> str:
         return (f"mpc (N = {self.settings.horizon}, lands at {self.settings.landing_speed:g} "

@@ -166,8 +166,8 @@ def test_speed_bounds_sit_where_the_schedule_closes_a_lash(params):
     P = dict(zip(PARAMETERS, pr.p, strict=True))
     i_t = params.gear_ratio(5)
     assert P["landing_speed_transmission"] == pytest.approx(st.landing_speed * i_t)
-    assert P["landing_speed_final_drive"] == pytest.approx(st.landing_speed * i_t
-                                                           * params.final_drive.ratio)
+    assert P["landing_speed_final_drive"] == pytest.approx(
+        st.landing_speed_final_drive * i_t * params.final_drive.ratio)
     assert np.all(np.isinf(hi[:d])) and np.all(np.isinf(lo[:d]))
     up = [k for k in range(N) if modes[k] == -1 and modes[k + 1] > 0]
     land = [k for k in range(N) if abs(modes[k]) == 1 and modes[k + 1] == 2]
