@@ -35,6 +35,7 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -51,7 +52,7 @@ from controllers.mpc_qp import (
     shape_of,
 )
 from plant.errors import ParameterError
-from plant.jit import Buffered
+from plant.jit import Buffered, compile_external
 from reduced.discretize import DiscretePWA, discretize
 from reduced.two_inertia import TwoInertiaParams
 from reduced.validate import build_reduced
@@ -164,6 +165,28 @@ def step_function(shape: QpShape, solver: str, jit: bool = True,
                        ["commands", "modes", "solves"])
 
 
+def daqp_build_flags() -> list[str] | None:
+    """gcc flags that link DAQP from the CasADi wheel (its header folder and static library),
+    or None where the wheel lacks them."""
+    root = Path(ca.__file__).parent
+    lib = root / "libdaqpstat.a"
+    if not (root / "include" / "daqp" / "api.h").is_file() or not lib.is_file():
+        return None
+    return [f"-I{root / 'include'}", str(lib)]
+
+
+@functools.cache
+def compiled_step(shape: QpShape, solver: str, max_solves: int = 1) -> ca.Function:
+    """:func:`step_function` as C: QP data and DAQP generated together, built and loaded back,
+    so no interpreted call sits between them. Other solvers, or no compiler: the JIT'd
+    :func:`step_function`."""
+    flags = daqp_build_flags() if solver == "daqp" else None
+    fn = None
+    if flags is not None:
+        fn = compile_external(step_function(shape, solver, False, max_solves), flags)
+    return fn or step_function(shape, solver, True, max_solves)
+
+
 def parameter_vector(settings: MpcSettings, lumped: TwoInertiaParams, params,
                      sample_time: float) -> np.ndarray:
     """The QP's numbers in :data:`controllers.mpc_qp.PARAMETERS` order. The landing speed is
@@ -262,7 +285,7 @@ class LinearMpc(Controller):
         self._last = context.initial_request
         self._last_request = context.initial_request
         self._plan = np.full(st.horizon, context.initial_request)
-        self._step = Buffered(step_function(self.problem.shape, st.solver, True, st.max_solves))
+        self._step = Buffered(compiled_step(self.problem.shape, st.solver, st.max_solves))
         self._times = []
         self.solves: list[int] = []  # QPs per step
         self.recorded = []

@@ -7,7 +7,10 @@ conversion that would otherwise dominate a sub-millisecond call.
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import subprocess
 import tempfile
 import warnings
 
@@ -34,6 +37,30 @@ def compile_function(name: str, ins: list, outs: list, jit: bool) -> ca.Function
         except RuntimeError as exc:  # no working C compiler: same maths on the VM
             warnings.warn(f"JIT compilation failed, using CasADi's VM: {exc}", stacklevel=3)
     return ca.Function(name, ins, outs)
+
+
+def compile_external(fn: ca.Function,
+                     flags: list[str] | tuple[str, ...] = ()) -> ca.Function | None:
+    """``fn`` generated to C, built by gcc -O3 into a shared library in a temporary folder and
+    loaded back (``casadi.external``): the whole call runs compiled, plugins included (``flags``
+    carries their include folders and static libraries). None when no compiler builds it."""
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if gcc is None:
+        return None
+    folder = tempfile.mkdtemp(prefix="torqueshape_")
+    atexit.register(shutil.rmtree, folder, True)
+    name = fn.name()
+    cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    cg.add(fn)
+    cg.generate(folder + os.sep)
+    lib = os.path.join(folder, f"lib{name}.so")
+    cmd = [gcc, "-O3", "-fPIC", "-shared", f"{name}.c", *flags, "-o", lib, "-lm"]
+    try:
+        subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=folder)
+    except (OSError, subprocess.CalledProcessError) as exc:
+        warnings.warn(f"compiling {name} failed, using CasADi's VM: {exc}", stacklevel=2)
+        return None
+    return ca.external(name, lib)
 
 
 class Buffered:
