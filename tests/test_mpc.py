@@ -202,3 +202,27 @@ def test_four_mode_prediction_follows_the_full_plant_through_both_sub_gaps(param
     # measured: 0.20 rad/s at worst (the impact step), 0.06 typical; the lumped mode is off by 1.3
     assert np.abs(dw - actual_dw).max() < 0.1 * actual_dw.max()
     assert np.abs(np.array(lumped) - actual_dw).max() > 0.3 * actual_dw.max()
+
+
+def test_re_solving_on_the_solutions_schedule_stops_when_it_holds(params):
+    """With ``max_solves`` > 1 the step poses the QP again on its solution's own schedule: a
+    step that took k < max QPs returned commands whose roll-out follows the schedule they were
+    solved on; with one QP the step never re-solves."""
+    from controllers.mpc import step_function
+    from controllers.mpc_qp import schedule_function
+
+    ctrl = LinearMpc(record=True)
+    run_closed_loop(scenario_by_name("tip-in-traversal-500"), ctrl)
+    pr = ctrl.problem
+    assert set(ctrl.solves) == {1}
+    step3 = step_function(pr.shape, "daqp", False, 3)
+    schedule = schedule_function(pr.shape)
+    counts = []
+    for (z0, plan, ref, last), _ in ctrl.recorded[95:140]:
+        U, modes, solves = step3(z0, plan, ref, last, *pr.model, pr.p)
+        k = round(float(solves))
+        counts.append(k)
+        own = np.array(schedule(z0, U, ref, *pr.model, pr.p)).ravel()
+        if k < 3:
+            assert own.tolist() == np.array(modes).ravel().tolist()
+    assert max(counts) > 1 and min(counts) == 1  # the traversal re-poses some steps, not all
