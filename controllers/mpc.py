@@ -270,8 +270,9 @@ class LinearMpc(Controller):
                                landing_speed_final_drive=0.3 + 1.7 * a))
 
     def describe(self) -> str:
-        return (f"mpc (N = {self.settings.horizon}, lands at {self.settings.landing_speed:g} "
-                "rad/s)")
+        st = self.settings
+        return (f"mpc (N = {st.horizon}, lands at {st.landing_speed:g}/"
+                f"{st.landing_speed_final_drive:g} rad/s)")
 
     def solve_times_ms(self) -> list[float]:
         return list(self._times)

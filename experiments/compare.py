@@ -23,7 +23,8 @@ from plant.steady_state import solve_operating_point
 DEFAULT_SCENARIOS = ("tip-in-traversal-500", "tip-in-traversal-1000", "tip-out-traversal-150")
 SWEEP_LEVELS = (0.05, 0.15, 0.3, 0.45, 0.6, 0.75, 0.9, 1.0)
 HEADLINE = ("clunk_rad_s", "impact_torque_rate_nm_s", "jerk_peak_m_s3", "shuffle_p2p_m_s2",
-            "vdv_m_s175", "response_time_s", "traversal_time_s", "fallbacks")
+            "shuffle_residual_p2p_m_s2", "vdv_m_s175", "response_time_s", "traversal_time_s",
+            "fallbacks")
 
 
 def reference_acceleration(scenario: Scenario) -> tuple[float, float]:

@@ -72,11 +72,15 @@ def shuffle_p2p(trace: Trace, window_s: float = 1.0, cutoff_hz: float = DEFAULT_
 METRIC_NAMES = (
     "clunk_rad_s", "clunk_transmission_rad_s", "clunk_final_drive_rad_s",
     "impact_torque_rate_nm_s", "jerk_peak_m_s3", "jerk_rms_m_s3", "vdv_m_s175",
-    "shuffle_p2p_m_s2", "shuffle_settling_s", "response_time_s", "traversal_time_s",
+    "shuffle_p2p_m_s2", "shuffle_residual_p2p_m_s2", "shuffle_settling_s", "response_time_s",
+    "traversal_time_s",
     "fallbacks", "solve_ms_median", "solve_ms_p99",
 )
 IMPACT_WINDOW_S = 0.05
 SHUFFLE_WINDOW_S = 1.0
+# the residual shuffle leaves out the first 250 ms after the last closure: the acceleration's
+# own rise (≈0.1 s for a fast response) passes the 2 Hz high-pass as "oscillation" too
+RESIDUAL_DELAY_S = 0.25
 SETTLING_FRACTION = 0.1
 RESPONSE_FRACTION = 0.9
 
@@ -144,7 +148,8 @@ def drivability_metrics(trace: Trace, *, t_change: float, a_final: float, gear_r
     relative speed / i_t; final drive: at its output). Impact torque rate: peak |dT/dt| of the
     half-shaft torque within 50 ms after each closure. Jerk peak/RMS: the model's jerk over the
     window. Shuffle: peak-to-peak of the oscillating part of acceleration over 1 s after the
-    last closure, settling when it stays below 10% of its peak. Traversal: first gap opening to
+    last closure (residual: the same from 250 ms after it, the ringing without the rise),
+    settling when it stays below 10% of its peak. Traversal: first gap opening to
     last closure in the window.
     """
     t = trace.time
@@ -163,6 +168,8 @@ def drivability_metrics(trace: Trace, *, t_change: float, a_final: float, gear_r
     last = closures[-1].time if closures else t0
     end = min(last + SHUFFLE_WINDOW_S, t1)
     p2p = peak_to_peak(t, osc, last, end) if end - last > 3 * (t[1] - t[0]) else 0.0
+    rest = last + RESIDUAL_DELAY_S
+    residual = peak_to_peak(t, osc, rest, end) if end - rest > 3 * (t[1] - t[0]) else 0.0
     openings = [e.time for e in trace.events if e.kind == "opening" and t0 <= e.time <= t1]
     traversal = (closures[-1].time - openings[0]) if (closures and openings
                                                        and openings[0] < closures[-1].time) else 0.0
@@ -177,6 +184,7 @@ def drivability_metrics(trace: Trace, *, t_change: float, a_final: float, gear_r
         "jerk_rms_m_s3": float(np.sqrt(np.mean(jerk**2))),
         "vdv_m_s175": vdv(t[sel], accel[sel]),
         "shuffle_p2p_m_s2": p2p,
+        "shuffle_residual_p2p_m_s2": residual,
         "shuffle_settling_s": settling_time(t, osc, last, t1),
         "response_time_s": response_time(t, accel, t_change, a_start, a_final),
         "traversal_time_s": float(traversal),

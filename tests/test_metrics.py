@@ -90,3 +90,19 @@ def test_settling_time_of_a_decaying_oscillation():
     osc = np.where(T >= 1.0, np.exp(-(T - 1.0) / 0.2) * np.sin(2 * np.pi * 7 * (T - 1.0)), 0.0)
     ts = settling_time(T, osc, 1.0, 4.0)
     assert ts == pytest.approx(0.2 * math.log(10), abs=0.08)  # envelope reaches 10% at τ·ln10
+
+
+def test_residual_shuffle_leaves_out_the_rise_but_keeps_the_ringing():
+    """A clean 0.1 s rise of acceleration after the closure reads as 'shuffle' through the 2 Hz
+    high-pass; the residual (from 250 ms on) does not see it, but sees ringing that lasts."""
+    closure = [BacklashEvent(1.0, "final_drive", "closing", "positive", 1.0)]
+    rise = np.clip((T - 1.0) / 0.1, 0, 1)
+    m = drivability_metrics(_trace(rise, events=closure), t_change=0.5, a_final=1.0,
+                            gear_ratio=1.52)
+    assert m["shuffle_p2p_m_s2"] > 0.3
+    assert m["shuffle_residual_p2p_m_s2"] < 0.1 * m["shuffle_p2p_m_s2"]
+    ring = rise + 0.2 * np.sin(2 * np.pi * 7.0 * (T - 1.0)) * np.exp(-(T - 1.0) / 2.0) * (T > 1.0)
+    m = drivability_metrics(_trace(ring, events=closure), t_change=0.5, a_final=1.0,
+                            gear_ratio=1.52)
+    assert m["shuffle_residual_p2p_m_s2"] == pytest.approx(2 * 0.2 * math.exp(-0.25 / 2.0),
+                                                          rel=0.1)
