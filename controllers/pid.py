@@ -176,7 +176,15 @@ class ActiveDampingPid(Controller):
         return (tx, fd) if self._target > 0 else (fd, tx)
 
     def _landing_speed(self) -> float:
-        return self._gaps()[self._stage][2]
+        """The landing speed at the next flank. At the first flank no faster than the second
+        gap can still be crossed in the time the torque takes to arrive (gap / (delay + lag)):
+        on a tip-out the short transmission gap follows the final drive's, and an engine side
+        arriving fast from the first would hit the second before any braking torque acts."""
+        gaps = self._gaps()
+        if self._stage == 1:
+            return gaps[1][2]
+        t_pipe = self._delay_steps * self.context.sample_time + self._tau_lag
+        return min(gaps[0][2], max(gaps[1][2], gaps[1][0] / t_pipe))
 
     def _inertia(self) -> float:
         return self._gaps()[self._stage][1]

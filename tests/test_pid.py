@@ -96,3 +96,13 @@ def test_robust_to_plant_changes_with_nominal_tuning(params, backlash, stiffness
         out[name] = (m["clunk_rad_s"], float(np.ptp(osc[late])), res.fallbacks)
     assert out["pid"][0] <= 0.6 * out["none"][0]  # at least 40% lower clunk
     assert out["pid"][1] < 0.05 and out["pid"][2] == 0  # settled, no instability, no fallback
+
+
+def test_tip_out_brakes_into_the_short_transmission_gap():
+    """A tip-out opens the final drive first; the transmission's gap behind it is short, so
+    the first crossing is held to what the second can still brake from: both land softly (the
+    issue's -50% clunk bound), the transmission no harder than its landing target."""
+    res, m = _run("tip-out-traversal-150", ActiveDampingPid())
+    _, base = _run("tip-out-traversal-150", PassThrough())
+    assert m["clunk_rad_s"] <= 0.5 * base["clunk_rad_s"]
+    assert m["clunk_transmission_rad_s"] <= PidSettings().landing_clunk
