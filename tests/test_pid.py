@@ -102,7 +102,7 @@ def test_tip_out_brakes_into_the_short_transmission_gap():
     """A tip-out opens the final drive first; the transmission's gap behind it is short, so
     the first crossing is held to what the second can still brake from: both land softly (the
     issue's -50% clunk bound), the transmission no harder than its landing target."""
-    res, m = _run("tip-out-traversal-150", ActiveDampingPid())
+    _, m = _run("tip-out-traversal-150", ActiveDampingPid())
     _, base = _run("tip-out-traversal-150", PassThrough())
     assert m["clunk_rad_s"] <= 0.5 * base["clunk_rad_s"]
     assert m["clunk_transmission_rad_s"] <= PidSettings().landing_clunk
