@@ -87,6 +87,9 @@ class MpcSettings:
     solver: str = "daqp"
     # QPs per step: re-posed on the solution's own mode schedule while it differs (1: never)
     max_solves: int = 1
+    # at a departure from the start contact, the first schedule from the request itself when
+    # it leaves sooner than the previous plan's (see controllers.mpc._departure_plan)
+    seed_departure: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and 5 <= self.horizon <= 200):
@@ -119,23 +122,54 @@ def solver_options(solver: str) -> dict:
     return opts
 
 
+def _stages_before_departure(modes: ca.MX) -> ca.MX:
+    """How many leading stages of a schedule keep its first mode."""
+    same = modes == modes[0]
+    count, run = ca.MX(0), ca.MX(1)
+    for k in range(modes.numel()):
+        run = run * same[k]
+        count = count + run
+    return count
+
+
+def _departure_plan(schedule: ca.Function, z0, plan, request, last, model, p, N: int):
+    """The plan that sets the first schedule: the shifted previous plan, or — while the
+    driveline still rests on the flank the driver asks to leave — the request itself (rate
+    limited from the last command) if its roll-out leaves that contact sooner. A contact-only
+    previous plan would pose the first QPs of a tip-in without the gap ahead: they push as if
+    the shafts took the torque, and the transmission then closes faster than planned."""
+    P = dict(zip(PARAMETERS, ca.vertsplit(p), strict=True))
+    steps = P["rate_step"] * ca.DM(np.arange(1, N + 1))
+    pushed = ca.fmin(ca.fmax(request, last - steps), last + steps)
+    own, asked = schedule(z0, plan, request, *model, p), schedule(z0, pushed, request, *model, p)
+    direction = ca.if_else(request[N - 1] >= 0, 1, -1)
+    start = own[0]
+    leaving = ca.logic_and(ca.fabs(start) > 1.5, start * direction < 0)
+    sooner = _stages_before_departure(asked) < _stages_before_departure(own)
+    return ca.if_else(ca.logic_and(leaving, sooner), pushed, plan)
+
+
 @functools.cache
-def step_function(shape: QpShape, solver: str, jit: bool = True,
-                  max_solves: int = 4) -> ca.Function:
+def step_function(shape: QpShape, solver: str, jit: bool = True, max_solves: int = 1,
+                  seed_departure: bool = True) -> ca.Function:
     """One MPC step as a Function: (z0, plan, request[N], u_{−1}, model…, p) →
     (commands U, modes, solves).
 
-    ``plan`` (the previous solution, shifted) sets the first mode schedule and warm-starts.
-    While the solution's own roll-out follows another schedule, the QP is posed again on that
-    one (at most ``max_solves`` QPs; the re-solves are conditional, so a step whose schedule
-    holds costs one QP and one roll-out). ``modes``: the schedule U was solved on; ``solves``:
-    how many QPs it took."""
+    ``plan`` (the previous solution, shifted) sets the first mode schedule and warm-starts;
+    with ``seed_departure``, :func:`_departure_plan` may replace it when a tip-in or tip-out
+    begins. While the solution's own roll-out follows another schedule, the QP is posed again
+    on that one (at most ``max_solves`` QPs; the re-solves are conditional, so a step whose
+    schedule holds costs one QP and one roll-out). ``modes``: the schedule U was solved on;
+    ``solves``: how many QPs it took."""
     data = qp_data_function(shape, jit)
     schedule = schedule_function(shape, jit)
     N = shape.horizon
     ins = data.mx_in()
-    z0, plan, rest = ins[0], ins[1], ins[2:]
+    z0, rest = ins[0], ins[2:]
     model, p = ins[4:-1], ins[-1]
+    plan = ins[1]
+    if seed_departure:
+        plan = _departure_plan(schedule, z0, plan, ins[2], ins[3], model, p, N)
     qp = None
 
     def solve(first_plan):
@@ -176,15 +210,17 @@ def daqp_build_flags() -> list[str] | None:
 
 
 @functools.cache
-def compiled_step(shape: QpShape, solver: str, max_solves: int = 1) -> ca.Function:
+def compiled_step(shape: QpShape, solver: str, max_solves: int = 1,
+                  seed_departure: bool = True) -> ca.Function:
     """:func:`step_function` as C: QP data and DAQP generated together, built and loaded back,
     so no interpreted call sits between them. Other solvers, or no compiler: the JIT'd
     :func:`step_function`."""
     flags = daqp_build_flags() if solver == "daqp" else None
     fn = None
     if flags is not None:
-        fn = compile_external(step_function(shape, solver, False, max_solves), flags)
-    return fn or step_function(shape, solver, True, max_solves)
+        fn = compile_external(step_function(shape, solver, False, max_solves, seed_departure),
+                              flags)
+    return fn or step_function(shape, solver, True, max_solves, seed_departure)
 
 
 def parameter_vector(settings: MpcSettings, lumped: TwoInertiaParams, params,
@@ -286,7 +322,8 @@ class LinearMpc(Controller):
         self._last = context.initial_request
         self._last_request = context.initial_request
         self._plan = np.full(st.horizon, context.initial_request)
-        self._step = Buffered(compiled_step(self.problem.shape, st.solver, st.max_solves))
+        self._step = Buffered(compiled_step(self.problem.shape, st.solver, st.max_solves,
+                                            st.seed_departure))
         self._times = []
         self.solves: list[int] = []  # QPs per step
         self.recorded = []

@@ -45,7 +45,8 @@ def step_for_gear(settings: MpcSettings, params: DrivelineParams, gear,
                   sample_time: float = 0.01) -> tuple[ca.Function, MpcProblem]:
     """The step with the gear's model and the settings as constants (inputs: the state only)."""
     problem = build_problem(settings, params, gear, sample_time)
-    generic = step_function(problem.shape, settings.solver, False, settings.max_solves)
+    generic = step_function(problem.shape, settings.solver, False, settings.max_solves,
+                            settings.seed_departure)
     N, nz = problem.shape.horizon, problem.shape.n_state
     z0, plan = ca.MX.sym("z0", nz), ca.MX.sym("plan", N)
     request, last = ca.MX.sym("request", N), ca.MX.sym("last")

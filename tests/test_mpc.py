@@ -226,3 +226,29 @@ def test_re_solving_on_the_solutions_schedule_stops_when_it_holds(params):
         if k < 3:
             assert own.tolist() == np.array(modes).ravel().tolist()
     assert max(counts) > 1 and min(counts) == 1  # the traversal re-poses some steps, not all
+
+
+def test_a_tip_in_starts_on_the_schedule_of_the_request_when_it_leaves_sooner(params):
+    """On the flank the driver asks to leave, a contact-only previous plan would hide the gap
+    from the first QPs; the step poses them on the request's own schedule instead, and the
+    1000 N·m/s tip-in's transmission then closes softer."""
+    from controllers.mpc import step_function
+
+    s = scenario_by_name("tip-in-traversal-1000")
+    ctrl = LinearMpc(record=True)
+    run_closed_loop(s, ctrl)
+    pr = ctrl.problem
+    z0, plan, ref, last = ctrl.recorded[101][0]  # the first period of the ramp
+    seeded = step_function(pr.shape, "daqp", False, 1, True)
+    plain = step_function(pr.shape, "daqp", False, 1, False)
+    m_seeded = np.array(seeded(z0, plan, ref, last, *pr.model, pr.p)[1]).ravel()
+    m_plain = np.array(plain(z0, plan, ref, last, *pr.model, pr.p)[1]).ravel()
+    assert set(m_plain.tolist()) == {-2.0}  # the flat previous plan never leaves the flank
+    assert -1.0 in m_seeded.tolist()  # the request's does: the gap is in the first QP
+    clunk = {}
+    for seed in (True, False):
+        from experiments.compare import _row, reference_acceleration
+
+        res = run_closed_loop(s, LinearMpc(MpcSettings(seed_departure=seed)))
+        clunk[seed] = _row(res, reference_acceleration(s)).metrics["clunk_transmission_rad_s"]
+    assert clunk[True] < 0.85 * clunk[False]
