@@ -71,11 +71,11 @@ class MpcSettings:
     w_delivered: float = 1.0  # per (N·m)² of delivered torque away from the request
     w_rate: float = 0.02  # per (N·m)² of command change
     w_twist_rate: float = 400.0  # per (rad/s)² of Δω in contact: no shaft oscillation
-    # rad/s at each lash's output shaft when it closes (soft bound), as the harness's clunk
-    landing_speed: float = 0.5
-    # … for the final drive: its impact shows less at the wheels per rad/s (measured: above
-    # 0.7 the jerk rises faster than the response improves)
-    landing_speed_final_drive: float = 0.7
+    # rad/s at each lash's output shaft when it closes (soft bound), as the harness's clunk:
+    # the transmission's and the final drive's (measured on the seed tip-ins, docs/mpc.md: the
+    # pair keeps clunk 80% below `none`'s on both; landing faster responds sooner)
+    landing_speed: float = 0.45
+    landing_speed_final_drive: float = 0.6
     # rad/s² (engine side) of the braking curve towards the flank ahead, inside the gap …
     approach_deceleration: float = 8.0
     # … over this many stages past the delay: a curve bound far out, on a schedule rolled from
