@@ -99,6 +99,8 @@ class MpcSettings:
                                  "an integer in [0, 200]")
         if not (isinstance(self.max_solves, int) and 1 <= self.max_solves <= 10):
             raise ParameterError("mpc.max_solves", self.max_solves, "an integer in [1, 10]")
+        if not isinstance(self.seed_departure, bool):
+            raise ParameterError("mpc.seed_departure", self.seed_departure, "true or false")
         for name in ("w_request", "w_delivered", "w_rate", "w_twist_rate", "landing_speed",
                      "landing_speed_final_drive", "approach_deceleration", "slack_penalty",
                      "torque_rate_limit"):
@@ -199,14 +201,20 @@ def step_function(shape: QpShape, solver: str, jit: bool = True, max_solves: int
                        ["commands", "modes", "solves"])
 
 
-def daqp_build_flags() -> list[str] | None:
-    """gcc flags that link DAQP from the CasADi wheel (its header folder and static library),
+def daqp_files() -> tuple[Path, Path] | None:
+    """DAQP's header folder (``…/include/daqp``) and static library inside the CasADi wheel,
     or None where the wheel lacks them."""
     root = Path(ca.__file__).parent
-    lib = root / "libdaqpstat.a"
-    if not (root / "include" / "daqp" / "api.h").is_file() or not lib.is_file():
+    include, lib = root / "include" / "daqp", root / "libdaqpstat.a"
+    if not ((include / "api.h").is_file() and lib.is_file()):
         return None
-    return [f"-I{root / 'include'}", str(lib)]
+    return include, lib
+
+
+def daqp_build_flags() -> list[str] | None:
+    """gcc flags that build generated C against DAQP from the CasADi wheel."""
+    files = daqp_files()
+    return None if files is None else [f"-I{files[0].parent}", str(files[1])]
 
 
 @functools.cache

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from controllers.mpc import MpcProblem, MpcSettings, build_problem, step_function
+from controllers.mpc import MpcProblem, MpcSettings, build_problem, daqp_files, step_function
 from plant.errors import ParameterError
 from plant.parameters import DrivelineParams, validate_gear
 
@@ -58,12 +58,11 @@ def step_for_gear(settings: MpcSettings, params: DrivelineParams, gear,
 
 
 def _daqp_files() -> tuple[Path, Path]:
-    """DAQP's header folder and static library inside the CasADi wheel."""
-    root = Path(ca.__file__).parent
-    include, lib = root / "include" / "daqp", root / "libdaqpstat.a"
-    if not (include.is_dir() and lib.is_file()):
-        raise RuntimeError(f"DAQP's headers or static library are missing from {root}")
-    return include, lib
+    files = daqp_files()
+    if files is None:
+        raise RuntimeError(f"DAQP's headers or static library are missing from "
+                           f"{Path(ca.__file__).parent}")
+    return files
 
 
 def build_command(solver: str, c_name: str, library: str) -> list[str]:

@@ -11,18 +11,22 @@ plastic impact where stage k crosses φ_f upwards, the engine group meeting the 
 on the wheel side: Δω⁺ = r·Δω, r = J_e+t / J_up-to-pinion (identity otherwise).
 
 The mode schedule m_0 … m_N comes from rolling this model forward under ``plan`` (the previous
-solution, shifted); along that schedule the model is affine in the commands U, so
+solution, shifted), never back against the side the driver asks for (sign of r_{N−1}); along
+that schedule the model is affine in the commands U, so
 ``z_{k+1} = z_free,k+1 + Σ_{j≤k} G_{k+1,j} u_j`` (condensed: only the commands and one slack per
 stage are unknowns). With Δω = ω₁ − ω₂ (row ``R``) and the lash angle φ (row ``Φ``)::
 
     min  Σ w_r (u_k − r_k)² + w_T (T_{k+1} − r_k)² + w_du (u_k − u_{k−1})²
          + Σ_{contact k+1} w_y Δω_{k+1}² + Σ (ρ s_k + s_k²)      (T: delivered torque)
     s.t. T_motor ≤ u_k ≤ T_full,  |u_k − u_{k−1}| ≤ rate·T                       (hard)
-         |Δω_{k+1}| ≤ ω_e + s_k    where stage k closes element e: the transmission crossing
-                                   φ_f upwards or landing at −α, the final drive crossing φ_f
-                                   downwards or landing at +α (ω_e: its landing speed, engine
-                                   side; upwards through φ_f the bound is on r·Δω, after impact)
-         φ_{k+1} + s_k ≥ α or φ_f  (upwards; ≤ −α or φ_f downwards) there: the closure is real
+         ±Δω_{k+1} ≤ ω_e + s_k     where stage k closes lash e, in the direction of travel: the
+                                   transmission crossing φ_f upwards or landing at −α, the
+                                   final drive crossing φ_f downwards or landing at +α (ω_e: its
+                                   landing speed, engine side; upwards through φ_f, Δω after
+                                   the impact is held to r·ω_e)
+         ±Δω_{k+1} + c_k φ_{k+1} ≤ s̄_k + c_k φ̄_{k+1} + s_k   in the gap, the first stages past
+                                   the delay: the braking curve (:func:`_flag_function`)
+         φ_{k+1} + s_k ≥ α  (or φ_{k+1} − s_k ≤ −α) where stage k lands in contact
          s_k ≥ 0        (no bound where the commands cannot reach yet: k < delay)
 
 Every flag (mode, closure, arrival) is a 0/1 expression of the rolled schedule, so the whole

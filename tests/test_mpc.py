@@ -46,6 +46,14 @@ def test_mpc_settings_are_validated():
         MpcSettings(horizon=2)
     with pytest.raises(ParameterError, match=r"mpc\.solver"):
         MpcSettings(solver="gurobi")
+    with pytest.raises(ParameterError, match=r"mpc\.approach_stages"):
+        MpcSettings(approach_stages=2.5)
+    with pytest.raises(ParameterError, match=r"mpc\.max_solves"):
+        MpcSettings(max_solves=0)
+    with pytest.raises(ParameterError, match=r"mpc\.seed_departure"):
+        MpcSettings(seed_departure="yes")
+    with pytest.raises(ParameterError, match=r"mpc\.landing_speed_final_drive"):
+        MpcSettings(landing_speed_final_drive=-1.0)
 
 
 def _robustness_run(params, backlash, stiffness, mass):
