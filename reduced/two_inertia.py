@@ -19,6 +19,8 @@ lumped value is computed from the full parameter set:
   which is on the wheel side of the transmission gap during a tip-in's first traversal and on
   the engine side after it, so either lumping is wrong for half the crossing (with it on J₁
   the gap closes 9 ms late instead of 2 ms); controllers see it as a small disturbance.
+  :meth:`TwoInertiaModel.sub_gap_modes` splits the gap where the transmission's part ends and
+  puts the loss, and the gear set's inertia, on the side each sits on.
 - **Backlash**: one half-gap α = b_tx + b_fd·i_t·i_fd (the final drive's gap seen from the
   input), in series with k, with the same non-sticking elastic law as the full plant.
 
