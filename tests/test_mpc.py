@@ -260,3 +260,21 @@ def test_a_tip_in_starts_on_the_schedule_of_the_request_when_it_leaves_sooner(pa
         res = run_closed_loop(s, LinearMpc(MpcSettings(seed_departure=seed)))
         clunk[seed] = _row(res, reference_acceleration(s)).metrics["clunk_transmission_rad_s"]
     assert clunk[True] < 0.85 * clunk[False]
+
+
+@pytest.mark.parametrize("gear", [1, 10])
+def test_one_compiled_step_serves_the_extreme_gears(gear):
+    """The QP's shape does not depend on the gear: the same compiled step, fed 1st or 10th
+    gear's model, lands the seed tip-in softer than `none`, without a fallback."""
+    import dataclasses
+
+    from controllers.baselines import PassThrough
+    from experiments.compare import _row, reference_acceleration
+
+    s = dataclasses.replace(scenario_by_name("tip-in-traversal-500"), gear=gear)
+    ref = reference_acceleration(s)
+    base = _row(run_closed_loop(s, PassThrough()), ref).metrics
+    res = run_closed_loop(s, LinearMpc())
+    m = _row(res, ref).metrics
+    assert res.fallbacks == 0
+    assert m["clunk_rad_s"] < 0.5 * base["clunk_rad_s"]
