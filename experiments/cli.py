@@ -143,9 +143,11 @@ def cmd_mpc_codegen(args: argparse.Namespace) -> int:
     settings = MpcSettings(horizon=args.horizon)
     written = generate(Path(args.out), args.gear, solver=args.solver, settings=settings,
                        params=params, sample_time=args.sample_time)
+    top = [w for w in written if w.parent == Path(args.out)]
+    headers = len(written) - len(top)
     print(f"gear {args.gear}: one MPC step (N = {args.horizon}, {args.solver}) as C; wrote "
-          + ", ".join(str(w) for w in written if w.parent == Path(args.out))
-          + (f" and {len(written) - 3} DAQP files" if len(written) > 3 else ""))
+          + ", ".join(str(w) for w in top)
+          + (f" and {headers} DAQP headers in {Path(args.out) / 'daqp'}" if headers else ""))
     return 0
 
 
