@@ -278,3 +278,38 @@ def test_one_compiled_step_serves_the_extreme_gears(gear):
     m = _row(res, ref).metrics
     assert res.fallbacks == 0
     assert m["clunk_rad_s"] < 0.5 * base["clunk_rad_s"]
+
+
+def test_the_qp_is_feasible_from_any_state_and_keeps_its_hard_bounds(params):
+    """The slacks make every soft bound give way, so the QP solves from any state in (and well
+    beyond) a traversal: in contact or in either sub-gap, moving either way, any plan and
+    request; the commands stay within the torque range and the rate limit."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from controllers.mpc import build_problem, compiled_step
+    from plant.jit import Buffered
+
+    mpc = MpcSettings()
+    pr = build_problem(mpc, params, 5, 0.01)
+    step = Buffered(compiled_step(pr.shape, "daqp"))
+    N, d = pr.shape.horizon, pr.pwa.delay_steps
+    lo, hi = pr.lumped.motoring_torque, pr.lumped.max_torque
+    torque = st.floats(lo, hi)
+
+    @settings(max_examples=60, deadline=None)
+    @given(phi=st.floats(-0.45, 0.45), dw=st.floats(-6.0, 6.0), T=torque,
+           past=st.lists(torque, min_size=d, max_size=d),
+           plan=st.lists(torque, min_size=N, max_size=N),
+           req0=st.floats(-30.0, 300.0), rate=st.floats(-1000.0, 1000.0), last=torque)
+    def check(phi, dw, T, past, plan, req0, rate, last):
+        z0 = np.array([220.0 + dw, 220.0, phi, T, *past])
+        req = np.clip(req0 + rate * 0.01 * np.arange(1, N + 1), lo, hi)
+        U, modes, _ = step(z0, np.array(plan), req, last, *pr.model, pr.p)
+        U = U.ravel()
+        assert np.all(np.isfinite(U))
+        assert U.min() >= lo - 1e-6 and U.max() <= hi + 1e-6
+        steps = np.abs(np.diff(np.concatenate([[last], U])))
+        assert steps.max() <= mpc.torque_rate_limit * 0.01 + 1e-6
+
+    check()
