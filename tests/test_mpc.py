@@ -305,7 +305,7 @@ def test_the_qp_is_feasible_from_any_state_and_keeps_its_hard_bounds(params):
     def check(phi, dw, T, past, plan, req0, rate, last):
         z0 = np.array([220.0 + dw, 220.0, phi, T, *past])
         req = np.clip(req0 + rate * 0.01 * np.arange(1, N + 1), lo, hi)
-        U, modes, _ = step(z0, np.array(plan), req, last, *pr.model, pr.p)
+        U, _, _ = step(z0, np.array(plan), req, last, *pr.model, pr.p)
         U = U.ravel()
         assert np.all(np.isfinite(U))
         assert U.min() >= lo - 1e-6 and U.max() <= hi + 1e-6
