@@ -12,14 +12,16 @@ the commands are the unknowns); the maths and the one symbolic Function that bui
 
 Objective: the delivered torque follows the driver's request (extrapolated along its current
 rate over the horizon, clipped to the engine's range), the command stays near it, command steps
-and the twist rate Δω in contact are penalized; hard torque and rate bounds; soft bounds, with
-exact (ℓ₁) penalties so the QP is always feasible: |Δω| at each predicted closure within the
+and the twist rate Δω in contact are penalized (k·Δω is most of the shaft torque's rate, so of
+the jerk); hard torque and rate bounds; soft bounds, with ℓ₁ penalties so the QP is always
+feasible: Δω in the direction of travel at each predicted closure within the
 closing lash's landing speed (set at its output shaft, as the harness measures clunk), and
 inside the gap a braking curve towards the flank ahead.
 
 Solver: one QP per step through CasADi ``conic`` (DAQP by default; qpOASES, OSQP, qrqp
 selectable; HPIPM needs stage-wise variables, not a condensed QP), built once per horizon
-and state size and bound to NumPy buffers; the previous plan warm-starts it. Optionally
+and state size and bound to NumPy buffers; the previous plan is its initial guess x0 (DAQP, the
+default, starts cold: CasADi's DAQP interface does not read x0; ~0.2 ms a solve). Optionally
 (``max_solves``) the QP is posed again on its solution's own schedule. A failed solve raises,
 and the harness counts the fallback.
 
@@ -157,7 +159,7 @@ def step_function(shape: QpShape, solver: str, jit: bool = True, max_solves: int
     """One MPC step as a Function: (z0, plan, request[N], u_{−1}, model…, p) →
     (commands U, modes, solves).
 
-    ``plan`` (the previous solution, shifted) sets the first mode schedule and warm-starts;
+    ``plan`` (the previous solution, shifted) sets the first mode schedule and is x0;
     with ``seed_departure``, :func:`_departure_plan` may replace it when a tip-in or tip-out
     begins. While the solution's own roll-out follows another schedule, the QP is posed again
     on that one (at most ``max_solves`` QPs; the re-solves are conditional, so a step whose
