@@ -48,6 +48,7 @@ from controllers.mpc_qp import (
     MODE_ORDER,
     PARAMETERS,
     QpShape,
+    driver_direction,
     model_arguments,
     qp_data_function,
     schedule_function,
@@ -146,7 +147,7 @@ def _departure_plan(schedule: ca.Function, z0, plan, request, last, model, p, N:
     steps = P["rate_step"] * ca.DM(np.arange(1, N + 1))
     pushed = ca.fmin(ca.fmax(request, last - steps), last + steps)
     own, asked = schedule(z0, plan, request, *model, p), schedule(z0, pushed, request, *model, p)
-    direction = ca.if_else(request[N - 1] >= 0, 1, -1)
+    direction = driver_direction(request)
     start = own[0]
     leaving = ca.logic_and(ca.fabs(start) > 1.5, start * direction < 0)
     sooner = _stages_before_departure(asked) < _stages_before_departure(own)

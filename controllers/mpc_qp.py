@@ -113,6 +113,49 @@ def _weights(code) -> list:
     return [code > 1.5, (code > 0) * (code < 1.5), (code < 0) * (code > -1.5), code < -1.5]
 
 
+def driver_direction(request):
+    """+1 where the request at the horizon's end asks for positive torque, −1 otherwise: the
+    side the schedule's ratchet and the departure seed travel towards."""
+    return ca.if_else(request[request.numel() - 1] >= 0, 1, -1)
+
+
+def _stage_symbols(shape: QpShape):
+    """The per-stage model inputs: A (as given, and projected on A's sparsity: structural zeros
+    cost no operations), B and f per mode, half gap, sub-gap flank, impact ratio, direction."""
+    nz = shape.n_state
+    A_in = [ca.SX.sym(f"A_{m}", nz, nz) for m in MODE_ORDER]
+    A_m = [ca.project(Ai, shape.sparsity()) for Ai in A_in]
+    B_m = [ca.SX.sym(f"B_{m}", nz) for m in MODE_ORDER]
+    f_m = [ca.SX.sym(f"f_{m}", nz) for m in MODE_ORDER]
+    a, flank, ratio = ca.SX.sym("half_gap"), ca.SX.sym("flank"), ca.SX.sym("impact_ratio")
+    return A_in, A_m, B_m, f_m, a, flank, ratio, ca.SX.sym("direction")
+
+
+def _mode_step(shape: QpShape, z, m, u, A_m, B_m, f_m, a, flank, ratio, direction):
+    """One step of the four-mode model from z in mode m: the mode's (A, B, f), the next mode
+    (:func:`_ratchet`) and the impact map J = I + (r − 1)·e₀(e₀ − e₁)ᵀ where the step leaves
+    the transmission's sub-gap upwards (ω₁⁺ = ω₂ + r(ω₁ − ω₂)); z⁺ = J (A z + B u + f)."""
+    nz, li = shape.n_state, shape.lash_index
+    w = _weights(m)
+    Ak = sum(wi * Ai for wi, Ai in zip(w, A_m, strict=True))
+    Bk = sum(wi * Bi for wi, Bi in zip(w, B_m, strict=True))
+    fk = sum(wi * fi for wi, fi in zip(w, f_m, strict=True))
+    z_pre = ca.mtimes(Ak, z) + Bk * u + fk
+    m_next = _ratchet(m, z_pre[li], a, flank, direction)
+    up = ca.logic_and(m < 0, m > -1.5) * (m_next > 0)
+    e0 = ca.DM.zeros(nz)
+    e0[0] = 1.0
+    J = ca.DM.eye(nz) + up * (ratio - 1) * ca.mtimes(e0, _delta_omega_row(nz))
+    return w, Ak, Bk, fk, J, ca.mtimes(J, z_pre), m_next
+
+
+def _delta_omega_row(nz: int) -> ca.DM:
+    """The row that picks Δω = ω₁ − ω₂ out of z."""
+    dw = ca.DM.zeros(1, nz)
+    dw[0], dw[1] = 1.0, -1.0
+    return dw
+
+
 def _stage_function(shape: QpShape) -> ca.Function:
     """One stage of the schedule roll-out and of the condensing, as a small SX function::
 
@@ -127,27 +170,10 @@ def _stage_function(shape: QpShape) -> ca.Function:
     G = ca.SX.sym("G", nz, N)
     m = ca.SX.sym("mode")
     u, e = ca.SX.sym("u_plan"), ca.SX.sym("e_k", N)
-    A_in = [ca.SX.sym(f"A_{m}", nz, nz) for m in MODE_ORDER]
-    A_m = [ca.project(Ai, shape.sparsity()) for Ai in A_in]  # structural zeros: fewer ops
-    B_m = [ca.SX.sym(f"B_{m}", nz) for m in MODE_ORDER]
-    f_m = [ca.SX.sym(f"f_{m}", nz) for m in MODE_ORDER]
-    a, flank, ratio = ca.SX.sym("half_gap"), ca.SX.sym("flank"), ca.SX.sym("impact_ratio")
-    direction = ca.SX.sym("direction")
-
-    w = _weights(m)
-    Ak = sum(wi * Ai for wi, Ai in zip(w, A_m, strict=True))
-    Bk = sum(wi * Bi for wi, Bi in zip(w, B_m, strict=True))
-    fk = sum(wi * fi for wi, fi in zip(w, f_m, strict=True))
-    z_pre = ca.mtimes(Ak, z) + Bk * u + fk
-    m_next = _ratchet(m, z_pre[li], a, flank, direction)
-    up = ca.logic_and(m < 0, m > -1.5) * (m_next > 0)
-    # J = I + (r − 1)·e₀(e₀ − e₁)ᵀ where the stage crosses upwards: ω₁⁺ = ω₂ + r(ω₁ − ω₂)
-    dw = ca.DM.zeros(1, nz)
-    dw[0], dw[1] = 1.0, -1.0  # Δω = ω₁ − ω₂
-    e0 = ca.DM.zeros(nz)
-    e0[0] = 1.0
-    Jk = ca.DM.eye(nz) + up * (ratio - 1) * ca.mtimes(e0, dw)
-    z_next = ca.mtimes(Jk, z_pre)
+    A_in, A_m, B_m, f_m, a, flank, ratio, direction = _stage_symbols(shape)
+    w, Ak, Bk, fk, Jk, z_next, m_next = _mode_step(shape, z, m, u, A_m, B_m, f_m, a, flank,
+                                                   ratio, direction)
+    dw = _delta_omega_row(nz)
     G_next = ca.mtimes(Jk, ca.mtimes(Ak, G) + ca.mtimes(Bk, e.T))
     zf_next = ca.mtimes(Jk, ca.mtimes(Ak, zf) + fk)
     outs = [z_next, G_next, zf_next, m_next, ca.vertcat(*w), z_next[li], ca.mtimes(dw, z_next),
@@ -248,7 +274,7 @@ def _build(shape: QpShape, jit: bool) -> tuple[ca.Function, ca.Function]:
     P = dict(zip(PARAMETERS, ca.vertsplit(p), strict=True))
     a, flank, ratio = P["half_gap"], P["flank"], P["impact_ratio"]
 
-    direction = ca.if_else(r[N - 1] >= 0, 1, -1)  # the side the driver asks for
+    direction = driver_direction(r)
     roll = stage.mapaccum("mpc_horizon", N, 4)
     out = roll(z0, ca.MX.zeros(nz, N), z0, _code(z0[shape.lash_index], a, flank), plan.T,
                ca.DM.eye(N), *A_in, *B_m, *f_m, a, flank, ratio, direction)
@@ -310,18 +336,8 @@ def schedule_function(shape: QpShape, jit: bool = False) -> ca.Function:
     :func:`qp_data_function` without the condensing."""
     N, nz, li = shape.horizon, shape.n_state, shape.lash_index
     z, u, m = ca.SX.sym("z", nz), ca.SX.sym("u"), ca.SX.sym("mode")
-    A_in = [ca.SX.sym(f"A_{m}", nz, nz) for m in MODE_ORDER]
-    A_m = [ca.project(Ai, shape.sparsity()) for Ai in A_in]
-    B_m = [ca.SX.sym(f"B_{m}", nz) for m in MODE_ORDER]
-    f_m = [ca.SX.sym(f"f_{m}", nz) for m in MODE_ORDER]
-    a, flank, ratio = ca.SX.sym("half_gap"), ca.SX.sym("flank"), ca.SX.sym("impact_ratio")
-    direction = ca.SX.sym("direction")
-    w = _weights(m)
-    pre = sum(wi * (ca.mtimes(Ai, z) + Bi * u + fi)
-              for wi, Ai, Bi, fi in zip(w, A_m, B_m, f_m, strict=True))
-    m_next = _ratchet(m, pre[li], a, flank, direction)
-    up = ca.logic_and(m < 0, m > -1.5) * (m_next > 0)
-    nxt = ca.vertcat(pre[1] + ca.if_else(up, ratio, 1) * (pre[0] - pre[1]), pre[1:])
+    A_in, A_m, B_m, f_m, a, flank, ratio, direction = _stage_symbols(shape)
+    *_, nxt, m_next = _mode_step(shape, z, m, u, A_m, B_m, f_m, a, flank, ratio, direction)
     ins = [z, m, u, *A_in, *B_m, *f_m, a, flank, ratio, direction]
     stage = compile_function("mpc_schedule_stage", ins, [nxt, m_next], jit)
     z0, U, r = ca.MX.sym("z0", nz), ca.MX.sym("commands", N), ca.MX.sym("request", N)
@@ -330,7 +346,7 @@ def schedule_function(shape: QpShape, jit: bool = False) -> ca.Function:
     p = ca.MX.sym("p", len(PARAMETERS))
     P = dict(zip(PARAMETERS, ca.vertsplit(p), strict=True))
     m0 = _code(z0[li], P["half_gap"], P["flank"])
-    direction = ca.if_else(r[N - 1] >= 0, 1, -1)
+    direction = driver_direction(r)
     _, codes = stage.mapaccum("mpc_schedule", N, 2)(z0, m0, U.T, *model, P["half_gap"],
                                                      P["flank"], P["impact_ratio"], direction)
     return ca.Function("mpc_schedule", [z0, U, r, *model, p], [ca.horzcat(m0, codes).T],
