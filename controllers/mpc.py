@@ -48,6 +48,7 @@ from controllers.mpc_qp import (
     MODE_ORDER,
     PARAMETERS,
     QpShape,
+    _code,
     driver_direction,
     model_arguments,
     qp_data_function,
@@ -78,7 +79,7 @@ class MpcSettings:
     # the transmission's and the final drive's (measured on the seed tip-ins, docs/mpc.md: the
     # pair keeps clunk 80% below `none`'s on both; landing faster responds sooner)
     landing_speed: float = 0.45
-    landing_speed_final_drive: float = 0.6
+    landing_speed_final_drive: float = 0.7
     # rad/s² (engine side) of the braking curve towards the flank ahead, inside the gap …
     approach_deceleration: float = 8.0
     # … over this many stages past the delay: a curve bound far out, on a schedule rolled from
@@ -87,6 +88,9 @@ class MpcSettings:
     slack_penalty: float = 5e4  # exact (ℓ₁) penalty per rad/s (engine side) over a bound
     torque_rate_limit: float = 5000.0  # N·m/s, hard
     preview: str = "ramp"  # the request over the horizon: held, or extrapolated at its rate
+    # N·m/s: from a closure on the request's side the QP tracks the request no faster than this
+    # ramp from zero: a torque step at the closure rings the shafts (0: at once; rise_shaped)
+    rise_rate: float = 1700.0
     solver: str = "daqp"
     # QPs per step: re-posed on the solution's own mode schedule while it differs (1: never)
     max_solves: int = 1
@@ -104,6 +108,10 @@ class MpcSettings:
             raise ParameterError("mpc.max_solves", self.max_solves, "an integer in [1, 10]")
         if not isinstance(self.seed_departure, bool):
             raise ParameterError("mpc.seed_departure", self.seed_departure, "true or false")
+        if not (isinstance(self.rise_rate, (int, float)) and not isinstance(self.rise_rate, bool)
+                and 0.0 <= self.rise_rate <= 1e5):
+            raise ParameterError("mpc.rise_rate", self.rise_rate,
+                                 "a number of N·m/s in [0, 1e5] (0: no shaping)")
         for name in ("w_request", "w_delivered", "w_rate", "w_twist_rate", "landing_speed",
                      "landing_speed_final_drive", "approach_deceleration", "slack_penalty",
                      "torque_rate_limit"):
@@ -251,6 +259,20 @@ def parameter_vector(settings: MpcSettings, lumped: TwoInertiaParams, params,
     return np.array([values[n] if n in values else getattr(settings, n) for n in PARAMETERS])
 
 
+def rise_shaped(ref: np.ndarray, contact_ahead: np.ndarray, elapsed: int, sample_time: float,
+                rate: float) -> np.ndarray:
+    """r̃_k = sign(r_k)·min(|r_k|, R·n_k·T) [N·m] where n_k > 0 stages of stage k+1 lie in the
+    contact since the closure: n_k = elapsed + k + 1 once it has begun (``elapsed`` > 0
+    periods ago), else the count of ``contact_ahead`` (stage k+1 predicted in that contact) up
+    to k. R = ``rate`` [N·m/s]. Stages before the closure keep r_k: it is what pushes the
+    driveline across the gap."""
+    ref = np.asarray(ref, float)
+    k = np.arange(1, len(ref) + 1)
+    n = elapsed + k if elapsed > 0 else np.cumsum(np.asarray(contact_ahead, bool))
+    ramp = np.sign(ref) * np.minimum(np.abs(ref), rate * n * sample_time)
+    return np.where(n > 0, ramp, ref)
+
+
 @dataclass(frozen=True)
 class MpcProblem:
     """Everything one gear's MPC step needs besides the state: built once per reset."""
@@ -333,6 +355,9 @@ class LinearMpc(Controller):
         self._last = context.initial_request
         self._last_request = context.initial_request
         self._plan = np.full(st.horizon, context.initial_request)
+        # periods in contact on the request's side: a run starts settled there (no rise)
+        self._in_contact = 10**6
+        self._modes = np.full(st.horizon + 1, 0.0)  # the last solution's schedule
         self._step = Buffered(compiled_step(self.problem.shape, st.solver, st.max_solves,
                                             st.seed_departure))
         self._times = []
@@ -351,16 +376,40 @@ class LinearMpc(Controller):
         and clipped to what the engine can deliver [N·m]."""
         N, T = self.settings.horizon, self.context.sample_time
         if self.settings.preview == "hold":
-            return np.full(N, driver_request)
+            return np.full(N, float(driver_request))
         rate = (driver_request - self._last_request) / T
         L = self.problem.lumped
         ref = driver_request + rate * T * np.arange(1, N + 1)
         return np.clip(ref, L.motoring_torque, L.max_torque)
 
+    def _contact_steps(self, z0: np.ndarray, side: int) -> int:
+        """Periods spent in contact on the request's ``side`` (±2) since this traversal's
+        closure, counting this one; 0 while that closure is still ahead. The opposite contact
+        starts a traversal (0), a gap pauses the count (a bounce does not restart the rise)."""
+        L = self.problem.lumped
+        code = _code(float(z0[self.problem.pwa.lash_index]), L.half_gap, L.sub_gap_flank)
+        if code == side:
+            self._in_contact += 1
+        elif code == -side:
+            self._in_contact = 0
+        return self._in_contact
+
+    def tracked_request(self, ref: np.ndarray, z0: np.ndarray) -> np.ndarray:
+        """The request the QP tracks: ``ref``, shaped by :func:`rise_shaped` along the last
+        solution's schedule (shifted a period) when a rise rate is set."""
+        rate = self.settings.rise_rate
+        if rate <= 0:
+            return ref
+        side = 2 if ref[-1] >= 0 else -2
+        elapsed = self._contact_steps(z0, side)
+        N = len(ref)
+        ahead = self._modes[np.minimum(np.arange(N) + 2, N)] == side
+        return rise_shaped(ref, ahead, elapsed, self.context.sample_time, rate)
+
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
         z0 = self.state(measurement)
         plan = np.concatenate([self._plan[1:], self._plan[-1:]])
-        ref = self.reference(driver_request)
+        ref = self.tracked_request(self.reference(driver_request), z0)
         self._last_request = driver_request
         self.last_inputs = (z0, plan, ref, self._last)
         start = time.perf_counter()
@@ -372,7 +421,8 @@ class LinearMpc(Controller):
         self._plan = commands
         self._past.append(u)
         self._last = u
-        self.mode = _MODE_NAMES[round(float(modes.ravel()[0]))]
+        self._modes = np.asarray(modes, float).ravel()
+        self.mode = _MODE_NAMES[round(float(self._modes[0]))]
         self.solves.append(round(float(solves.ravel()[0])))
         if self.record:
             self.recorded.append((self.last_inputs, u))

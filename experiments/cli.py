@@ -177,6 +177,31 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_limits(args: argparse.Namespace) -> int:
+    import json
+
+    from experiments.limits import check_tip_in, limits_figure, limits_markdown, tip_in_limits
+    from experiments.plots import save_figure
+    from experiments.scenario import load_scenario, scenario_by_name
+    from plant.atomic import atomic_write_text
+
+    scenarios = [load_scenario(p) for p in args.scenarios] if args.scenarios else [
+        scenario_by_name(n) for n in ("tip-in-traversal-500", "tip-in-traversal-1000")]
+    for s in scenarios:
+        check_tip_in(s)  # before anything runs
+    items = [tip_in_limits(s, progress=lambda msg: print(msg, flush=True)) for s in scenarios]
+    text = limits_markdown(items)
+    data = json.dumps([i.as_dict() for i in items], indent=2)
+    fig = limits_figure(items)
+    out = Path(args.out)
+    atomic_write_text(out / "limits.md", text)
+    atomic_write_text(out / "limits.json", data)
+    save_figure(fig, out / "limits.png")
+    print(text)
+    print(f"wrote {out}/limits.md, limits.json and limits.png")
+    return 0
+
+
 def cmd_pid_design(args: argparse.Namespace) -> int:
     from controllers.pid_design import design_gains
     from plant.parameters import validate_gear
@@ -222,6 +247,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="sweep each tunable controller's aggressiveness (pareto.png)")
     sp.add_argument("--period", type=float, default=0.01, help="controller period [s]")
     sp.set_defaults(func=cmd_compare)
+
+    sp = sub.add_parser("limits", help="fastest traversal and shuffle floor of tip-ins")
+    sp.add_argument("scenarios", nargs="*",
+                    help="tip-in scenario TOML files (default: the seed traversal tip-ins)")
+    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    sp.set_defaults(func=cmd_limits)
 
     sp = sub.add_parser("pid-design", help="active-damping gains and margins per gear")
     sp.add_argument("--gear", default="all", help="gear 1..10, R, or all (default)")
