@@ -335,13 +335,15 @@ class LinearMpc(Controller):
 
     @classmethod
     def with_aggressiveness(cls, a: float) -> LinearMpc:
+        # landing faster and rising faster together: a = 0.2 is about the defaults
         return cls(MpcSettings(landing_speed=0.2 + 1.3 * a,
-                               landing_speed_final_drive=0.3 + 1.7 * a))
+                               landing_speed_final_drive=0.3 + 1.7 * a, rise_rate=8500.0 * a))
 
     def describe(self) -> str:
         st = self.settings
+        rise = f", rises at {st.rise_rate:g} N·m/s" if st.rise_rate > 0 else ""
         return (f"mpc (N = {st.horizon}, lands at {st.landing_speed:g}/"
-                f"{st.landing_speed_final_drive:g} rad/s)")
+                f"{st.landing_speed_final_drive:g} rad/s{rise})")
 
     def solve_times_ms(self) -> list[float]:
         return list(self._times)

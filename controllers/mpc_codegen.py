@@ -7,7 +7,9 @@ solves)`` has the gear's matrices and the settings baked in as constants:
 - ``z0`` (nz): ω_engine [rad/s], ω_wheel·i [rad/s], lash angle [rad], delivered torque [N·m],
   then the commands still in the engine delay, newest first [N·m];
 - ``plan`` (N): the previous ``commands`` shifted by one (last repeated) [N·m];
-- ``request`` (N): the driver's request over the horizon [N·m]; ``last``: the previous command;
+- ``request`` (N): the tracked request over the horizon [N·m] — the driver's, extrapolated and
+  rise-shaped after a closure (``controllers.mpc.LinearMpc.tracked_request``, a few lines the
+  ECU wrapper carries); ``last``: the previous command;
 - ``commands`` (N): the plan, apply ``commands[0]``; ``modes`` (N+1): the mode schedule
   (+2 positive contact, +1 final drive's sub-gap, −1 transmission's, −2 negative contact);
   ``solves``: QPs solved.

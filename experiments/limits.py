@@ -68,6 +68,13 @@ def _start(scenario: Scenario):
     return params, red, z0
 
 
+def start_acceleration(scenario: Scenario) -> float:
+    """The settled vehicle acceleration the scenario starts from [m/s²]."""
+    from experiments.open_loop import initial_point
+
+    return float(initial_point(scenario, scenario.params()).acceleration)
+
+
 def check_tip_in(scenario: Scenario):
     """(params, reduced model, z0) of a tip-in that starts settled on the negative flank and
     ends asking for positive torque; anything else fails with a ParameterError."""
@@ -292,8 +299,8 @@ def tip_in_limits(scenario: Scenario, controllers: tuple[str, ...] = ("mpc", "pi
         m = _row(res, (t_change, a_final)).metrics
         runs[name] = (res, m, closures[-1].time - t_change if closures else math.nan)
         progress(f"{scenario.name}: ran {name}")
-    res, m, _ = runs["none"]
-    a_start = float(np.interp(t_change, res.trace.time, res.trace["vehicle_acceleration"]))
+    m = runs["none"][1]
+    a_start = start_acceleration(scenario)
     none = {"clunk_rad_s": m["clunk_rad_s"], "shuffle_p2p_m_s2": m["shuffle_p2p_m_s2"],
             "response_time_s": m["response_time_s"], "a_start": a_start, "a_final": a_final}
     traversals, floors = {}, {}
@@ -324,16 +331,17 @@ def floor_curve(lim: TipInLimits, extra: float, closures_s: np.ndarray) -> np.nd
 
 def limits_markdown(items: list[TipInLimits]) -> str:
     lines = ["# What physics allows on the tip-ins", "",
-             "Fastest traversal: minimum time on the reduced model (delay, lag, torque range and "
-             "rate, the transmission's impact) with every lash landing no faster than the clunk "
-             "bound. Shuffle floor: the least `shuffle_p2p_m_s2` of any acceleration that rises "
-             "without falling back, given that last closure and the response allowance. Formulas: "
-             "`experiments/limits.py`.", ""]
+             ("Fastest traversal: minimum time on the reduced model (delay, lag, torque range "
+              "and rate, the transmission's impact) with every lash landing no faster than the "
+              "clunk bound. Shuffle floor: the least `shuffle_p2p_m_s2` of any acceleration that "
+              "rises without falling back, given that last closure and the response allowance. "
+              "Formulas: `experiments/limits.py`."), ""]
     for lim in items:
         n = lim.none
         lines += [f"## {lim.scenario}", "",
-                  f"`none`: clunk {n['clunk_rad_s']:.2f} rad/s, shuffle "
-                  f"{n['shuffle_p2p_m_s2']:.2f} m/s², response {n['response_time_s']:.3f} s.", "",
+                  (f"`none`: clunk {n['clunk_rad_s']:.2f} rad/s, shuffle "
+                   f"{n['shuffle_p2p_m_s2']:.2f} m/s², response {n['response_time_s']:.3f} s."),
+                  "",
                   "| clunk bound | landing [rad/s] | fastest last closure | "
                   + " | ".join(f"shuffle floor, {_allowance_label(e)}"
                                for e in RESPONSE_ALLOWANCES_S) + " |",

@@ -374,7 +374,7 @@ def test_the_mpc_lands_the_500_nm_s_tip_in_softly():
 @pytest.mark.xfail(strict=True, reason=(
     "missed, docs/mpc.md 'What physics allows': at the clunk bound the reduced model's fastest "
     "traversal closes at +346 ms, and no acceleration rising without falling back that "
-    "reaches 90% by none + 100 ms has less than 0.63 m/s² of shuffle (−52%)"))
+    "reaches 90% by none + 100 ms has less than 0.68 m/s² of shuffle (−48%)"))
 def test_the_mpc_meets_the_shuffle_and_response_targets_on_the_500_nm_s_tip_in():
     base, m = _seed_metrics("tip-in-traversal-500")
     assert m["shuffle_p2p_m_s2"] <= 0.3 * base["shuffle_p2p_m_s2"]
