@@ -48,8 +48,8 @@ from controllers.mpc_qp import (
     MODE_ORDER,
     PARAMETERS,
     QpShape,
-    _code,
     driver_direction,
+    mode_code,
     model_arguments,
     qp_data_function,
     schedule_function,
@@ -90,7 +90,7 @@ class MpcSettings:
     preview: str = "ramp"  # the request over the horizon: held, or extrapolated at its rate
     # N·m/s: from a closure on the request's side the QP tracks the request no faster than this
     # ramp from zero: a torque step at the closure rings the shafts (0: at once; rise_shaped)
-    rise_rate: float = 1700.0
+    rise_rate: float = 1850.0
     solver: str = "daqp"
     # QPs per step: re-posed on the solution's own mode schedule while it differs (1: never)
     max_solves: int = 1
@@ -261,13 +261,13 @@ def parameter_vector(settings: MpcSettings, lumped: TwoInertiaParams, params,
 
 def rise_shaped(ref: np.ndarray, contact_ahead: np.ndarray, elapsed: int, sample_time: float,
                 rate: float) -> np.ndarray:
-    """r̃_k = sign(r_k)·min(|r_k|, R·n_k·T) [N·m] where n_k > 0 stages of stage k+1 lie in the
-    contact since the closure: n_k = elapsed + k + 1 once it has begun (``elapsed`` > 0
-    periods ago), else the count of ``contact_ahead`` (stage k+1 predicted in that contact) up
-    to k. R = ``rate`` [N·m/s]. Stages before the closure keep r_k: it is what pushes the
-    driveline across the gap."""
+    """r̃_k = sign(r_k)·min(|r_k|, R·n_k·T) [N·m], k = 0 … N−1, where n_k > 0 stages up to
+    k+1 lie in the contact since the closure: n_k = elapsed + k once it has begun (``elapsed``
+    ≥ 1 periods, the current one included), else the count of ``contact_ahead`` (stage j+1
+    predicted in that contact) for j ≤ k. R = ``rate`` [N·m/s]. Stages before the closure keep
+    r_k: it is what pushes the driveline across the gap."""
     ref = np.asarray(ref, float)
-    k = np.arange(1, len(ref) + 1)
+    k = np.arange(len(ref))
     n = elapsed + k if elapsed > 0 else np.cumsum(np.asarray(contact_ahead, bool))
     ramp = np.sign(ref) * np.minimum(np.abs(ref), rate * n * sample_time)
     return np.where(n > 0, ramp, ref)
@@ -389,7 +389,7 @@ class LinearMpc(Controller):
         closure, counting this one; 0 while that closure is still ahead. The opposite contact
         starts a traversal (0), a gap pauses the count (a bounce does not restart the rise)."""
         L = self.problem.lumped
-        code = _code(float(z0[self.problem.pwa.lash_index]), L.half_gap, L.sub_gap_flank)
+        code = mode_code(float(z0[self.problem.pwa.lash_index]), L.half_gap, L.sub_gap_flank)
         if code == side:
             self._in_contact += 1
         elif code == -side:

@@ -93,7 +93,7 @@ def model_arguments(pwa: DiscretePWA) -> list[np.ndarray]:
     return [*(m.A for m in ms), *(m.B.ravel() for m in ms), *(m.f for m in ms)]
 
 
-def _code(phi, a, flank):
+def mode_code(phi, a, flank):
     """The mode of lash angle φ as its :data:`MODE_CODES` value."""
     pos, neg = phi > a, phi < -a
     low = (1 - pos - neg) * (phi < flank)
@@ -104,7 +104,7 @@ def _ratchet(code_prev, phi, a, flank, direction):
     """The next stage's mode code: φ's own, but never back against the direction of travel
     (+1: towards positive contact). A schedule rolled from a plan that idles in the gap would
     otherwise drift back over a flank and back again, and its bounds would pin the QP there."""
-    raw = _code(phi, a, flank)
+    raw = mode_code(phi, a, flank)
     return ca.if_else(direction >= 0, ca.fmax(code_prev, raw), ca.fmin(code_prev, raw))
 
 
@@ -276,7 +276,7 @@ def _build(shape: QpShape, jit: bool) -> tuple[ca.Function, ca.Function]:
 
     direction = driver_direction(r)
     roll = stage.mapaccum("mpc_horizon", N, 4)
-    out = roll(z0, ca.MX.zeros(nz, N), z0, _code(z0[shape.lash_index], a, flank), plan.T,
+    out = roll(z0, ca.MX.zeros(nz, N), z0, mode_code(z0[shape.lash_index], a, flank), plan.T,
                ca.DM.eye(N), *A_in, *B_m, *f_m, a, flank, ratio, direction)
     w_k, phi_next, dw_next, w_next, Rt, Phit, Tt, off_dw, off_phi, off_T = out[4:]
     reach = ca.DM((np.arange(N) >= shape.delay_steps).astype(float)).T
@@ -345,7 +345,7 @@ def schedule_function(shape: QpShape, jit: bool = False) -> ca.Function:
         ca.MX.sym(f"B_{m}", nz) for m in MODE_ORDER] + [ca.MX.sym(f"f_{m}", nz) for m in MODE_ORDER]
     p = ca.MX.sym("p", len(PARAMETERS))
     P = dict(zip(PARAMETERS, ca.vertsplit(p), strict=True))
-    m0 = _code(z0[li], P["half_gap"], P["flank"])
+    m0 = mode_code(z0[li], P["half_gap"], P["flank"])
     direction = driver_direction(r)
     _, codes = stage.mapaccum("mpc_schedule", N, 2)(z0, m0, U.T, *model, P["half_gap"],
                                                      P["flank"], P["impact_ratio"], direction)

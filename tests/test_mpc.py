@@ -330,8 +330,12 @@ def test_rise_shaping_ramps_from_the_closure_and_keeps_the_push_before_it():
     out = rise_shaped(ref, ahead, 0, 0.01, 5000.0)
     np.testing.assert_allclose(out[:3], 200.0)
     np.testing.assert_allclose(out[3:], [50.0, 100.0, 150.0, 200.0, 200.0])
+    # in contact for this period and the one before: stage 1 is the ramp's third period
     np.testing.assert_allclose(rise_shaped(ref, ahead, 2, 0.01, 5000.0),
-                               [150.0, 200.0, 200.0, 200.0, 200.0, 200.0, 200.0, 200.0])
+                               [100.0, 150.0, 200.0, 200.0, 200.0, 200.0, 200.0, 200.0])
+    # a contact that begins now continues the ramp a predicted closure at stage 1 would start
+    np.testing.assert_allclose(rise_shaped(ref, ahead, 1, 0.01, 5000.0),
+                               rise_shaped(ref, np.ones(8, bool), 0, 0.01, 5000.0))
     np.testing.assert_allclose(rise_shaped(-ref, ahead, 0, 0.01, 5000.0)[3:5], [-50.0, -100.0])
     # a contact that began long ago (a settled start) tracks the request itself
     np.testing.assert_allclose(rise_shaped(ref, ahead, 10**6, 0.01, 5000.0), ref)
@@ -352,7 +356,7 @@ def _seed_metrics(name: str, settings: MpcSettings | None = None):
 def test_the_mpc_meets_every_target_on_the_1000_nm_s_tip_in():
     """The issue's bounds against `none` on the seed's fast traversal tip-in: clunk −80%,
     shuffle −70%, jerk −60%, response no more than 100 ms later, no fallback; and the shaped
-    rise is what takes the shuffle there (without it the shafts ring: measured −46%)."""
+    rise is what takes the shuffle there (without it the shafts ring: measured −51%)."""
     base, m = _seed_metrics("tip-in-traversal-1000")
     assert m["clunk_rad_s"] <= 0.2 * base["clunk_rad_s"]
     assert m["shuffle_p2p_m_s2"] <= 0.3 * base["shuffle_p2p_m_s2"]
