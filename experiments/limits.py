@@ -30,8 +30,6 @@ from experiments.metrics import (
 from experiments.scenario import Scenario
 from plant.errors import ParameterError
 
-PHASES = ("leave the negative flank", "transmission sub-gap", "final-drive sub-gap")
-
 
 @dataclass(frozen=True)
 class TraversalBound:
@@ -41,6 +39,7 @@ class TraversalBound:
     landing_speed_transmission: float  # rad/s at the transmission's output shaft
     landing_speed_final_drive: float  # rad/s at the final drive's output shaft
     delay_s: float
+    # leaving the negative flank, the transmission's sub-gap, the final drive's
     phase_s: tuple[float, float, float]
     commands: tuple[tuple[float, ...], ...]  # per phase, one per interval
 
@@ -54,7 +53,7 @@ class TraversalBound:
 
 
 def _start(scenario: Scenario):
-    """The reduced model, its four modes and the settled state at the request change."""
+    """(params, reduced model, z0): z0 the settled state at the request change, reduced."""
     from controllers.mpc import reduced_state
     from experiments.open_loop import initial_point
     from plant.simulate import Simulator
@@ -87,17 +86,19 @@ def check_tip_in(scenario: Scenario):
 
 
 def fastest_traversal(scenario: Scenario, landing_speed_transmission: float,
-                      landing_speed_final_drive: float, intervals: int = 40) -> TraversalBound:
+                      landing_speed_final_drive: float, intervals: int = 40,
+                      torque_rate_limit: float = 5000.0) -> TraversalBound:
     """Minimum time from the request change until the final drive closes, on the reduced model.
 
     ż = A_m z + B_m u + f_m per mode (:meth:`reduced.two_inertia.TwoInertiaModel.sub_gap_modes`),
     u the delivered-torque command after the engine delay d (over [0, d] the old command
-    acts). Phase p has ``intervals`` equal steps of free length h_p (RK4, 4 sub-steps); u is held
-    per step, T_motor ≤ u ≤ T_full, |Δu| ≤ 5000 N·m/s·h_p. Each phase ends on its flank
-    (φ = −α, φ_f, α); the transmission lands with Δω ≤ v_t·i_t, then the impact
-    Δω⁺ = (J_e+t/J_up-to-pinion)·Δω; the final drive with Δω ≤ v_fd·i_t·i_fd. Landing speeds
-    are at each lash's output shaft [rad/s], as ``clunk_rad_s`` measures them. IPOPT from three
-    starting guesses; the best local optimum is returned.
+    acts). Phase p has ``intervals`` equal steps of free length h_p (RK4, 4 sub-steps); u is
+    held per step, T_motor ≤ u ≤ T_full, |Δu| ≤ R·h_p (R = ``torque_rate_limit`` [N·m/s], the
+    controllers' own). Each phase ends on its flank (φ = −α, φ_f, α); the transmission lands
+    with Δω ≤ v_t·i_t, then the impact Δω⁺ = (J_e+t/J_up-to-pinion)·Δω; the final drive with
+    Δω ≤ v_fd·i_t·i_fd. Landing speeds are at each lash's output shaft [rad/s], as
+    ``clunk_rad_s`` measures them. IPOPT from three starting guesses; the best local optimum
+    is returned.
     """
     for name, v in (("landing_speed_transmission", landing_speed_transmission),
                     ("landing_speed_final_drive", landing_speed_final_drive)):
@@ -112,7 +113,7 @@ def fastest_traversal(scenario: Scenario, landing_speed_transmission: float,
     ratio = L.inertia_upstream_transmission / L.inertia_upstream_final_drive
     u_old = max(float(scenario.request()(0.0)), L.motoring_torque)
     delay = params.engine.delay
-    rate = 5000.0
+    rate = torque_rate_limit
 
     def rk4(mode, x, u, h, n=4):
         A, B, f = (ca.DM(getattr(modes[mode], k)) for k in "ABf")
