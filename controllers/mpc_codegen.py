@@ -105,6 +105,10 @@ def generate(out: Path, gear, *, solver: str = "daqp", settings: MpcSettings | N
             "mode_codes": {"positive": 2, "gap_final_drive": 1, "gap_transmission": -1,
                            "negative": -2},
             "units": "SI: rad/s, rad, N·m (engine-side frame)",
+            "request": ("the tracked request: the driver's, extrapolated at its rate over the "
+                        "horizon and clipped to the engine's range; from a closure on its side "
+                        "no faster than settings.rise_rate [N·m/s] from zero "
+                        "(controllers.mpc.rise_shaped)"),
             "build": build_command(solver, f"{FUNCTION_NAME}.c", f"lib{FUNCTION_NAME}.so"),
         }
         names = [f"{FUNCTION_NAME}.c", f"{FUNCTION_NAME}.h", f"{FUNCTION_NAME}.json"]
