@@ -62,6 +62,7 @@ from reduced.two_inertia import TwoInertiaParams
 from reduced.validate import build_reduced
 
 SOLVERS = ("daqp", "qpoases", "osqp", "qrqp")
+RISE_RATE_FLOOR = 300.0  # N·m/s: the slowest post-closure rise, whatever the pedal's pace
 PREVIEWS = ("hold", "ramp")
 _MODE_NAMES = dict(zip(MODE_CODES, MODE_ORDER, strict=True))  # the step's mode codes
 
@@ -88,9 +89,12 @@ class MpcSettings:
     slack_penalty: float = 5e4  # exact (ℓ₁) penalty per rad/s (engine side) over a bound
     torque_rate_limit: float = 5000.0  # N·m/s, hard
     preview: str = "ramp"  # the request over the horizon: held, or extrapolated at its rate
-    # N·m/s: from a closure on the request's side the QP tracks the request no faster than this
-    # ramp from zero: a torque step at the closure rings the shafts (0: at once; rise_shaped)
-    rise_rate: float = 1850.0
+    # N·m/s: from a closure on the request's side the QP tracks the request no faster than a
+    # ramp from zero (rise_shaped): a torque step at the closure rings the shafts. The ramp's
+    # rate is this many times the fastest request rate of the last second (the pedal's pace:
+    # a gentle tip-in rises gently) …
+    rise_per_request_rate: float = 2.0
+    rise_rate: float = 1850.0  # … and never more than this (a pedal step); 0: no shaping
     solver: str = "daqp"
     # QPs per step: re-posed on the solution's own mode schedule while it differs (1: never)
     max_solves: int = 1
@@ -112,6 +116,11 @@ class MpcSettings:
                 and 0.0 <= self.rise_rate <= 1e5):
             raise ParameterError("mpc.rise_rate", self.rise_rate,
                                  "a number of N·m/s in [0, 1e5] (0: no shaping)")
+        if not (isinstance(self.rise_per_request_rate, (int, float))
+                and not isinstance(self.rise_per_request_rate, bool)
+                and 0.0 <= self.rise_per_request_rate <= 100.0):
+            raise ParameterError("mpc.rise_per_request_rate", self.rise_per_request_rate,
+                                 "a factor in [0, 100] (0: always rise_rate)")
         for name in ("w_request", "w_delivered", "w_rate", "w_twist_rate", "landing_speed",
                      "landing_speed_final_drive", "approach_deceleration", "slack_penalty",
                      "torque_rate_limit"):
@@ -337,11 +346,16 @@ class LinearMpc(Controller):
     def with_aggressiveness(cls, a: float) -> LinearMpc:
         # landing faster and rising faster together: a = 0.2 is about the defaults
         return cls(MpcSettings(landing_speed=0.2 + 1.3 * a,
-                               landing_speed_final_drive=0.3 + 1.7 * a, rise_rate=8500.0 * a))
+                               landing_speed_final_drive=0.3 + 1.7 * a, rise_rate=8500.0 * a,
+                               rise_per_request_rate=10.0 * a))
 
     def describe(self) -> str:
         st = self.settings
-        rise = f", rises at {st.rise_rate:g} N·m/s" if st.rise_rate > 0 else ""
+        rise = ""
+        if st.rise_rate > 0:
+            rise = (f", rises at {st.rise_per_request_rate:g}× the pedal's rate ≤ "
+                    f"{st.rise_rate:g} N·m/s" if st.rise_per_request_rate > 0
+                    else f", rises at {st.rise_rate:g} N·m/s")
         return (f"mpc (N = {st.horizon}, lands at {st.landing_speed:g}/"
                 f"{st.landing_speed_final_drive:g} rad/s{rise})")
 
@@ -359,6 +373,9 @@ class LinearMpc(Controller):
         self._plan = np.full(st.horizon, context.initial_request)
         # periods in contact on the request's side: a run starts settled there (no rise)
         self._in_contact = 10**6
+        # |request rate| over the last second [N·m/s], for the rise's pace
+        self._request_rates = deque([0.0] * max(1, round(1.0 / context.sample_time)),
+                                    maxlen=max(1, round(1.0 / context.sample_time)))
         self._modes = np.full(st.horizon + 1, 0.0)  # the last solution's schedule
         self._step = Buffered(compiled_step(self.problem.shape, st.solver, st.max_solves,
                                             st.seed_departure))
@@ -396,12 +413,22 @@ class LinearMpc(Controller):
             self._in_contact = 0
         return self._in_contact
 
+    def rise_rate(self) -> float:
+        """The ramp's rate [N·m/s]: ``rise_per_request_rate`` × the fastest request rate of
+        the last second, at least 300 N·m/s (a creeping pedal) and at most ``rise_rate``."""
+        st = self.settings
+        if st.rise_per_request_rate <= 0:
+            return st.rise_rate
+        paced = st.rise_per_request_rate * max(self._request_rates)
+        return min(st.rise_rate, max(paced, RISE_RATE_FLOOR))
+
     def tracked_request(self, ref: np.ndarray, z0: np.ndarray) -> np.ndarray:
         """The request the QP tracks: ``ref``, shaped by :func:`rise_shaped` along the last
-        solution's schedule (shifted a period) when a rise rate is set."""
-        rate = self.settings.rise_rate
-        if rate <= 0:
+        solution's schedule (shifted a period) at :meth:`rise_rate`; ``ref`` itself when
+        ``rise_rate`` is 0."""
+        if self.settings.rise_rate <= 0:
             return ref
+        rate = self.rise_rate()
         side = 2 if ref[-1] >= 0 else -2
         elapsed = self._contact_steps(z0, side)
         N = len(ref)
@@ -411,6 +438,8 @@ class LinearMpc(Controller):
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
         z0 = self.state(measurement)
         plan = np.concatenate([self._plan[1:], self._plan[-1:]])
+        self._request_rates.append(abs(driver_request - self._last_request)
+                                   / self.context.sample_time)
         ref = self.tracked_request(self.reference(driver_request), z0)
         self._last_request = driver_request
         self.last_inputs = (z0, plan, ref, self._last)

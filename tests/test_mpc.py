@@ -367,19 +367,43 @@ def test_the_mpc_meets_every_target_on_the_1000_nm_s_tip_in():
     assert unshaped["shuffle_p2p_m_s2"] > 1.5 * m["shuffle_p2p_m_s2"]
 
 
-def test_the_mpc_lands_the_500_nm_s_tip_in_softly():
-    """What the 500 N·m/s seed tip-in meets: clunk −80%, jerk −60%, no fallback."""
+def test_the_mpc_lands_the_500_nm_s_tip_in_softly_and_without_shuffle():
+    """What the 500 N·m/s seed tip-in meets: clunk −80%, shuffle −70%, jerk −60%, no fallback;
+    the rise paced by the pedal is what takes the shuffle there (at the fixed 1850 N·m/s of a
+    pedal step: measured −55%)."""
     base, m = _seed_metrics("tip-in-traversal-500")
     assert m["clunk_rad_s"] <= 0.2 * base["clunk_rad_s"]
+    assert m["shuffle_p2p_m_s2"] <= 0.3 * base["shuffle_p2p_m_s2"]
     assert m["jerk_peak_m_s3"] <= 0.4 * base["jerk_peak_m_s3"]
     assert m["fallbacks"] == 0
+    _, fixed = _seed_metrics("tip-in-traversal-500", MpcSettings(rise_per_request_rate=0.0))
+    assert fixed["shuffle_p2p_m_s2"] > 1.5 * m["shuffle_p2p_m_s2"]
+
+
+def test_the_rise_follows_the_pedals_pace_within_its_bounds(params):
+    """rise_rate(): the factor times the fastest request rate of the last second, no faster
+    than rise_rate (a pedal step) and no slower than the floor (a creeping pedal)."""
+    from controllers.base import ControllerContext
+    from controllers.mpc import RISE_RATE_FLOOR
+
+    ctrl = LinearMpc()
+    ctrl.reset(ControllerContext(5, 0.01, params, 0.0, build_model(5).state_names))
+    assert ctrl.rise_rate() == RISE_RATE_FLOOR  # a steady pedal
+    ctrl._request_rates.append(500.0)
+    assert ctrl.rise_rate() == pytest.approx(2.0 * 500.0)
+    ctrl._request_rates.append(25000.0)  # a step
+    assert ctrl.rise_rate() == pytest.approx(1850.0)
+    fixed = LinearMpc(MpcSettings(rise_per_request_rate=0.0))
+    fixed.reset(ControllerContext(5, 0.01, params, 0.0, build_model(5).state_names))
+    assert fixed.rise_rate() == pytest.approx(1850.0)
+    with pytest.raises(ParameterError, match=r"mpc\.rise_per_request_rate"):
+        MpcSettings(rise_per_request_rate=-1.0)
 
 
 @pytest.mark.xfail(strict=True, reason=(
     "missed, docs/mpc.md 'What physics allows': at the clunk bound the reduced model's fastest "
-    "traversal closes at +346 ms, and no acceleration rising without falling back that "
-    "reaches 90% by none + 100 ms has less than 0.68 m/s² of shuffle (−48%)"))
-def test_the_mpc_meets_the_shuffle_and_response_targets_on_the_500_nm_s_tip_in():
+    "traversal closes at +346 ms, and from there no acceleration that rises without falling "
+    "back has −70% shuffle before none + 180 ms (−48% at none + 100 ms)"))
+def test_the_mpc_meets_the_response_target_on_the_500_nm_s_tip_in():
     base, m = _seed_metrics("tip-in-traversal-500")
-    assert m["shuffle_p2p_m_s2"] <= 0.3 * base["shuffle_p2p_m_s2"]
     assert m["response_time_s"] <= base["response_time_s"] + 0.1
