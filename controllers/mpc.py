@@ -413,7 +413,7 @@ class LinearMpc(Controller):
             self._in_contact = 0
         return self._in_contact
 
-    def rise_rate(self) -> float:
+    def current_rise_rate(self) -> float:
         """The ramp's rate [N·m/s]: ``rise_per_request_rate`` × the fastest request rate of
         the last second, at least 300 N·m/s (a creeping pedal) and at most ``rise_rate``."""
         st = self.settings
@@ -424,11 +424,11 @@ class LinearMpc(Controller):
 
     def tracked_request(self, ref: np.ndarray, z0: np.ndarray) -> np.ndarray:
         """The request the QP tracks: ``ref``, shaped by :func:`rise_shaped` along the last
-        solution's schedule (shifted a period) at :meth:`rise_rate`; ``ref`` itself when
+        solution's schedule (shifted a period) at :meth:`current_rise_rate`; ``ref`` itself when
         ``rise_rate`` is 0."""
         if self.settings.rise_rate <= 0:
             return ref
-        rate = self.rise_rate()
+        rate = self.current_rise_rate()
         side = 2 if ref[-1] >= 0 else -2
         elapsed = self._contact_steps(z0, side)
         N = len(ref)

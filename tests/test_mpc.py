@@ -381,21 +381,21 @@ def test_the_mpc_lands_the_500_nm_s_tip_in_softly_and_without_shuffle():
 
 
 def test_the_rise_follows_the_pedals_pace_within_its_bounds(params):
-    """rise_rate(): the factor times the fastest request rate of the last second, no faster
+    """current_rise_rate(): the factor times the fastest request rate of the last second, no faster
     than rise_rate (a pedal step) and no slower than the floor (a creeping pedal)."""
     from controllers.base import ControllerContext
     from controllers.mpc import RISE_RATE_FLOOR
 
     ctrl = LinearMpc()
     ctrl.reset(ControllerContext(5, 0.01, params, 0.0, build_model(5).state_names))
-    assert ctrl.rise_rate() == RISE_RATE_FLOOR  # a steady pedal
+    assert ctrl.current_rise_rate() == RISE_RATE_FLOOR  # a steady pedal
     ctrl._request_rates.append(500.0)
-    assert ctrl.rise_rate() == pytest.approx(2.0 * 500.0)
+    assert ctrl.current_rise_rate() == pytest.approx(2.0 * 500.0)
     ctrl._request_rates.append(25000.0)  # a step
-    assert ctrl.rise_rate() == pytest.approx(1850.0)
+    assert ctrl.current_rise_rate() == pytest.approx(1850.0)
     fixed = LinearMpc(MpcSettings(rise_per_request_rate=0.0))
     fixed.reset(ControllerContext(5, 0.01, params, 0.0, build_model(5).state_names))
-    assert fixed.rise_rate() == pytest.approx(1850.0)
+    assert fixed.current_rise_rate() == pytest.approx(1850.0)
     with pytest.raises(ParameterError, match=r"mpc\.rise_per_request_rate"):
         MpcSettings(rise_per_request_rate=-1.0)
 
