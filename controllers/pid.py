@@ -13,9 +13,12 @@ State machine (``mode``, logged in the trace):
   speed of the gap ahead (a Smith-type prediction compensates the engine delay).
 - ``approach``: hold that relative speed (hold torque for the drag, plus a P correction on
   the predicted speed) until contact is detected: φ̂ at the flank, or the relative speed
-  collapsing near it. Transmission and final drive are crossed one after the other; each
-  lands at ``landing_clunk`` at its own output shaft, so the final drive (behind the axle
-  ratio) is crossed faster. Before the last flank the command rises to the contact preload,
+  collapsing near it. Transmission and final drive are crossed one after the other, each
+  with its own ``push`` then ``approach``; each lands at ``landing_clunk`` at its own output
+  shaft, so the final drive (behind the axle ratio) is crossed faster. On a tip-in the final
+  drive's push starts before the transmission closes (``pre_push``): issued after the closure
+  it would arrive a delay and a lag later, while the engine side, braked for the landing,
+  coasts to a stop in the gap. Before the last flank the command rises to the contact preload,
   timed by the delay and lag, so the torque that keeps the contact closed arrives with it.
 - ``ramp``: from contact, blend to the request over one shuffle period of the reduced model
   (a ramp lasting one period leaves the undamped mode at rest), then hand over to ``damping``
@@ -54,10 +57,17 @@ class PidSettings:
     # braking curve v_ref(d) = sqrt(v_land² + 2·a·d) towards each flank
     lead: float = 1.0  # fraction of (delay + lag)·dr/dt added to the request (feed-forward)
     damping: bool = True
+    # tip-in: start pushing across the final drive's gap when the transmission's flank is this
+    # fraction of the pipeline's travel (y·(delay + lag)) away, so that push arrives with the
+    # transmission's closure instead of a delay and a lag after it (0: after the closure)
+    pre_push: float = 0.7
 
     def __post_init__(self) -> None:
         if self.shaper not in ("ramp", "zv"):
             raise ParameterError("pid.shaper", self.shaper, "'ramp' or 'zv'")
+        if not (isinstance(self.pre_push, (int, float)) and not isinstance(self.pre_push, bool)
+                and 0.0 <= self.pre_push <= 1.0):
+            raise ParameterError("pid.pre_push", self.pre_push, "a fraction in [0, 1]")
         for name in ("landing_clunk", "final_drive_landing_clunk", "push_torque",
                      "anticipation", "trigger_rate", "torque_rate_limit", "push_gain_time",
                      "speed_gain_time", "contact_preload", "brake_fraction"):
@@ -251,6 +261,12 @@ class ActiveDampingPid(Controller):
             collapsed = (remaining < 0.3 * self._gaps()[self._stage][0]
                          and sg * y < 0.3 * speed and t - self._t_mode > 0.05
                          and self.mode == "approach")
+            if (s.pre_push > 0 and sg > 0 and self._stage == 0 and sg * y > 0
+                    and remaining <= s.pre_push * lead):
+                # the final drive's push, issued now, arrives with the transmission's closure
+                self._stage, self._t_mode = 1, t
+                self.mode = "push"
+                arriving = past = collapsed = False
             if arriving:
                 # torque commanded now arrives with the contact: start the shaped rise here,
                 # from the preload, so the flanks are pressed together as they meet

@@ -59,10 +59,37 @@ def test_pid_lands_softer_than_none_without_fallbacks(name):
     assert m["jerk_peak_m_s3"] < base["jerk_peak_m_s3"]
 
 
-def test_state_machine_runs_push_approach_ramp_damping_in_order():
+def test_state_machine_runs_push_approach_per_gap_then_ramp_and_damping():
+    """A tip-in crosses the transmission's gap (push, approach), then the final drive's (push,
+    approach), ramps from the contact and hands over to damping; without the pre-push the
+    final drive's crossing has no push of its own."""
     res, _ = _run("tip-in-traversal-500", ActiveDampingPid())
     order = [m for i, m in enumerate(res.modes) if i == 0 or m != res.modes[i - 1]]
+    assert order[:7] == ["damping", "push", "approach", "push", "approach", "ramp", "damping"]
+    res, _ = _run("tip-in-traversal-500", ActiveDampingPid(PidSettings(pre_push=0.0)))
+    order = [m for i, m in enumerate(res.modes) if i == 0 or m != res.modes[i - 1]]
     assert order[:5] == ["damping", "push", "approach", "ramp", "damping"]
+
+
+def test_the_final_drive_push_issued_before_the_transmission_closes_crosses_sooner():
+    """The pre-push starts before the transmission closes and the final drive closes at least
+    80 ms sooner than without it (measured: +323 against +448 ms after the request change);
+    the 500 N·m/s tip-in then answers within the issue's 150 ms of `none`, at −50% clunk."""
+    s = scenario_by_name("tip-in-traversal-500")
+    t0 = s.request_change_time()
+    res, m = _run("tip-in-traversal-500", ActiveDampingPid())
+    late, _ = _run("tip-in-traversal-500", ActiveDampingPid(PidSettings(pre_push=0.0)))
+    _, base = _run("tip-in-traversal-500", PassThrough())
+    tx_close = res.trace.closures("transmission")[0].time
+    second_push = [k * 0.01 for k in range(1, len(res.modes))
+                   if res.modes[k] == "push" and res.modes[k - 1] == "approach"]
+    assert second_push and second_push[0] < tx_close
+    assert res.trace.closures()[-1].time <= late.trace.closures()[-1].time - 0.08
+    assert m["response_time_s"] <= base["response_time_s"] + 0.15
+    assert m["clunk_rad_s"] <= 0.5 * base["clunk_rad_s"]
+    assert res.trace.closures()[-1].time - t0 > 0.25  # not faster than physics allows
+    with pytest.raises(ParameterError, match=r"pid\.pre_push"):
+        PidSettings(pre_push=1.5)
 
 
 def test_bad_settings_fail_at_construction():
