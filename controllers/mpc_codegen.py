@@ -107,8 +107,9 @@ def generate(out: Path, gear, *, solver: str = "daqp", settings: MpcSettings | N
             "units": "SI: rad/s, rad, N·m (engine-side frame)",
             "request": ("the tracked request: the driver's, extrapolated at its rate over the "
                         "horizon and clipped to the engine's range; from a closure on its side "
-                        "no faster than settings.rise_rate [N·m/s] from zero "
-                        "(controllers.mpc.rise_shaped)"),
+                        "a ramp from zero at settings.rise_per_request_rate x the fastest "
+                        "request rate of the last second, at most settings.rise_rate [N·m/s] "
+                        "(controllers.mpc.LinearMpc.tracked_request, rise_shaped)"),
             "build": build_command(solver, f"{FUNCTION_NAME}.c", f"lib{FUNCTION_NAME}.so"),
         }
         names = [f"{FUNCTION_NAME}.c", f"{FUNCTION_NAME}.h", f"{FUNCTION_NAME}.json"]

@@ -324,10 +324,11 @@ def tip_in_limits(scenario: Scenario, controllers: tuple[str, ...] = ("mpc", "pi
 
 
 def floor_curve(lim: TipInLimits, extra: float, closures_s: np.ndarray) -> np.ndarray:
-    """The shuffle floor [m/s²] against the last closure (after the request change) [s]."""
+    """The shuffle floor [m/s²] against the last closure, counted from the request change [s]
+    (the floor depends on times only through their differences)."""
     n = lim.none
-    return np.array([shuffle_floor(n["a_start"], n["a_final"], 1.0 + c,
-                                   n["response_time_s"] + extra, 1.0) for c in closures_s])
+    return np.array([shuffle_floor(n["a_start"], n["a_final"], c, n["response_time_s"] + extra)
+                     for c in closures_s])
 
 
 def limits_markdown(items: list[TipInLimits]) -> str:
