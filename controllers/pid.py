@@ -20,11 +20,22 @@ State machine (``mode``, logged in the trace):
   it would arrive a delay and a lag later, while the engine side, braked for the landing,
   coasts to a stop in the gap. Before the last flank the command rises to the contact preload,
   timed by the delay and lag, so the torque that keeps the contact closed arrives with it.
-- ``ramp``: from contact, blend to the request over one shuffle period of the reduced model
-  (a ramp lasting one period leaves the undamped mode at rest), then hand over to ``damping``
-  bumplessly (derivative state from the current y, integral at zero).
+- ``ramp``: the rise from contact (``shaper``), then a bumpless hand-over to ``damping``
+  (derivative state from the current y, integral at zero).
 
-Torque limits (motoring … full load) and a torque-rate limit hold in every mode.
+  - ``"rate"`` (default): the *delivered* torque rises at ``rise_rate`` from the instant of
+    contact. One delay before the predicted contact the command steps to hold + R·τ and then
+    ramps at R: through the lag τ that is exactly T_d(t) = hold + R·(t − t_c), no lagging
+    start (the first-order lag's response to c(t) = R·(t + τ) is R·t). A contact landing at
+    relative speed v winds the shafts at v; a delivered ramp keeps winding them instead of
+    letting the engine side bounce back and the acceleration stall after the impact.
+  - ``"ramp"``: the command blends to the request over one shuffle period from the predicted
+    arrival (delay + lag ahead); a ramp lasting one period leaves the undamped mode at rest.
+  - ``"zv"``: a zero-vibration two-step shaper.
+
+Torque limits (motoring … full load) and a torque-rate limit hold in every mode. In
+``damping`` the feed-forward is held within the limits before the feedback is added: a request
+beyond full load would otherwise saturate the sum and leave the feedback no authority at all.
 """
 
 from __future__ import annotations
@@ -44,8 +55,9 @@ class PidSettings:
     """Tuning of the traversal logic; validated at construction."""
 
     landing_clunk: float = 0.8  # rad/s at the transmission's output shaft when its gap closes
-    final_drive_landing_clunk: float = 0.8  # rad/s at the final drive's output shaft
-    shaper: str = "ramp"  # post-contact rise: "ramp" over one shuffle period, or "zv" steps
+    final_drive_landing_clunk: float = 0.9  # rad/s at the final drive's output shaft
+    shaper: str = "rate"  # post-contact rise: "rate", "ramp" (one shuffle period) or "zv"
+    rise_rate: float = 1800.0  # N·m/s: the delivered torque's rise from contact ("rate")
     push_torque: float = 120.0  # N·m above the hold torque while pushing
     anticipation: float = 30.0  # N·m: start the traversal this far before the request's zero
     trigger_rate: float = 100.0  # N·m/s: ...when the request moves that fast towards it
@@ -63,14 +75,14 @@ class PidSettings:
     pre_push: float = 0.7
 
     def __post_init__(self) -> None:
-        if self.shaper not in ("ramp", "zv"):
-            raise ParameterError("pid.shaper", self.shaper, "'ramp' or 'zv'")
+        if self.shaper not in ("rate", "ramp", "zv"):
+            raise ParameterError("pid.shaper", self.shaper, "'rate', 'ramp' or 'zv'")
         if not (isinstance(self.pre_push, (int, float)) and not isinstance(self.pre_push, bool)
                 and 0.0 <= self.pre_push <= 1.0):
             raise ParameterError("pid.pre_push", self.pre_push, "a fraction in [0, 1]")
         for name in ("landing_clunk", "final_drive_landing_clunk", "push_torque",
                      "anticipation", "trigger_rate", "torque_rate_limit", "push_gain_time",
-                     "speed_gain_time", "contact_preload", "brake_fraction"):
+                     "speed_gain_time", "contact_preload", "brake_fraction", "rise_rate"):
             check_positive(f"pid.{name}", getattr(self, name))
 
 
@@ -125,6 +137,7 @@ class ActiveDampingPid(Controller):
                                maxlen=self._delay_steps)
         self._side = 1.0 if context.initial_request >= 0 else -1.0
         self._phi = None  # lash estimate, set on the first step from the preload
+        self._ratio = p.gear_ratio(g)
         self._y_prev = 0.0
         self._d = 0.0
         self._i = 0.0
@@ -161,7 +174,12 @@ class ActiveDampingPid(Controller):
     def _hold_torque(self, w_e: float, w_wheel: float) -> float:
         """Torque that keeps the relative speed constant in the gap ahead: the spin drag when
         the gear set moves with the engine (the final-drive gap), plus what keeps the engine
-        side decelerating with the road-loaded wheel side (J·a_w, a_w = −T_road/J₂)."""
+        side decelerating with the road-loaded wheel side (J·a_w, a_w = −T_road/J₂).
+
+        The pinion bearing's viscous loss (b_p·ω_e/i_t², 2–5 N·m) is left out on purpose.
+        Counted, the final drive is crossed at its landing speed instead of below it. On the
+        tip-out the torque that holds its drag is then still in the pipeline when it closes, and
+        throws the engine side back in the transmission's gap: shuffle −76% → −16% (measured)."""
         drag = 0.0
         if self._stage_gap_is_fd():
             drag = self._drag * (1.0 if w_e >= 0 else -1.0) + self._drag_visc * w_e
@@ -206,6 +224,15 @@ class ActiveDampingPid(Controller):
             return -s * self._alpha + s * self._gaps()[0][0]
         return s * self._alpha
 
+    def _rise_start(self, hold: float, sg: float, ff: float) -> float:
+        """The command the rise starts from: the preload ("ramp", "zv"), or hold + R·τ, which
+        through the lag starts the delivered torque rising at R with no lagging start (no
+        further than the request: a smaller change is a step, its lag the whole rise)."""
+        if self.settings.shaper == "rate":
+            step = min(self.settings.rise_rate * self._tau_lag, max(sg * (ff - hold), 0.0))
+            return hold + sg * step
+        return hold + sg * self.settings.contact_preload
+
     def _limit(self, cmd: float) -> float:
         step = self.settings.torque_rate_limit * self.context.sample_time
         cmd = min(max(cmd, self._last - step), self._last + step)
@@ -222,6 +249,9 @@ class ActiveDampingPid(Controller):
             self._phi = self._side * self._alpha + delivered / self._stiffness
         else:
             self._phi += T * y
+        # the transmission's own gap speed, from its input/output speed pair
+        y_tx = (measurement.transmission_input_speed
+                - self._ratio * measurement.transmission_output_speed)
         rate = (driver_request - self._prev_request) / T
         self._prev_request = driver_request
         # feed-forward: the request extrapolated over the engine's delay and lag, so the
@@ -239,29 +269,52 @@ class ActiveDampingPid(Controller):
         if self.mode in ("push", "approach"):
             j = self._inertia()
             loaded = self._stage == 0 and self.mode == "push"
-            v = self._predicted_speed(y, delivered, hold, j, loaded)
             sg = self._target
             remaining = sg * (self._flank() - self._phi)
+            fd_gap = self._stage_gap_is_fd()
+            yg = y  # the speed across the gap ahead, engine side
+            if fd_gap and self._stage == 1:
+                # the final drive's gap, crossed second (tip-in): while the transmission is still
+                # open its gap speed joins this crossing only with the momentum it carries
+                # (J_tx·y_tx shared over J_fd), not whole as the lumped y counts it
+                yg = y - y_tx * (1.0 - self._j_tx / self._j_fd)
+            v = self._predicted_speed(yg, delivered, hold, j, loaded)
             # braking curve: as fast as the motoring torque can still slow down to the landing
             # speed by the flank, from where the engine side will be once the torque arrives
             t_pipe = self._delay_steps * T + self._tau_lag
-            ahead = max(remaining - 0.5 * (max(sg * y, 0.0) + max(sg * v, 0.0)) * t_pipe, 0.0)
-            brake = s.brake_fraction * max(sg * (hold - self._brake_torque(sg)), 0.0) / j
-            speed = math.sqrt(self._landing_speed() ** 2 + 2.0 * brake * ahead)
+            ahead = max(remaining - 0.5 * (max(sg * yg, 0.0) + max(sg * v, 0.0)) * t_pipe, 0.0)
+            # the deceleration the approach can command: towards the brake torque, but no more
+            # than push_torque past hold (the correction's clip), else the curve promises
+            # braking the loop never asks for (a tip-out brakes with full load, 470 N·m)
+            margin = min(max(sg * (hold - self._brake_torque(sg)), 0.0), s.push_torque)
+            brake = s.brake_fraction * margin / j
+            v_land = self._landing_speed()
+            if fd_gap:
+                # self-consistent: the speed v whose own travel during the pipeline still
+                # leaves room to brake, v² = v_l² + 2a·(d − ½(y + v)·t_p), solved for v
+                h = 0.5 * brake * t_pipe
+                rest = max(remaining - 0.5 * max(sg * yg, 0.0) * t_pipe, 0.0)
+                speed = max(v_land, -h + math.sqrt(h * h + v_land**2 + 2.0 * brake * rest))
+            else:
+                # the transmission's gap keeps v from the travel of the speed predicted now
+                speed = math.sqrt(v_land**2 + 2.0 * brake * ahead)
             if sg * v >= speed:
                 self.mode = "approach"
             gain_time = s.push_gain_time if self.mode == "push" else s.speed_gain_time
             correction = j / gain_time * (sg * speed - v)
             correction = min(max(correction, -s.push_torque), s.push_torque)
             cmd = hold + correction
-            lead = max(sg * y, 0.0) * t_pipe
-            arriving = (self._stage == 1 and remaining <= lead
-                        and sg * y >= 0.5 * self._landing_speed())
+            lead = max(sg * yg, 0.0) * t_pipe
+            # the rise is timed to arrive with the contact: the "rate" step acts after the
+            # delay (its lag is part of the design), the "ramp" after delay and lag
+            t_rise = self._delay_steps * T if s.shaper == "rate" else t_pipe
+            arriving = (self._stage == 1 and remaining <= max(sg * yg, 0.0) * t_rise
+                        and sg * yg >= 0.5 * v_land)
             past = remaining <= 0
             collapsed = (remaining < 0.3 * self._gaps()[self._stage][0]
-                         and sg * y < 0.3 * speed and t - self._t_mode > 0.05
+                         and sg * yg < 0.3 * speed and t - self._t_mode > 0.05
                          and self.mode == "approach")
-            if (s.pre_push > 0 and sg > 0 and self._stage == 0 and sg * y > 0
+            if (s.pre_push > 0 and sg > 0 and self._stage == 0 and sg * yg > 0
                     and remaining <= s.pre_push * lead):
                 # the final drive's push, issued now, arrives with the transmission's closure
                 self._stage, self._t_mode = 1, t
@@ -272,7 +325,7 @@ class ActiveDampingPid(Controller):
                 # from the preload, so the flanks are pressed together as they meet
                 self._side = sg
                 self.mode, self._t_mode = "ramp", t
-                self._ramp_from = hold + sg * s.contact_preload
+                self._ramp_from = self._rise_start(hold, sg, ff)
             elif past or collapsed:
                 if self._stage == 0:
                     self._stage, self._t_mode = 1, t
@@ -280,11 +333,15 @@ class ActiveDampingPid(Controller):
                     self._side = sg
                     self._phi = sg * self._alpha
                     self.mode, self._t_mode = "ramp", t
-                    self._ramp_from = hold + sg * s.contact_preload
+                    self._ramp_from = self._rise_start(hold, sg, ff)
             if sg * driver_request < -s.anticipation:  # the driver changed his mind
                 self.mode = "damping"
         if self.mode == "ramp":
-            if s.shaper == "ramp":
+            if s.shaper == "rate":
+                span = abs(ff - self._ramp_from)
+                done = s.rise_rate * (t - self._t_mode)
+                frac = 1.0 if span <= done else done / span
+            elif s.shaper == "ramp":
                 frac = min(1.0, (t - self._t_mode) / self._shuffle_period)
             else:  # zero-vibration shaper: A₁ = 1/(1+K) now, the rest half a period later
                 frac = 1.0 if t - self._t_mode >= 0.5 * self._shuffle_period else self._zv_first
@@ -299,7 +356,9 @@ class ActiveDampingPid(Controller):
             self._d = a * self._d + b * (y - self._y_prev)
             self._y_prev = y
             u_fb = -(d.kp * y + d.kd * self._d + d.ki * self._i) if s.damping else 0.0
-            raw = ff + u_fb
+            # the feed-forward within the limits first: a request beyond full load would
+            # otherwise saturate the sum and leave the feedback no authority on either side
+            raw = min(max(ff, self._lo), self._hi) + u_fb
             if self._lo < raw < self._hi:  # anti-windup: integrate only when unsaturated
                 self._i += T * y
             cmd = raw
