@@ -94,10 +94,18 @@ class ActiveDampingPid(Controller):
 
     @classmethod
     def with_aggressiveness(cls, a: float) -> ActiveDampingPid:
-        return cls(PidSettings(landing_clunk=0.3 + 2.7 * a))
+        """Both landing speeds and the rise rate in proportion (the defaults at a ≈ 0.19)."""
+        d = PidSettings()
+        scale = (0.3 + 2.7 * a) / d.landing_clunk
+        return cls(PidSettings(landing_clunk=d.landing_clunk * scale,
+                               final_drive_landing_clunk=d.final_drive_landing_clunk * scale,
+                               rise_rate=d.rise_rate * scale))
 
     def describe(self) -> str:
-        return f"pid (lands at {self.settings.landing_clunk:.1f} rad/s)"
+        s = self.settings
+        rise = f", rises at {s.rise_rate:.0f} N·m/s" if s.shaper == "rate" else f", {s.shaper}"
+        return (f"pid (lands at {s.landing_clunk:.1f}/{s.final_drive_landing_clunk:.1f} rad/s"
+                f"{rise})")
 
     # ---- set-up ----------------------------------------------------------------------
     def reset(self, context: ControllerContext) -> None:

@@ -1,5 +1,6 @@
-"""The active-damping PID: its design rule's margins, and its closed loop (work in progress on
-the issue's drivability targets: see the closing note for the measured table)."""
+"""The active-damping PID: its design rule's margins, its traversal logic and rise, and the
+issue's drivability targets on the seed tip-ins, the tip-out and 3rd/8th gear (the two misses
+are strict xfails with their measured figures)."""
 
 from __future__ import annotations
 
@@ -9,14 +10,16 @@ import control
 import numpy as np
 import pytest
 
+from controllers.base import ControllerContext, Measurement
 from controllers.baselines import PassThrough
 from controllers.pid import ActiveDampingPid, PidSettings
 from controllers.pid_design import design_gains, design_model, loop_response, margins
 from experiments.closed_loop import run_closed_loop
 from experiments.compare import reference_acceleration
 from experiments.metrics import drivability_metrics
-from experiments.scenario import scenario_by_name
+from experiments.scenario import load_scenario, scenario_by_name
 from plant.errors import ParameterError
+from plant.parameters import DrivelineParams
 
 from conftest import perturbed_plant
 
@@ -41,8 +44,17 @@ def test_margins_agree_with_python_control(params):
         assert ours_pm == pytest.approx(pm, abs=1.0)
 
 
+def _scenario(name):
+    if name.startswith("tip-in-gear"):
+        from pathlib import Path
+
+        return load_scenario(Path(__file__).parent.parent / "experiments" / "scenarios"
+                             / f"{name}.toml")
+    return scenario_by_name(name)
+
+
 def _run(name, ctrl):
-    s = scenario_by_name(name)
+    s = _scenario(name)
     res = run_closed_loop(s, ctrl)
     t0, a_final = reference_acceleration(s)
     return res, drivability_metrics(res.trace, t_change=t0, a_final=a_final,
@@ -73,7 +85,7 @@ def test_state_machine_runs_push_approach_per_gap_then_ramp_and_damping():
 
 def test_the_final_drive_push_issued_before_the_transmission_closes_crosses_sooner():
     """The pre-push starts before the transmission closes and the final drive closes at least
-    80 ms sooner than without it (measured: +323 against +448 ms after the request change);
+    80 ms sooner than without it (measured: +317 against +444 ms after the request change);
     the 500 N·m/s tip-in then answers within the issue's 150 ms of `none`, at −50% clunk."""
     s = scenario_by_name("tip-in-traversal-500")
     t0 = s.request_change_time()
@@ -133,3 +145,123 @@ def test_tip_out_brakes_into_the_short_transmission_gap():
     _, base = _run("tip-out-traversal-150", PassThrough())
     assert m["clunk_rad_s"] <= 0.5 * base["clunk_rad_s"]
     assert m["clunk_transmission_rad_s"] <= PidSettings().landing_clunk
+
+
+# ---- the issue's targets against `none` ---------------------------------------------------
+
+def _targets(name):
+    res, m = _run(name, ActiveDampingPid())
+    _, base = _run(name, PassThrough())
+    return res, m, base
+
+
+@pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-traversal-1000"])
+def test_seed_tip_ins_meet_every_target(name):
+    """Clunk −50%, shuffle −60%, jerk −40%, response within 150 ms of `none`, no fallback.
+    Measured: 500 N·m/s −66% / −67% / −64% / +133 ms; 1000 N·m/s −71% / −70% / −72% / +39 ms."""
+    res, m, base = _targets(name)
+    assert m["clunk_rad_s"] <= 0.5 * base["clunk_rad_s"]
+    assert m["shuffle_p2p_m_s2"] <= 0.4 * base["shuffle_p2p_m_s2"]
+    assert m["jerk_peak_m_s3"] <= 0.6 * base["jerk_peak_m_s3"]
+    assert m["response_time_s"] <= base["response_time_s"] + 0.15
+    assert res.fallbacks == 0
+
+
+def test_tip_out_meets_the_shuffle_and_jerk_targets():
+    """Measured: shuffle 0.031 against 0.129 m/s² (−76%), jerk −58%."""
+    _, m, base = _targets("tip-out-traversal-150")
+    assert m["shuffle_p2p_m_s2"] <= 0.4 * base["shuffle_p2p_m_s2"]
+    assert m["jerk_peak_m_s3"] <= 0.6 * base["jerk_peak_m_s3"]
+
+
+def test_third_gear_meets_shuffle_jerk_and_response():
+    """Measured: shuffle −66%, jerk −55%, response +109 ms."""
+    _, m, base = _targets("tip-in-gear3-500")
+    assert m["shuffle_p2p_m_s2"] <= 0.4 * base["shuffle_p2p_m_s2"]
+    assert m["jerk_peak_m_s3"] <= 0.6 * base["jerk_peak_m_s3"]
+    assert m["response_time_s"] <= base["response_time_s"] + 0.15
+
+
+@pytest.mark.xfail(strict=True, reason="3rd gear: the transmission lands at 1.26 rad/s, −43% "
+                   "against the −50% bound (1.11): the push's lag tail leaves no braking in its "
+                   "short gap and the gear set rings on the propshaft (±0.5 rad/s) as it opens")
+def test_third_gear_clunk_target():
+    _, m, base = _targets("tip-in-gear3-500")
+    assert m["clunk_rad_s"] <= 0.5 * base["clunk_rad_s"]
+
+
+def test_eighth_gear_meets_clunk_shuffle_and_jerk():
+    """Measured: clunk −67%, shuffle −62%, jerk −81%."""
+    _, m, base = _targets("tip-in-gear8-500")
+    assert m["clunk_rad_s"] <= 0.5 * base["clunk_rad_s"]
+    assert m["shuffle_p2p_m_s2"] <= 0.4 * base["shuffle_p2p_m_s2"]
+    assert m["jerk_peak_m_s3"] <= 0.6 * base["jerk_peak_m_s3"]
+
+
+@pytest.mark.xfail(strict=True, reason="8th gear: response 0.520 s against none's 0.304 s "
+                   "(+216 ms). none gets to 90% on its clunk spike; the request itself covers "
+                   "90% of its change only at +450 ms, so none + 150 ms leaves the driveline 4 ms "
+                   "to follow it")
+def test_eighth_gear_response_target():
+    _, m, base = _targets("tip-in-gear8-500")
+    assert m["response_time_s"] <= base["response_time_s"] + 0.15
+
+
+# ---- the rise and the damping's authority ---------------------------------------------------
+
+@pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-traversal-1000"])
+def test_rate_rise_keeps_the_acceleration_rising_after_the_contact(name):
+    """The delivered torque rising at R from the contact keeps the shafts winding: in the 300 ms
+    after the last closure the acceleration falls back by under 5% of its rise (measured 4% and
+    0.1%). The one-period command ramp lets the engine side bounce off the flank after the impact
+    and the acceleration stalls (measured 20% and 16%)."""
+    def drawdown(shaper):
+        res, _ = _run(name, ActiveDampingPid(PidSettings(shaper=shaper)))
+        t, a = res.trace.time, res.trace["vehicle_acceleration"]
+        tc = res.trace.closures()[-1].time
+        x = a[(t >= tc) & (t <= tc + 0.3)]
+        return float(np.max(np.maximum.accumulate(x) - x)), float(x.max() - x[0])
+
+    fall, rise = drawdown("rate")
+    assert fall < 0.05 * rise
+    fall_ramp, rise_ramp = drawdown("ramp")
+    assert fall_ramp > 0.1 * rise_ramp
+
+
+def test_rate_rise_delivers_the_ramp_from_the_contact_not_in_the_gap():
+    """1000 N·m/s tip-in (its request is beyond what R·τ covers): the delivered torque is still
+    at the hold level at the final drive's contact and then rises at rise_rate (R·τ step one
+    delay ahead through the lag τ: T_d = hold + R·(t − t_c)); measured 7 N·m and 1793 N·m/s."""
+    res, _ = _run("tip-in-traversal-1000", ActiveDampingPid())
+    t, d = res.trace.time, res.trace["delivered_torque"]
+    tc = res.trace.closures()[-1].time
+    at = lambda x: float(np.interp(x, t, d))  # noqa: E731
+    assert abs(at(tc)) < 20.0 and abs(at(tc - 0.02)) < 20.0
+    slope = (at(tc + 0.08) - at(tc + 0.02)) / 0.06
+    assert slope == pytest.approx(PidSettings().rise_rate, rel=0.15)
+
+
+def test_damping_keeps_authority_when_the_request_is_beyond_full_load():
+    """A request above full load: the feed-forward is held at full load before the feedback is
+    added, so a twist rate that asks for less torque gets less (5th gear: u_fb = +3.9·y + …);
+    one asking for more stays at full load. Unheld, both would sit at full load."""
+    p = DrivelineParams()
+    n = abs(p.gear_ratio(5)) * p.final_drive.ratio
+    out = {}
+    for y in (2.0, -2.0):
+        c = ActiveDampingPid()
+        c.reset(ControllerContext(5, 0.01, p, 470.0))
+        w = 250.0
+        c.step(0.0, Measurement(w, w, w / 1.52, w / n, w / n, 470.0), 470.0)
+        out[y] = c.step(0.01, Measurement(w, w, w / 1.52, (w - y) / n, (w - y) / n, 473.0), 600.0)
+        assert c.mode == "damping"
+    hi = c._hi
+    assert out[2.0] == pytest.approx(hi)
+    assert out[-2.0] < hi - 10.0
+
+
+def test_rise_settings_are_validated():
+    with pytest.raises(ParameterError, match=r"pid\.shaper"):
+        PidSettings(shaper="smooth")
+    with pytest.raises(ParameterError, match=r"pid\.rise_rate"):
+        PidSettings(rise_rate=-5.0)
