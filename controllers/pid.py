@@ -55,9 +55,9 @@ class PidSettings:
     """Tuning of the traversal logic; validated at construction."""
 
     landing_clunk: float = 0.8  # rad/s at the transmission's output shaft when its gap closes
-    final_drive_landing_clunk: float = 0.9  # rad/s at the final drive's output shaft
+    final_drive_landing_clunk: float = 0.8  # rad/s at the final drive's output shaft
     shaper: str = "rate"  # post-contact rise: "rate", "ramp" (one shuffle period) or "zv"
-    rise_rate: float = 1800.0  # N·m/s: the delivered torque's rise from contact ("rate")
+    rise_rate: float = 1500.0  # N·m/s: the delivered torque's rise from contact ("rate")
     push_torque: float = 120.0  # N·m above the hold torque while pushing
     anticipation: float = 30.0  # N·m: start the traversal this far before the request's zero
     trigger_rate: float = 100.0  # N·m/s: ...when the request moves that fast towards it
@@ -73,6 +73,7 @@ class PidSettings:
     # fraction of the pipeline's travel (y·(delay + lag)) away, so that push arrives with the
     # transmission's closure instead of a delay and a lag after it (0: after the closure)
     pre_push: float = 0.7
+    traversal_timeout: float = 1.0  # s from the first push: hand over to damping after it
 
     def __post_init__(self) -> None:
         if self.shaper not in ("rate", "ramp", "zv"):
@@ -82,7 +83,8 @@ class PidSettings:
             raise ParameterError("pid.pre_push", self.pre_push, "a fraction in [0, 1]")
         for name in ("landing_clunk", "final_drive_landing_clunk", "push_torque",
                      "anticipation", "trigger_rate", "torque_rate_limit", "push_gain_time",
-                     "speed_gain_time", "contact_preload", "brake_fraction", "rise_rate"):
+                     "speed_gain_time", "contact_preload", "brake_fraction", "rise_rate",
+                     "traversal_timeout"):
             check_positive(f"pid.{name}", getattr(self, name))
 
 
@@ -129,7 +131,9 @@ class ActiveDampingPid(Controller):
         self._j_tx, self._j_fd = j_a, j_b
         self._b_fd_input = math.radians(fd.backlash_deg) * n  # the final drive's gap, input side
         self._drag = tr.drag_torque
-        self._drag_visc = tr.drag_damping
+        # viscous losses of what moves with the engine in the final drive's gap (see
+        # _hold_torque): the gear set's alone, and with the pinion bearing's (b_p/i_t², lumped)
+        self._visc_first, self._visc_last = tr.drag_damping, L.engine_damping
         self._stiffness = L.stiffness
         self._road = L.road_torque
         self._j2 = L.inertia_wheel
@@ -155,6 +159,8 @@ class ActiveDampingPid(Controller):
         self._stage = 0  # 0: transmission gap, 1: final-drive gap
         self._t_mode = 0.0
         self._ramp_from = 0.0
+        self._t_traversal = 0.0
+        self.timeouts = 0  # traversals handed to damping by traversal_timeout
 
     # ---- helpers ---------------------------------------------------------------------
     def _predicted_speed(self, y: float, delivered: float, hold: float, j: float,
@@ -184,13 +190,15 @@ class ActiveDampingPid(Controller):
         the gear set moves with the engine (the final-drive gap), plus what keeps the engine
         side decelerating with the road-loaded wheel side (J·a_w, a_w = −T_road/J₂).
 
-        The pinion bearing's viscous loss (b_p·ω_e/i_t², 2–5 N·m) is left out on purpose.
-        Counted, the final drive is crossed at its landing speed instead of below it. On the
-        tip-out the torque that holds its drag is then still in the pipeline when it closes, and
-        throws the engine side back in the transmission's gap: shuffle −76% → −16% (measured)."""
+        The pinion bearing's viscous loss (b_p·ω_e/i_t², 2–8 N·m) is counted when the final
+        drive is the last gap (tip-in): without it the crossing slows down, in 10th gear it
+        turns back. When it is the first (tip-out) it is left out: the torque that holds it is
+        still in the pipeline when the final drive closes, and that torque throws the engine
+        side back in the transmission's gap behind it (measured: shuffle −76% → −16%)."""
         drag = 0.0
         if self._stage_gap_is_fd():
-            drag = self._drag * (1.0 if w_e >= 0 else -1.0) + self._drag_visc * w_e
+            visc = self._visc_last if self._stage == 1 else self._visc_first
+            drag = self._drag * (1.0 if w_e >= 0 else -1.0) + visc * w_e
         a_w = -float(self._road(self._n * w_wheel)) / self._j2
         return drag + self._inertia() * a_w
 
@@ -274,6 +282,7 @@ class ActiveDampingPid(Controller):
             if other * driver_request > 0 or heading:
                 self._target, self._stage = other, 0
                 self.mode, self._t_mode = "push", t
+                self._t_traversal = t
         if self.mode in ("push", "approach"):
             j = self._inertia()
             loaded = self._stage == 0 and self.mode == "push"
@@ -344,6 +353,13 @@ class ActiveDampingPid(Controller):
                     self._ramp_from = self._rise_start(hold, sg, ff)
             if sg * driver_request < -s.anticipation:  # the driver changed his mind
                 self.mode = "damping"
+            elif self.mode in ("push", "approach") and t - self._t_traversal > s.traversal_timeout:
+                # the estimate lost the gap (a crossing that turned back, a rattle): damping
+                # takes over rather than holding the approach torque indefinitely
+                self.mode = "damping"
+                self._side = sg
+                self._y_prev, self._d, self._i = y, 0.0, 0.0
+                self.timeouts += 1
         if self.mode == "ramp":
             if s.shaper == "rate":
                 span = abs(ff - self._ramp_from)

@@ -85,7 +85,7 @@ def test_state_machine_runs_push_approach_per_gap_then_ramp_and_damping():
 
 def test_the_final_drive_push_issued_before_the_transmission_closes_crosses_sooner():
     """The pre-push starts before the transmission closes and the final drive closes at least
-    80 ms sooner than without it (measured: +317 against +444 ms after the request change);
+    80 ms sooner than without it (measured: +311 against +436 ms after the request change);
     the 500 N·m/s tip-in then answers within the issue's 150 ms of `none`, at −50% clunk."""
     s = scenario_by_name("tip-in-traversal-500")
     t0 = s.request_change_time()
@@ -158,7 +158,7 @@ def _targets(name):
 @pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-traversal-1000"])
 def test_seed_tip_ins_meet_every_target(name):
     """Clunk −50%, shuffle −60%, jerk −40%, response within 150 ms of `none`, no fallback.
-    Measured: 500 N·m/s −66% / −67% / −64% / +133 ms; 1000 N·m/s −71% / −70% / −72% / +39 ms."""
+    Measured: 500 N·m/s −66% / −68% / −62% / +133 ms; 1000 N·m/s −71% / −71% / −70% / +52 ms."""
     res, m, base = _targets(name)
     assert m["clunk_rad_s"] <= 0.5 * base["clunk_rad_s"]
     assert m["shuffle_p2p_m_s2"] <= 0.4 * base["shuffle_p2p_m_s2"]
@@ -175,7 +175,7 @@ def test_tip_out_meets_the_shuffle_and_jerk_targets():
 
 
 def test_third_gear_meets_shuffle_jerk_and_response():
-    """Measured: shuffle −66%, jerk −55%, response +109 ms."""
+    """Measured: shuffle −67%, jerk −57%, response +114 ms."""
     _, m, base = _targets("tip-in-gear3-500")
     assert m["shuffle_p2p_m_s2"] <= 0.4 * base["shuffle_p2p_m_s2"]
     assert m["jerk_peak_m_s3"] <= 0.6 * base["jerk_peak_m_s3"]
@@ -191,15 +191,15 @@ def test_third_gear_clunk_target():
 
 
 def test_eighth_gear_meets_clunk_shuffle_and_jerk():
-    """Measured: clunk −67%, shuffle −62%, jerk −81%."""
+    """Measured: clunk −67%, shuffle −67%, jerk −63%."""
     _, m, base = _targets("tip-in-gear8-500")
     assert m["clunk_rad_s"] <= 0.5 * base["clunk_rad_s"]
     assert m["shuffle_p2p_m_s2"] <= 0.4 * base["shuffle_p2p_m_s2"]
     assert m["jerk_peak_m_s3"] <= 0.6 * base["jerk_peak_m_s3"]
 
 
-@pytest.mark.xfail(strict=True, reason="8th gear: response 0.520 s against none's 0.304 s "
-                   "(+216 ms). none gets to 90% on its clunk spike; the request itself covers "
+@pytest.mark.xfail(strict=True, reason="8th gear: response 0.505 s against none's 0.304 s "
+                   "(+201 ms). none gets to 90% on its clunk spike; the request itself covers "
                    "90% of its change only at +450 ms, so none + 150 ms leaves the driveline 4 ms "
                    "to follow it")
 def test_eighth_gear_response_target():
@@ -212,9 +212,9 @@ def test_eighth_gear_response_target():
 @pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-traversal-1000"])
 def test_rate_rise_keeps_the_acceleration_rising_after_the_contact(name):
     """The delivered torque rising at R from the contact keeps the shafts winding: in the 300 ms
-    after the last closure the acceleration falls back by under 5% of its rise (measured 4% and
-    0.1%). The one-period command ramp lets the engine side bounce off the flank after the impact
-    and the acceleration stalls (measured 20% and 16%)."""
+    after the last closure the acceleration falls back by under 5% of its rise (measured 2.4% and
+    0.2%). The one-period command ramp lets the engine side bounce off the flank after the impact
+    and the acceleration stalls (measured 23% and 17%)."""
     def drawdown(shaper):
         res, _ = _run(name, ActiveDampingPid(PidSettings(shaper=shaper)))
         t, a = res.trace.time, res.trace["vehicle_acceleration"]
@@ -231,7 +231,7 @@ def test_rate_rise_keeps_the_acceleration_rising_after_the_contact(name):
 def test_rate_rise_delivers_the_ramp_from_the_contact_not_in_the_gap():
     """1000 N·m/s tip-in (its request is beyond what R·τ covers): the delivered torque is still
     at the hold level at the final drive's contact and then rises at rise_rate (R·τ step one
-    delay ahead through the lag τ: T_d = hold + R·(t − t_c)); measured 7 N·m and 1793 N·m/s."""
+    delay ahead through the lag τ: T_d = hold + R·(t − t_c)); measured 8 N·m and 1540 N·m/s."""
     res, _ = _run("tip-in-traversal-1000", ActiveDampingPid())
     t, d = res.trace.time, res.trace["delivered_torque"]
     tc = res.trace.closures()[-1].time
