@@ -74,6 +74,11 @@ class Controller(ABC):
         """Per-step solve times, for optimizing controllers (empty otherwise)."""
         return []
 
+    def own_fallbacks(self) -> list[str]:
+        """Safe-mode hand-overs the controller made itself ("t = … s: why"), since the last
+        reset; the harness counts them with its own fallbacks."""
+        return []
+
     def describe(self) -> str:
         return self.name
 

@@ -160,7 +160,7 @@ class ActiveDampingPid(Controller):
         self._t_mode = 0.0
         self._ramp_from = 0.0
         self._t_traversal = 0.0
-        self.timeouts = 0  # traversals handed to damping by traversal_timeout
+        self._timeouts: list[str] = []  # traversals handed to damping by traversal_timeout
 
     # ---- helpers ---------------------------------------------------------------------
     def _predicted_speed(self, y: float, delivered: float, hold: float, j: float,
@@ -239,6 +239,9 @@ class ActiveDampingPid(Controller):
         if self._stage == 0:
             return -s * self._alpha + s * self._gaps()[0][0]
         return s * self._alpha
+
+    def own_fallbacks(self) -> list[str]:
+        return list(self._timeouts)
 
     def _rise_start(self, hold: float, sg: float, ff: float) -> float:
         """The command the rise starts from: the preload ("ramp", "zv"), or hold + R·τ, which
@@ -359,7 +362,8 @@ class ActiveDampingPid(Controller):
                 self.mode = "damping"
                 self._side = sg
                 self._y_prev, self._d, self._i = y, 0.0, 0.0
-                self.timeouts += 1
+                self._timeouts.append(f"t = {t:.3f} s: traversal not done after "
+                                      f"{s.traversal_timeout:g} s, handed to damping")
         if self.mode == "ramp":
             if s.shaper == "rate":
                 span = abs(ff - self._ramp_from)

@@ -124,6 +124,9 @@ def run_closed_loop(scenario: Scenario, controller: Controller,
         driver[k] = r
         session.advance(cmd, settings.substeps)
         last = cmd
+    own = list(controller.own_fallbacks())
+    fallbacks += len(own)
+    reasons += own
     trace = session.trace()
     # the driver's request on the trace grid (held over each period); the command is the
     # trace's torque_request, the request that went to the engine

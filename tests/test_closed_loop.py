@@ -85,6 +85,22 @@ def test_a_failing_controller_is_contained_and_counted(tip_in):
     assert _metrics(res)["fallbacks"] == res.fallbacks
 
 
+def test_a_controllers_own_safe_mode_hand_overs_are_counted_and_reported(tip_in):
+    class HandsOver(Controller):
+        name = "handsover"
+
+        def step(self, t, measurement, driver_request):
+            return driver_request
+
+        def own_fallbacks(self):
+            return ["t = 1.200 s: traversal not done, handed to damping"]
+
+    res = run_closed_loop(tip_in, HandsOver())
+    assert res.fallbacks == 1
+    assert res.fallback_reasons == ["t = 1.200 s: traversal not done, handed to damping"]
+    assert _metrics(res)["fallbacks"] == 1
+
+
 def test_the_fallback_is_the_rate_limited_request(tip_in):
     class Broken(Controller):
         name = "broken"

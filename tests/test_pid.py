@@ -265,3 +265,26 @@ def test_rise_settings_are_validated():
         PidSettings(shaper="smooth")
     with pytest.raises(ParameterError, match=r"pid\.rise_rate"):
         PidSettings(rise_rate=-5.0)
+
+
+def test_a_crossing_that_never_arrives_is_handed_to_damping_by_the_timeout():
+    """Sensors frozen (the estimate never reaches a flank): after traversal_timeout from the
+    first push the state machine gives up the approach torque for damping on the request's side,
+    counts it, and does not start the same traversal again."""
+    p = DrivelineParams()
+    n = abs(p.gear_ratio(5)) * p.final_drive.ratio
+    c = ActiveDampingPid(PidSettings(traversal_timeout=0.8))
+    c.reset(ControllerContext(5, 0.01, p, -30.0))
+    w = 200.0
+    frozen = Measurement(w, w, w / 1.52, w / n, w / n, -30.0)
+    modes, cmd = [], 0.0
+    for k in range(150):
+        cmd = c.step(0.01 * k, frozen, -30.0 if k < 2 else 50.0)
+        modes.append(c.mode)
+    first_push = modes.index("push")
+    handed = modes.index("damping", first_push)
+    assert "approach" in modes[first_push:handed]
+    assert 0.8 <= 0.01 * (handed - first_push) <= 0.82
+    assert set(modes[handed:]) == {"damping"}
+    assert len(c.own_fallbacks()) == 1 and "traversal" in c.own_fallbacks()[0]
+    assert cmd == pytest.approx(50.0)
