@@ -160,6 +160,7 @@ class ActiveDampingPid(Controller):
         self._t_mode = 0.0
         self._ramp_from = 0.0
         self._t_traversal = 0.0
+        self._contact_at: float | None = None  # a predicted contact not yet reached
         self._timeouts: list[str] = []  # traversals handed to damping by traversal_timeout
 
     # ---- helpers ---------------------------------------------------------------------
@@ -279,10 +280,14 @@ class ActiveDampingPid(Controller):
         hold = self._hold_torque(w_e, measurement.wheel_speed)
         cmd = driver_request
 
+        if self._contact_at is not None and t >= self._contact_at:
+            # the predicted contact is due: anchor the lash estimate on the flank, as a
+            # detected contact does, before anything may start from it
+            self._phi, self._contact_at = self._side * self._alpha, None
         if self.mode in ("damping", "ramp"):
             other = -self._side
             heading = other * rate > s.trigger_rate and other * driver_request > -s.anticipation
-            if other * driver_request > 0 or heading:
+            if (other * driver_request > 0 or heading) and self._contact_at is None:
                 self._target, self._stage = other, 0
                 self.mode, self._t_mode = "push", t
                 self._t_traversal = t
@@ -346,6 +351,7 @@ class ActiveDampingPid(Controller):
                 self._side = sg
                 self.mode, self._t_mode = "ramp", t
                 self._ramp_from = self._rise_start(hold, sg, ff)
+                self._contact_at = t + remaining / max(sg * yg, 1e-6)
             elif past or collapsed:
                 if self._stage == 0:
                     self._stage, self._t_mode = 1, t
@@ -386,7 +392,15 @@ class ActiveDampingPid(Controller):
             u_fb = -(d.kp * y + d.kd * self._d + d.ki * self._i) if s.damping else 0.0
             # the feed-forward within the limits first: a request beyond full load would
             # otherwise saturate the sum and leave the feedback no authority on either side
-            raw = min(max(ff, self._lo), self._hi) + u_fb
+            ff_held = min(max(ff, self._lo), self._hi)
+            raw = ff_held + u_fb
+            # ...but never across to the other flank's side: near zero load a feedback swing
+            # would open the lash, and the gap's speed fed back as twist rate keeps it rattling
+            # (a 0.1 s pedal tap settled into a 9 rad/s rattle at the motoring limit)
+            side = self._side
+            floor = side * min(s.contact_preload, side * ff_held)
+            if side * raw < side * floor:
+                raw = floor
             if self._lo < raw < self._hi:  # anti-windup: integrate only when unsaturated
                 self._i += T * y
             cmd = raw

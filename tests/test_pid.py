@@ -288,3 +288,37 @@ def test_a_crossing_that_never_arrives_is_handed_to_damping_by_the_timeout():
     assert set(modes[handed:]) == {"damping"}
     assert len(c.own_fallbacks()) == 1 and "traversal" in c.own_fallbacks()[0]
     assert cmd == pytest.approx(50.0)
+
+
+def _pedal_tap():
+    """−30 → +20 N·m in 0.1 s and back in 0.1 s: a tip-in the driver takes back at once."""
+    return scenario_by_name("tip-in-traversal-500").with_request(
+        [[0.0, -30.0], [1.0, -30.0], [1.1, 20.0], [1.2, -30.0], [3.0, -30.0]])
+
+
+def test_damping_at_the_motoring_limit_does_not_sustain_a_rattle():
+    """Back at −30 N·m the feed-forward sits at the motoring limit (−10 N·m) with the shafts
+    nearly unloaded. The feedback is kept from crossing to the other flank's side: measured, the
+    last closure is at 1.98 s and those after 1.65 s land at 0.73 rad/s at most. Unkept, the gap
+    speed fed back as twist rate drove a rattle to the end of the run (9 rad/s at 2.99 s)."""
+    s = _pedal_tap()
+    res = run_closed_loop(s, ActiveDampingPid())
+    i_t = abs(s.params().gear_ratio(s.gear))
+    late = [e for e in res.trace.closures() if e.time > 1.65]
+    assert res.trace.closures()[-1].time < 2.2
+    assert all(abs(e.rel_speed) / (i_t if e.element == "transmission" else 1.0) < 1.0
+               for e in late)
+
+
+@pytest.mark.xfail(strict=True, reason="a pedal tap (0.1 s up, 0.1 s down): the return crossing "
+                   "starts while the final drive is still closing; the transmission lands at "
+                   "2.18 rad/s against none's 1.58 (+38%)")
+def test_pedal_tap_lands_no_harder_than_none():
+    s = _pedal_tap()
+    t0, a_final = reference_acceleration(s)
+    m = {}
+    for name, ctrl in (("none", PassThrough()), ("pid", ActiveDampingPid())):
+        res = run_closed_loop(s, ctrl)
+        m[name] = drivability_metrics(res.trace, t_change=t0, a_final=a_final,
+                                      gear_ratio=s.params().gear_ratio(s.gear))
+    assert m["pid"]["clunk_rad_s"] <= m["none"]["clunk_rad_s"]
