@@ -36,6 +36,8 @@ State machine (``mode``, logged in the trace):
 Torque limits (motoring … full load) and a torque-rate limit hold in every mode. In
 ``damping`` the feed-forward is held within the limits before the feedback is added: a request
 beyond full load would otherwise saturate the sum and leave the feedback no authority at all.
+The feedback never takes the command across to the other flank's side (it stops at
+side·min(contact_preload, |feed-forward|)): near zero load it would open the lash and rattle.
 """
 
 from __future__ import annotations

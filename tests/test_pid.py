@@ -168,7 +168,7 @@ def test_seed_tip_ins_meet_every_target(name):
 
 
 def test_tip_out_meets_the_shuffle_and_jerk_targets():
-    """Measured: shuffle 0.031 against 0.129 m/s² (−76%), jerk −58%."""
+    """Measured: shuffle 0.028 against 0.129 m/s² (−78%), jerk −58%."""
     _, m, base = _targets("tip-out-traversal-150")
     assert m["shuffle_p2p_m_s2"] <= 0.4 * base["shuffle_p2p_m_s2"]
     assert m["jerk_peak_m_s3"] <= 0.6 * base["jerk_peak_m_s3"]
