@@ -18,8 +18,10 @@ State machine (``mode``, logged in the trace):
   shaft, so the final drive (behind the axle ratio) is crossed faster. On a tip-in the final
   drive's push starts before the transmission closes (``pre_push``): issued after the closure
   it would arrive a delay and a lag later, while the engine side, braked for the landing,
-  coasts to a stop in the gap. Before the last flank the command rises to the contact preload,
-  timed by the delay and lag, so the torque that keeps the contact closed arrives with it.
+  coasts to a stop in the gap. Before the last flank the rise (``ramp``) starts, timed so that
+  its torque arrives with the contact; no new traversal starts before that predicted contact.
+  A traversal still crossing ``traversal_timeout`` after its first push hands over to
+  ``damping`` and is reported as a fallback (:meth:`own_fallbacks`).
 - ``ramp``: the rise from contact (``shaper``), then a bumpless hand-over to ``damping``
   (derivative state from the current y, integral at zero).
 
