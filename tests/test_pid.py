@@ -17,7 +17,7 @@ from controllers.pid_design import design_gains, design_model, loop_response, ma
 from experiments.closed_loop import run_closed_loop
 from experiments.compare import reference_acceleration
 from experiments.metrics import drivability_metrics
-from experiments.scenario import load_scenario, scenario_by_name
+from experiments.scenario import scenario_by_name
 from plant.errors import ParameterError
 from plant.parameters import DrivelineParams
 
@@ -44,17 +44,8 @@ def test_margins_agree_with_python_control(params):
         assert ours_pm == pytest.approx(pm, abs=1.0)
 
 
-def _scenario(name):
-    if name.startswith("tip-in-gear"):
-        from pathlib import Path
-
-        return load_scenario(Path(__file__).parent.parent / "experiments" / "scenarios"
-                             / f"{name}.toml")
-    return scenario_by_name(name)
-
-
 def _run(name, ctrl):
-    s = _scenario(name)
+    s = scenario_by_name(name)
     res = run_closed_loop(s, ctrl)
     t0, a_final = reference_acceleration(s)
     return res, drivability_metrics(res.trace, t_change=t0, a_final=a_final,
