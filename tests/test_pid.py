@@ -174,8 +174,9 @@ def test_third_gear_meets_shuffle_jerk_and_response():
 
 
 @pytest.mark.xfail(strict=True, reason="3rd gear: the transmission lands at 1.26 rad/s, −43% "
-                   "against the −50% bound (1.11): the push's lag tail leaves no braking in its "
-                   "short gap and the gear set rings on the propshaft (±0.5 rad/s) as it opens")
+                   "against the −50% bound (1.11): the push is a fixed rate-limited pulse, the "
+                   "pre-push's torque arrives inside the gap, and the gear set's 15.5 Hz ring "
+                   "is at its peak when the gap closes (docs/pid.md)")
 def test_third_gear_clunk_target():
     _, m, base = _targets("tip-in-gear3-500")
     assert m["clunk_rad_s"] <= 0.5 * base["clunk_rad_s"]
@@ -191,8 +192,8 @@ def test_eighth_gear_meets_clunk_shuffle_and_jerk():
 
 @pytest.mark.xfail(strict=True, reason="8th gear: response 0.505 s against none's 0.304 s "
                    "(+201 ms). none gets to 90% on its clunk spike; the request itself covers "
-                   "90% of its change only at +450 ms, so none + 150 ms leaves the driveline 4 ms "
-                   "to follow it")
+                   "90% of its change only at +450 ms, so only a shuffle swing gets there by "
+                   "none + 150 ms (docs/pid.md)")
 def test_eighth_gear_response_target():
     _, m, base = _targets("tip-in-gear8-500")
     assert m["response_time_s"] <= base["response_time_s"] + 0.15
