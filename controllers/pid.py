@@ -78,6 +78,10 @@ class PidSettings:
     # transmission's closure instead of a delay and a lag after it (0: after the closure)
     pre_push: float = 0.7
     traversal_timeout: float = 1.0  # s from the first push: hand over to damping after it
+    # a traversal turns back when the request has headed back (faster than trigger_rate) this
+    # long within anticipation of zero: two periods, so a one-period step (the seed's dip) does
+    # not turn it, a pedal tap does (before the transmission closes)
+    turn_back_time: float = 0.02
 
     def __post_init__(self) -> None:
         if self.shaper not in ("rate", "ramp", "zv"):
@@ -88,7 +92,7 @@ class PidSettings:
         for name in ("landing_clunk", "final_drive_landing_clunk", "push_torque",
                      "anticipation", "trigger_rate", "torque_rate_limit", "push_gain_time",
                      "speed_gain_time", "contact_preload", "brake_fraction", "rise_rate",
-                     "traversal_timeout"):
+                     "traversal_timeout", "turn_back_time"):
             check_positive(f"pid.{name}", getattr(self, name))
 
 
@@ -166,6 +170,12 @@ class ActiveDampingPid(Controller):
         self._t_traversal = 0.0
         self._contact_at: float | None = None  # a predicted contact not yet reached
         self._timeouts: list[str] = []  # traversals handed to damping by traversal_timeout
+        # the transmission's gap position, engine side: ∫ of its input/output speed pair,
+        # anchored on the flank while in contact
+        self._phi_tx = self._side * self._b_tx
+        self._leading = False  # the feed-forward's lead is on (see step)
+        self._backing = 0  # periods the request has headed back from the traversal's target
+        self._turned = False  # this traversal turned back: it starts inside a gap, not on a flank
 
     # ---- helpers ---------------------------------------------------------------------
     def _predicted_speed(self, y: float, delivered: float, hold: float, j: float,
@@ -276,11 +286,23 @@ class ActiveDampingPid(Controller):
         # the transmission's own gap speed, from its input/output speed pair
         y_tx = (measurement.transmission_input_speed
                 - self._ratio * measurement.transmission_output_speed)
+        if self.mode in ("damping", "ramp"):
+            self._phi_tx = self._side * self._b_tx
+        else:
+            self._phi_tx += T * y_tx
         rate = (driver_request - self._prev_request) / T
         self._prev_request = driver_request
         # feed-forward: the request extrapolated over the engine's delay and lag, so the
-        # delivered torque follows a ramping request instead of trailing it
-        ff = driver_request + s.lead * (self._delay_steps * T + self._tau_lag) * rate
+        # delivered torque follows a ramping request instead of trailing it. Only where the lag
+        # costs a traversal: while the request heads for the other flank, and through a
+        # traversal and its rise until the request stops moving. Elsewhere it would only make
+        # the pedal sharper than the engine's own (a positive tip-in: shuffle 2.7× none's)
+        if self.mode in ("push", "approach", "ramp") or -self._side * rate > s.trigger_rate:
+            self._leading = True
+        elif abs(rate) < s.trigger_rate:
+            self._leading = False
+        lead = s.lead if self._leading else 0.0
+        ff = driver_request + lead * (self._delay_steps * T + self._tau_lag) * rate
         hold = self._hold_torque(w_e, measurement.wheel_speed)
         cmd = driver_request
 
@@ -295,12 +317,19 @@ class ActiveDampingPid(Controller):
                 self._target, self._stage = other, 0
                 self.mode, self._t_mode = "push", t
                 self._t_traversal = t
+                self._turned = False
         if self.mode in ("push", "approach"):
             j = self._inertia()
-            loaded = self._stage == 0 and self.mode == "push"
+            loaded = self._stage == 0 and self.mode == "push" and not self._turned
             sg = self._target
-            remaining = sg * (self._flank() - self._phi)
             fd_gap = self._stage_gap_is_fd()
+            if fd_gap:
+                remaining = sg * (self._flank() - self._phi)
+            else:
+                # the transmission's own gap, from its own sensor pair: the lumped estimate also
+                # carries the shafts' twist, and loses the gap after an unplanned contact with
+                # its far flank (a traversal that turned back)
+                remaining = sg * (sg * self._b_tx - self._phi_tx)
             yg = y  # the speed across the gap ahead, engine side
             if fd_gap and self._stage == 1:
                 # the final drive's gap, crossed second (tip-in): while the transmission is still
@@ -364,7 +393,18 @@ class ActiveDampingPid(Controller):
                     self._phi = sg * self._alpha
                     self.mode, self._t_mode = "ramp", t
                     self._ramp_from = self._rise_start(hold, sg, ff)
-            if sg * driver_request < -s.anticipation:  # the driver changed his mind
+            self._backing = self._backing + 1 if sg * rate < -s.trigger_rate else 0
+            if (self.mode in ("push", "approach") and self._backing * T >= s.turn_back_time - 1e-9
+                    and sg * driver_request < s.anticipation):
+                # the request turned back before this traversal ended (a pedal tap): cross back
+                # from where the driveline is. The same two gaps in the other order: the one
+                # being crossed first, then, if the first was already closed, that one.
+                self._target = -sg
+                self._stage = 1 if self._stage == 0 else 0
+                self.mode, self._t_mode = "push", t
+                self._t_traversal = t
+                self._turned = True
+            elif sg * driver_request < -s.anticipation:  # the driver changed his mind
                 self.mode = "damping"
             elif self.mode in ("push", "approach") and t - self._t_traversal > s.traversal_timeout:
                 # the estimate lost the gap (a crossing that turned back, a rattle): damping

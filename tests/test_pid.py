@@ -291,7 +291,7 @@ def _pedal_tap():
 def test_damping_at_the_motoring_limit_does_not_sustain_a_rattle():
     """Back at −30 N·m the feed-forward sits at the motoring limit (−10 N·m) with the shafts
     nearly unloaded. The feedback is kept from crossing to the other flank's side: measured, the
-    last closure is at 1.98 s and those after 1.65 s land at 0.73 rad/s at most. Unkept, the gap
+    last closure is at 1.70 s and the one after 1.65 s lands at 0.73 rad/s. Unkept, the gap
     speed fed back as twist rate drove a rattle to the end of the run (9 rad/s at 2.99 s)."""
     s = _pedal_tap()
     res = run_closed_loop(s, ActiveDampingPid())
@@ -302,15 +302,55 @@ def test_damping_at_the_motoring_limit_does_not_sustain_a_rattle():
                for e in late)
 
 
-@pytest.mark.xfail(strict=True, reason="a pedal tap (0.1 s up, 0.1 s down): the return crossing "
-                   "starts while the final drive is still closing; the transmission lands at "
-                   "2.18 rad/s against none's 1.58 (+38%)")
-def test_pedal_tap_lands_no_harder_than_none():
+def test_pedal_tap_is_turned_back_and_lands_no_harder_than_none():
+    """The request turns back at 1.1 s, while the transmission is being crossed. The traversal
+    turns back with it (the same gaps in the other order), so the final drive is never crossed,
+    and the worst landing is no harder than `none`'s. Measured: 1.30 rad/s against 1.58.
+    Finishing the traversal first, the return crossing began while the final drive was still
+    closing, and landed at 2.18."""
     s = _pedal_tap()
+    t0, a_final = reference_acceleration(s)
+    m, runs = {}, {}
+    for name, ctrl in (("none", PassThrough()), ("pid", ActiveDampingPid())):
+        runs[name] = res = run_closed_loop(s, ctrl)
+        m[name] = drivability_metrics(res.trace, t_change=t0, a_final=a_final,
+                                      gear_ratio=s.params().gear_ratio(s.gear))
+    assert m["pid"]["clunk_rad_s"] <= m["none"]["clunk_rad_s"]
+    fd = [e for e in runs["pid"].trace.closures() if e.element == "final_drive"]
+    assert all(e.rel_speed <= 0.0 for e in fd)  # back on its negative flank, never crossed
+    assert "ramp" not in runs["pid"].modes  # no rise: the traversal never reached its end
+    assert runs["pid"].fallbacks == 0
+
+
+def test_turn_back_time_is_validated():
+    with pytest.raises(ParameterError, match=r"pid\.turn_back_time"):
+        PidSettings(turn_back_time=0.0)
+
+
+def test_a_one_period_dip_in_the_request_does_not_turn_the_traversal_back():
+    """The seed's dip (40 → −20 N·m in one step, held 0.1 s, then back on the ramp) is not a
+    pedal tap: the traversal carries on, and the final drive closes at 1.31 s. Turned back by
+    the step (a one-period `turn_back_time`), it crossed back and forth and closed at 1.38 s."""
+    res = run_closed_loop(scenario_by_name("tip-in-dip-1000"), ActiveDampingPid())
+    fd = [e for e in res.trace.closures() if e.element == "final_drive"]
+    assert fd and fd[0].rel_speed > 0.0 and fd[0].time < 1.35
+    assert "ramp" in res.modes and res.fallbacks == 0
+
+
+def test_without_a_lash_to_cross_the_pid_keeps_the_engines_own_pedal_and_damps():
+    """A positive tip-in (50 → 300 N·m, both lashes stay closed): the feed-forward does not lead
+    the request there, so the response is `none`'s, and the damping lowers the oscillation that
+    outlasts the rise. Measured: response 0.582 s against 0.586, residual shuffle 0.067 against
+    0.083 m/s², jerk peak 2.80 against 3.13 m/s³. Leading the request there answered 135 ms
+    sooner with 2.7× the shuffle."""
+    s = scenario_by_name("tip-in-positive-500")
     t0, a_final = reference_acceleration(s)
     m = {}
     for name, ctrl in (("none", PassThrough()), ("pid", ActiveDampingPid())):
         res = run_closed_loop(s, ctrl)
+        assert not res.trace.closures() and res.fallbacks == 0
         m[name] = drivability_metrics(res.trace, t_change=t0, a_final=a_final,
                                       gear_ratio=s.params().gear_ratio(s.gear))
-    assert m["pid"]["clunk_rad_s"] <= m["none"]["clunk_rad_s"]
+    assert abs(m["pid"]["response_time_s"] - m["none"]["response_time_s"]) < 0.02
+    assert m["pid"]["shuffle_residual_p2p_m_s2"] < 0.9 * m["none"]["shuffle_residual_p2p_m_s2"]
+    assert m["pid"]["jerk_peak_m_s3"] <= m["none"]["jerk_peak_m_s3"]
