@@ -21,7 +21,11 @@ State machine (``mode``, logged in the trace):
   coasts to a stop in the gap. Before the last flank the rise (``ramp``) starts, timed so that
   its torque arrives with the contact; no new traversal starts before that predicted contact.
   A traversal still crossing ``traversal_timeout`` after its first push hands over to
-  ``damping`` and is reported as a fallback (:meth:`own_fallbacks`).
+  ``damping`` and is reported as a fallback (:meth:`own_fallbacks`). A request that heads back
+  for ``turn_back_time`` during ``push``/``approach`` (a pedal tap) turns the traversal back
+  from where the driveline is: the same gaps in the other order, the open one first. The
+  transmission's gap position comes from its own input/output speed pair, the final drive's
+  from φ̂.
 - ``ramp``: the rise from contact (``shaper``), then a bumpless hand-over to ``damping``
   (derivative state from the current y, integral at zero).
 
@@ -35,8 +39,11 @@ State machine (``mode``, logged in the trace):
     arrival (delay + lag ahead); a ramp lasting one period leaves the undamped mode at rest.
   - ``"zv"``: a zero-vibration two-step shaper.
 
-Torque limits (motoring … full load) and a torque-rate limit hold in every mode. In
-``damping`` the feed-forward is held within the limits before the feedback is added: a request
+Torque limits (motoring … full load) and a torque-rate limit hold in every mode. The
+feed-forward leads the request by (delay + lag)·ṙ only around a traversal (while the request
+heads for the other flank, through the traversal and its rise); with no lash to cross it is the
+request itself. In ``damping`` the feed-forward is held within the limits before the feedback
+is added: a request
 beyond full load would otherwise saturate the sum and leave the feedback no authority at all.
 The feedback never takes the command across to the other flank's side (it stops at
 side·min(contact_preload, |feed-forward|)): near zero load it would open the lash and rattle.
