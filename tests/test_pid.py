@@ -173,7 +173,7 @@ def test_third_gear_meets_shuffle_jerk_and_response():
     assert m["response_time_s"] <= base["response_time_s"] + 0.15
 
 
-@pytest.mark.xfail(strict=True, reason="3rd gear: the transmission lands at 1.26 rad/s, −43% "
+@pytest.mark.xfail(strict=True, reason="3rd gear: the transmission lands at 1.27 rad/s, −43% "
                    "against the −50% bound (1.11): the push is a fixed rate-limited pulse, the "
                    "pre-push's torque arrives inside the gap, and the gear set's 15.5 Hz ring "
                    "is at its peak when the gap closes (docs/pid.md)")
