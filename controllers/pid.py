@@ -40,11 +40,11 @@ State machine (``mode``, logged in the trace):
   - ``"zv"``: a zero-vibration two-step shaper.
 
 Torque limits (motoring … full load) and a torque-rate limit hold in every mode. The
-feed-forward leads the request by (delay + lag)·ṙ only around a traversal (while the request
-heads for the other flank, through the traversal and its rise); with no lash to cross it is the
-request itself. In ``damping`` the feed-forward is held within the limits before the feedback
-is added: a request
-beyond full load would otherwise saturate the sum and leave the feedback no authority at all.
+feed-forward leads the request by (delay + lag)·ṙ only around a traversal (from a pipeline's
+worth of change before the trigger band while the request heads for the other flank, through
+the traversal and its rise); with no lash to cross it is the request itself. In ``damping``
+the feed-forward is held within the limits before the feedback is added: a request beyond full
+load would otherwise saturate the sum and leave the feedback no authority at all.
 The feedback never takes the command across to the other flank's side (it stops at
 side·min(contact_preload, |feed-forward|)): near zero load it would open the lash and rattle.
 """
@@ -301,15 +301,19 @@ class ActiveDampingPid(Controller):
         self._prev_request = driver_request
         # feed-forward: the request extrapolated over the engine's delay and lag, so the
         # delivered torque follows a ramping request instead of trailing it. Only where the lag
-        # costs a traversal: while the request heads for the other flank, and through a
-        # traversal and its rise until the request stops moving. Elsewhere it would only make
-        # the pedal sharper than the engine's own (a positive tip-in: shuffle 2.7× none's)
-        if self.mode in ("push", "approach", "ramp") or -self._side * rate > s.trigger_rate:
+        # costs a traversal: once the request, heading for the other flank, is a pipeline's
+        # worth of its own change from the trigger band, and through the traversal and its rise
+        # until the request stops moving. Elsewhere it would only make the pedal sharper than
+        # the engine's own (a positive tip-in: shuffle 2.7× none's, a positive tip-out 3.6×)
+        t_pipe = self._delay_steps * T + self._tau_lag
+        coming = (-self._side * rate > s.trigger_rate
+                  and self._side * driver_request < s.anticipation + t_pipe * abs(rate))
+        if self.mode in ("push", "approach", "ramp") or coming:
             self._leading = True
         elif abs(rate) < s.trigger_rate:
             self._leading = False
         lead = s.lead if self._leading else 0.0
-        ff = driver_request + lead * (self._delay_steps * T + self._tau_lag) * rate
+        ff = driver_request + lead * t_pipe * rate
         hold = self._hold_torque(w_e, measurement.wheel_speed)
         cmd = driver_request
 

@@ -337,20 +337,22 @@ def test_a_one_period_dip_in_the_request_does_not_turn_the_traversal_back():
     assert "ramp" in res.modes and res.fallbacks == 0
 
 
-def test_without_a_lash_to_cross_the_pid_keeps_the_engines_own_pedal_and_damps():
-    """A positive tip-in (50 → 300 N·m, both lashes stay closed): the feed-forward does not lead
-    the request there, so the response is `none`'s, and the damping lowers the oscillation that
-    outlasts the rise. Measured: response 0.582 s against 0.586, residual shuffle 0.067 against
-    0.083 m/s², jerk peak 2.80 against 3.13 m/s³. Leading the request there answered 135 ms
-    sooner with 2.7× the shuffle."""
-    s = scenario_by_name("tip-in-positive-500")
+@pytest.mark.parametrize("name", ["tip-in-positive-500", "tip-out-positive-150"])
+def test_without_a_lash_to_cross_the_pid_keeps_the_engines_own_pedal_and_damps(name):
+    """Both lashes stay closed (seed 3.1.1: 50 → 300 N·m, 200 → 50 N·m). The feed-forward does
+    not lead the request there, so the response is `none`'s, and the damping lowers the
+    oscillation that outlasts the rise. Measured: response 0.582 / 1.008 s against 0.586 / 1.013,
+    residual shuffle 0.067 / 0.0081 against 0.083 / 0.0114 m/s², jerk peak 2.80 / 0.86 against
+    3.13 / 0.96 m/s³. Leading the request everywhere answered 133–135 ms sooner with 2.7× /
+    3.6× the shuffle."""
+    s = scenario_by_name(name)
     t0, a_final = reference_acceleration(s)
     m = {}
-    for name, ctrl in (("none", PassThrough()), ("pid", ActiveDampingPid())):
+    for label, ctrl in (("none", PassThrough()), ("pid", ActiveDampingPid())):
         res = run_closed_loop(s, ctrl)
         assert not res.trace.closures() and res.fallbacks == 0
-        m[name] = drivability_metrics(res.trace, t_change=t0, a_final=a_final,
-                                      gear_ratio=s.params().gear_ratio(s.gear))
+        m[label] = drivability_metrics(res.trace, t_change=t0, a_final=a_final,
+                                       gear_ratio=s.params().gear_ratio(s.gear))
     assert abs(m["pid"]["response_time_s"] - m["none"]["response_time_s"]) < 0.02
     assert m["pid"]["shuffle_residual_p2p_m_s2"] < 0.9 * m["none"]["shuffle_residual_p2p_m_s2"]
     assert m["pid"]["jerk_peak_m_s3"] <= m["none"]["jerk_peak_m_s3"]
