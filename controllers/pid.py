@@ -350,7 +350,6 @@ class ActiveDampingPid(Controller):
             v = self._predicted_speed(yg, delivered, hold, j, loaded)
             # braking curve: as fast as the motoring torque can still slow down to the landing
             # speed by the flank, from where the engine side will be once the torque arrives
-            t_pipe = self._delay_steps * T + self._tau_lag
             ahead = max(remaining - 0.5 * (max(sg * yg, 0.0) + max(sg * v, 0.0)) * t_pipe, 0.0)
             # the deceleration the approach can command: towards the brake torque, but no more
             # than push_torque past hold (the correction's clip), else the curve promises

@@ -305,7 +305,7 @@ def test_damping_at_the_motoring_limit_does_not_sustain_a_rattle():
 def test_pedal_tap_is_turned_back_and_lands_no_harder_than_none():
     """The request turns back at 1.1 s, while the transmission is being crossed. The traversal
     turns back with it (the same gaps in the other order), so the final drive is never crossed,
-    and the worst landing is no harder than `none`'s. Measured: 1.30 rad/s against 1.58.
+    and the worst landing is no harder than `none`'s. Measured: 1.39 rad/s against 1.58.
     Finishing the traversal first, the return crossing began while the final drive was still
     closing, and landed at 2.18."""
     s = _pedal_tap()
