@@ -154,6 +154,8 @@ class ActiveDampingPid(Controller):
         self._j2 = L.inertia_wheel
         self._tau_lag = L.time_constant
         self._delay_steps = max(1, round(L.delay / context.sample_time))
+        # the pipeline: what a command takes to arrive (the delay) and build up (the lag) [s]
+        self._t_pipe = self._delay_steps * context.sample_time + self._tau_lag
         self._shuffle_period = 1.0 / L.shuffle_frequency_hz
         zeta = self.design.damping_open_loop
         k_zv = math.exp(-zeta * math.pi / math.sqrt(1.0 - zeta**2))
@@ -249,8 +251,7 @@ class ActiveDampingPid(Controller):
         gaps = self._gaps()
         if self._stage == 1:
             return gaps[1][2]
-        t_pipe = self._delay_steps * self.context.sample_time + self._tau_lag
-        return min(gaps[0][2], max(gaps[1][2], gaps[1][0] / t_pipe))
+        return min(gaps[0][2], max(gaps[1][2], gaps[1][0] / self._t_pipe))
 
     def _inertia(self) -> float:
         return self._gaps()[self._stage][1]
@@ -305,7 +306,7 @@ class ActiveDampingPid(Controller):
         # worth of its own change from the trigger band, and through the traversal and its rise
         # until the request stops moving. Elsewhere it would only make the pedal sharper than
         # the engine's own (a positive tip-in: shuffle 2.7× none's, a positive tip-out 3.6×)
-        t_pipe = self._delay_steps * T + self._tau_lag
+        t_pipe = self._t_pipe
         coming = (-self._side * rate > s.trigger_rate
                   and self._side * driver_request < s.anticipation + t_pipe * abs(rate))
         if self.mode in ("push", "approach", "ramp") or coming:

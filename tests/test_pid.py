@@ -146,31 +146,42 @@ def _targets(name):
     return res, m, base
 
 
+# the issue's bounds against `none`: a fraction of its figure, or (response) seconds over it
+_BOUNDS = {"clunk_rad_s": 0.5, "shuffle_p2p_m_s2": 0.4, "jerk_peak_m_s3": 0.6}
+_RESPONSE_ALLOWANCE = 0.15
+
+
+def _unmet(m, base, *metrics):
+    """The metrics among ``metrics`` outside the issue's bound against `none`."""
+    out = [k for k in metrics if k in _BOUNDS and m[k] > _BOUNDS[k] * base[k]]
+    if ("response_time_s" in metrics
+            and m["response_time_s"] > base["response_time_s"] + _RESPONSE_ALLOWANCE):
+        out.append("response_time_s")
+    return out
+
+
+_ALL = ("clunk_rad_s", "shuffle_p2p_m_s2", "jerk_peak_m_s3", "response_time_s")
+
+
 @pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-traversal-1000"])
 def test_seed_tip_ins_meet_every_target(name):
     """Clunk −50%, shuffle −60%, jerk −40%, response within 150 ms of `none`, no fallback.
-    Measured: 500 N·m/s −66% / −68% / −62% / +133 ms; 1000 N·m/s −71% / −71% / −70% / +52 ms."""
+    Measured: 500 N·m/s −67% / −68% / −62% / +133 ms; 1000 N·m/s −71% / −71% / −70% / +52 ms."""
     res, m, base = _targets(name)
-    assert m["clunk_rad_s"] <= 0.5 * base["clunk_rad_s"]
-    assert m["shuffle_p2p_m_s2"] <= 0.4 * base["shuffle_p2p_m_s2"]
-    assert m["jerk_peak_m_s3"] <= 0.6 * base["jerk_peak_m_s3"]
-    assert m["response_time_s"] <= base["response_time_s"] + 0.15
+    assert _unmet(m, base, *_ALL) == []
     assert res.fallbacks == 0
 
 
 def test_tip_out_meets_the_shuffle_and_jerk_targets():
-    """Measured: shuffle 0.028 against 0.129 m/s² (−78%), jerk −58%."""
+    """Measured: shuffle 0.030 against 0.129 m/s² (−77%), jerk −59%."""
     _, m, base = _targets("tip-out-traversal-150")
-    assert m["shuffle_p2p_m_s2"] <= 0.4 * base["shuffle_p2p_m_s2"]
-    assert m["jerk_peak_m_s3"] <= 0.6 * base["jerk_peak_m_s3"]
+    assert _unmet(m, base, "shuffle_p2p_m_s2", "jerk_peak_m_s3") == []
 
 
 def test_third_gear_meets_shuffle_jerk_and_response():
     """Measured: shuffle −67%, jerk −57%, response +114 ms."""
     _, m, base = _targets("tip-in-gear3-500")
-    assert m["shuffle_p2p_m_s2"] <= 0.4 * base["shuffle_p2p_m_s2"]
-    assert m["jerk_peak_m_s3"] <= 0.6 * base["jerk_peak_m_s3"]
-    assert m["response_time_s"] <= base["response_time_s"] + 0.15
+    assert _unmet(m, base, "shuffle_p2p_m_s2", "jerk_peak_m_s3", "response_time_s") == []
 
 
 @pytest.mark.xfail(strict=True, reason="3rd gear: the transmission lands at 1.27 rad/s, −43% "
@@ -179,15 +190,13 @@ def test_third_gear_meets_shuffle_jerk_and_response():
                    "is at its peak when the gap closes (docs/pid.md)")
 def test_third_gear_clunk_target():
     _, m, base = _targets("tip-in-gear3-500")
-    assert m["clunk_rad_s"] <= 0.5 * base["clunk_rad_s"]
+    assert _unmet(m, base, "clunk_rad_s") == []
 
 
 def test_eighth_gear_meets_clunk_shuffle_and_jerk():
-    """Measured: clunk −67%, shuffle −67%, jerk −63%."""
+    """Measured: clunk −65%, shuffle −65%, jerk −62%."""
     _, m, base = _targets("tip-in-gear8-500")
-    assert m["clunk_rad_s"] <= 0.5 * base["clunk_rad_s"]
-    assert m["shuffle_p2p_m_s2"] <= 0.4 * base["shuffle_p2p_m_s2"]
-    assert m["jerk_peak_m_s3"] <= 0.6 * base["jerk_peak_m_s3"]
+    assert _unmet(m, base, "clunk_rad_s", "shuffle_p2p_m_s2", "jerk_peak_m_s3") == []
 
 
 @pytest.mark.xfail(strict=True, reason="8th gear: response 0.505 s against none's 0.304 s "
@@ -196,7 +205,7 @@ def test_eighth_gear_meets_clunk_shuffle_and_jerk():
                    "none + 150 ms (docs/pid.md)")
 def test_eighth_gear_response_target():
     _, m, base = _targets("tip-in-gear8-500")
-    assert m["response_time_s"] <= base["response_time_s"] + 0.15
+    assert _unmet(m, base, "response_time_s") == []
 
 
 # ---- the rise and the damping's authority ---------------------------------------------------
