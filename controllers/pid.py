@@ -79,6 +79,7 @@ class PidSettings:
     brake_fraction: float = 0.7  # of the deceleration the motoring torque allows, for the
     # braking curve v_ref(d) = sqrt(v_land² + 2·a·d) towards each flank
     lead: float = 1.0  # fraction of (delay + lag)·dr/dt added to the request (feed-forward)
+    lead_release: float = 1.0  # shuffle periods over which the lead falls back to zero
     damping: bool = True
     # tip-in: start pushing across the final drive's gap when the transmission's flank is this
     # fraction of the pipeline's travel (y·(delay + lag)) away, so that push arrives with the
@@ -99,7 +100,7 @@ class PidSettings:
         for name in ("landing_clunk", "final_drive_landing_clunk", "push_torque",
                      "anticipation", "trigger_rate", "torque_rate_limit", "push_gain_time",
                      "speed_gain_time", "contact_preload", "brake_fraction", "rise_rate",
-                     "traversal_timeout", "turn_back_time"):
+                     "traversal_timeout", "turn_back_time", "lead_release"):
             check_positive(f"pid.{name}", getattr(self, name))
 
 
@@ -183,6 +184,7 @@ class ActiveDampingPid(Controller):
         # anchored on the flank while in contact
         self._phi_tx = self._side * self._b_tx
         self._leading = False  # the feed-forward's lead is on (see step)
+        self._lead_term, self._lead_peak = 0.0, 0.0  # the lead added to the request [N·m]
         self._backing = 0  # periods the request has headed back from the traversal's target
         self._turned = False  # this traversal turned back: it starts inside a gap, not on a flank
 
@@ -314,7 +316,17 @@ class ActiveDampingPid(Controller):
         elif abs(rate) < s.trigger_rate:
             self._leading = False
         lead = s.lead if self._leading else 0.0
-        ff = driver_request + lead * t_pipe * rate
+        term = lead * t_pipe * rate
+        if abs(term) < abs(self._lead_term) and term * self._lead_term >= 0:
+            # the lead leaves as a ramp over lead_release shuffle periods, not in one step: when
+            # the request stops ramping the step (t_p·ṙ, 65 N·m at 500 N·m/s) excites the
+            # shuffle, a ramp of one period leaves it at rest (as the "ramp" rise does)
+            fall = self._lead_peak * T / (s.lead_release * self._shuffle_period)
+            term = math.copysign(max(abs(self._lead_term) - fall, abs(term)), self._lead_term)
+        else:
+            self._lead_peak = abs(term)
+        self._lead_term = term
+        ff = driver_request + term
         hold = self._hold_torque(w_e, measurement.wheel_speed)
         cmd = driver_request
 

@@ -166,7 +166,7 @@ _ALL = ("clunk_rad_s", "shuffle_p2p_m_s2", "jerk_peak_m_s3", "response_time_s")
 @pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-traversal-1000"])
 def test_seed_tip_ins_meet_every_target(name):
     """Clunk −50%, shuffle −60%, jerk −40%, response within 150 ms of `none`, no fallback.
-    Measured: 500 N·m/s −67% / −68% / −62% / +133 ms; 1000 N·m/s −71% / −71% / −70% / +52 ms."""
+    Measured: 500 N·m/s −67% / −70% / −62% / +133 ms; 1000 N·m/s −71% / −71% / −70% / +52 ms."""
     res, m, base = _targets(name)
     assert _unmet(m, base, *_ALL) == []
     assert res.fallbacks == 0
@@ -179,7 +179,7 @@ def test_tip_out_meets_the_shuffle_and_jerk_targets():
 
 
 def test_third_gear_meets_shuffle_jerk_and_response():
-    """Measured: shuffle −67%, jerk −57%, response +114 ms."""
+    """Measured: shuffle −69%, jerk −57%, response +114 ms."""
     _, m, base = _targets("tip-in-gear3-500")
     assert _unmet(m, base, "shuffle_p2p_m_s2", "jerk_peak_m_s3", "response_time_s") == []
 
@@ -200,15 +200,29 @@ def test_eighth_gear_meets_clunk_shuffle_and_jerk():
 
 
 @pytest.mark.xfail(strict=True, reason="8th gear: response 0.505 s against none's 0.304 s "
-                   "(+201 ms). none gets to 90% on its clunk spike; the request itself covers "
-                   "90% of its change only at +450 ms, so only a shuffle swing gets there by "
-                   "none + 150 ms (docs/pid.md)")
+                   "(+201 ms). none gets to 90% on its clunk spike; a rise with no swing at "
+                   "all needs 166 ms from the last closure to 90% within the shuffle bound, "
+                   "and the pid closes at +303 ms (docs/pid.md)")
 def test_eighth_gear_response_target():
     _, m, base = _targets("tip-in-gear8-500")
     assert _unmet(m, base, "response_time_s") == []
 
 
 # ---- the rise and the damping's authority ---------------------------------------------------
+
+@pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-gear3-500"])
+def test_the_lead_leaves_as_a_ramp_of_one_shuffle_period(name):
+    """When the request stops ramping, the feed-forward's lead (t_p·ṙ, 65 N·m at 500 N·m/s)
+    falls to zero over one shuffle period instead of in one step, which excites the shuffle:
+    the residual shuffle is at least 20% lower (measured 0.205 against 0.288 m/s², 0.253 against
+    0.419), at the same response."""
+    _, step = _run(name, ActiveDampingPid(PidSettings(lead_release=1e-3)))
+    _, ramp = _run(name, ActiveDampingPid())
+    assert ramp["shuffle_residual_p2p_m_s2"] <= 0.8 * step["shuffle_residual_p2p_m_s2"]
+    assert ramp["response_time_s"] == pytest.approx(step["response_time_s"], abs=0.005)
+    with pytest.raises(ParameterError, match=r"pid\.lead_release"):
+        PidSettings(lead_release=0.0)
+
 
 @pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-traversal-1000"])
 def test_rate_rise_keeps_the_acceleration_rising_after_the_contact(name):
