@@ -42,7 +42,8 @@ State machine (``mode``, logged in the trace):
 Torque limits (motoring … full load) and a torque-rate limit hold in every mode. The
 feed-forward leads the request by (delay + lag)·ṙ only around a traversal (from a pipeline's
 worth of change before the trigger band while the request heads for the other flank, through
-the traversal and its rise); with no lash to cross it is the request itself. In ``damping``
+the traversal and its rise); with no lash to cross it is the request itself. The lead falls
+back to zero as a ramp over ``lead_release`` shuffle periods, not in one step. In ``damping``
 the feed-forward is held within the limits before the feedback is added: a request beyond full
 load would otherwise saturate the sum and leave the feedback no authority at all.
 The feedback never takes the command across to the other flank's side (it stops at

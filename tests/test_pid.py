@@ -186,8 +186,9 @@ def test_third_gear_meets_shuffle_jerk_and_response():
 
 @pytest.mark.xfail(strict=True, reason="3rd gear: the transmission lands at 1.27 rad/s, −43% "
                    "against the −50% bound (1.11): the push is a fixed rate-limited pulse, the "
-                   "pre-push's torque arrives inside the gap, and the gear set's 15.5 Hz ring "
-                   "is at its peak when the gap closes (docs/pid.md)")
+                   "pre-push's torque arrives inside the gap, and the gear set's 15.4 Hz ring "
+                   "is at its peak when the gap closes; tunings that meet it do so in a 2 N·m "
+                   "window of the push (docs/pid.md)")
 def test_third_gear_clunk_target():
     _, m, base = _targets("tip-in-gear3-500")
     assert _unmet(m, base, "clunk_rad_s") == []
@@ -227,7 +228,7 @@ def test_the_lead_leaves_as_a_ramp_of_one_shuffle_period(name):
 @pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-traversal-1000"])
 def test_rate_rise_keeps_the_acceleration_rising_after_the_contact(name):
     """The delivered torque rising at R from the contact keeps the shafts winding: in the 300 ms
-    after the last closure the acceleration falls back by under 5% of its rise (measured 2.4% and
+    after the last closure the acceleration falls back by under 5% of its rise (measured 0.2% and
     0.2%). The one-period command ramp lets the engine side bounce off the flank after the impact
     and the acceleration stalls (measured 23% and 17%)."""
     def drawdown(shaper):
