@@ -201,9 +201,10 @@ def test_eighth_gear_meets_clunk_shuffle_and_jerk():
 
 
 @pytest.mark.xfail(strict=True, reason="8th gear: response 0.505 s against none's 0.304 s "
-                   "(+201 ms). none gets to 90% on its clunk spike; a rise with no swing at "
-                   "all needs 166 ms from the last closure to 90% within the shuffle bound, "
-                   "and the pid closes at +303 ms (docs/pid.md)")
+                   "(+201 ms). none gets to 90% on its clunk spike; within the shuffle bound "
+                   "only a rise of the floor's shape gets to 90% in time after the pid's "
+                   "closure at +303 ms (about 5 ms to spare), and its rise follows the "
+                   "request: 202 ms (docs/pid.md)")
 def test_eighth_gear_response_target():
     _, m, base = _targets("tip-in-gear8-500")
     assert _unmet(m, base, "response_time_s") == []
