@@ -20,6 +20,11 @@ State machine (``mode``, logged in the trace):
   it would arrive a delay and a lag later, while the engine side, braked for the landing,
   coasts to a stop in the gap. Before the last flank the rise (``ramp``) starts, timed so that
   its torque arrives with the contact; no new traversal starts before that predicted contact.
+  On a tip-in the transmission's push is also held to no more than the *landing guard*'s
+  plan (:mod:`controllers.pid_plan`): the fastest push whose landing, predicted on a model of
+  the crossing (the shafts' twist, the output side's ring, the pipeline and the pre-push), is
+  at most ``landing_guard`` × the pedal's own predicted landing, or ``landing_clunk`` if that
+  is larger. The crossing is shorter than the pipeline, so nothing after the push can correct it.
   A traversal still crossing ``traversal_timeout`` after its first push hands over to
   ``damping`` and is reported as a fallback (:meth:`own_fallbacks`). A request that heads back
   for ``turn_back_time`` during ``push``/``approach`` (a pedal tap) turns the traversal back
@@ -58,8 +63,10 @@ from dataclasses import dataclass
 
 from controllers.base import Controller, ControllerContext, Measurement, check_positive
 from controllers.pid_design import PidDesign, design_gains
+from controllers.pid_plan import CrossingModel, Plan, pedal_landing, plan_push
 from plant.errors import ParameterError
-from reduced.validate import build_reduced
+from plant.modes import transmission_open_ring
+from reduced.validate import REFERENCE_SPEED, build_reduced
 
 
 @dataclass(frozen=True)
@@ -91,6 +98,10 @@ class PidSettings:
     # long within anticipation of zero: two periods, so a one-period step (the seed's dip) does
     # not turn it, a pedal tap does (before the transmission closes)
     turn_back_time: float = 0.02
+    # tip-in: the push into the transmission's gap is held to the fastest whose predicted
+    # landing (controllers.pid_plan) is at most this fraction of the pedal's own predicted
+    # landing, or landing_clunk if that is larger; 0: no such check
+    landing_guard: float = 0.4
 
     def __post_init__(self) -> None:
         if self.shaper not in ("rate", "ramp", "zv"):
@@ -98,6 +109,10 @@ class PidSettings:
         if not (isinstance(self.pre_push, (int, float)) and not isinstance(self.pre_push, bool)
                 and 0.0 <= self.pre_push <= 1.0):
             raise ParameterError("pid.pre_push", self.pre_push, "a fraction in [0, 1]")
+        if not (isinstance(self.landing_guard, (int, float))
+                and not isinstance(self.landing_guard, bool) and 0.0 <= self.landing_guard <= 1.0):
+            raise ParameterError("pid.landing_guard", self.landing_guard,
+                                 "a fraction in [0, 1] (0: off)")
         for name in ("landing_clunk", "final_drive_landing_clunk", "push_torque",
                      "anticipation", "trigger_rate", "torque_rate_limit", "push_gain_time",
                      "speed_gain_time", "contact_preload", "brake_fraction", "rise_rate",
@@ -188,6 +203,41 @@ class ActiveDampingPid(Controller):
         self._lead_term, self._lead_peak = 0.0, 0.0  # the lead added to the request [N·m]
         self._backing = 0  # periods the request has headed back from the traversal's target
         self._turned = False  # this traversal turned back: it starts inside a gap, not on a flank
+        self._crossing = self._crossing_model(p, g, L) if self.settings.landing_guard > 0 else None
+        self._plan: tuple[float, Plan | None] | None = None  # (made at, plan) this traversal
+
+    def _crossing_model(self, p, g, L) -> CrossingModel | None:
+        """The tip-in crossing's model (controllers.pid_plan), or None where the plant has no
+        preloaded point to take the ring from."""
+        try:
+            ring = transmission_open_ring(p, g, REFERENCE_SPEED)
+        except ValueError:  # OperatingPointError, ParameterError
+            return None
+        omega = 2.0 * math.pi * ring.frequency_hz
+        T = self.context.sample_time
+        return CrossingModel(
+            sample_time=T, delay_steps=self._delay_steps, time_constant=self._tau_lag,
+            stiffness=L.stiffness, damping=L.damping, inertia_engine=L.inertia_engine,
+            inertia_wheel=L.inertia_wheel, inertia_gap=self._j_tx, gap=2.0 * self._b_tx,
+            ring_frequency=omega * math.sqrt(1.0 - ring.damping_ratio**2),
+            ring_decay=omega * ring.damping_ratio, pre_push=self.settings.pre_push,
+            rate_step=self.settings.torque_rate_limit * T, motoring=self._lo,
+            full_load=self._hi)
+
+    def _guarded_plan(self, delivered: float, y: float, w_wheel: float, request: float,
+                      rate: float) -> Plan | None:
+        """The fastest push into the transmission's gap whose predicted landing is at most
+        max(landing_clunk, landing_guard × the pedal's own predicted landing)."""
+        m = self._crossing
+        road = float(self._road(self._n * w_wheel))
+        hold = -self._j_tx * road / self._j2  # keeps y constant in the transmission's gap
+        theta = m.contact_twist(delivered, road)
+        target = self.settings.landing_clunk * self._i_t
+        pedal = pedal_landing(m, request, rate, delivered, theta, y, road)
+        if pedal is not None:
+            target = max(target, self.settings.landing_guard * pedal)
+        return plan_push(m, list(self._pipeline), self._last, hold,
+                         hold + self.settings.push_torque, delivered, y, road, target)
 
     # ---- helpers ---------------------------------------------------------------------
     def _predicted_speed(self, y: float, delivered: float, hold: float, j: float,
@@ -266,6 +316,11 @@ class ActiveDampingPid(Controller):
             return -s * self._alpha + s * self._gaps()[0][0]
         return s * self._alpha
 
+    @property
+    def crossing(self) -> CrossingModel | None:
+        """The tip-in crossing's model the landing guard plans on (None: guard off)."""
+        return self._crossing
+
     def own_fallbacks(self) -> list[str]:
         return list(self._timeouts)
 
@@ -343,6 +398,7 @@ class ActiveDampingPid(Controller):
                 self.mode, self._t_mode = "push", t
                 self._t_traversal = t
                 self._turned = False
+                self._plan = None
         if self.mode in ("push", "approach"):
             j = self._inertia()
             loaded = self._stage == 0 and self.mode == "push" and not self._turned
@@ -386,6 +442,20 @@ class ActiveDampingPid(Controller):
             correction = j / gain_time * (sg * speed - v)
             correction = min(max(correction, -s.push_torque), s.push_torque)
             cmd = hold + correction
+            if (self._crossing is not None and sg > 0 and self._stage == 0 and not fd_gap
+                    and not self._turned):
+                # tip-in, the transmission's gap: no more than the guarded plan's push (a
+                # check on the braking curve's deadbeat push, whose rate-limited pulse
+                # overshoots what its prediction asked for)
+                if self._plan is None:
+                    self._plan = (t, self._guarded_plan(delivered, y, measurement.wheel_speed,
+                                                        driver_request, rate))
+                t_plan, plan = self._plan
+                if plan is not None:
+                    k = round((t - t_plan) / T)
+                    cmd = min(cmd, plan.commands[min(k, len(plan.commands) - 1)])
+                    if k >= plan.pulse_periods and self.mode == "push":
+                        self.mode = "approach"  # the planned pulse is out
             lead = max(sg * yg, 0.0) * t_pipe
             # the rise is timed to arrive with the contact: the "rate" step acts after the
             # delay (its lag is part of the design), the "ramp" after delay and lag

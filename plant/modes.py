@@ -59,3 +59,24 @@ def modes(
 def shuffle_mode(params: DrivelineParams, gear: int | str, engine_speed: float, **kw) -> Mode:
     """The first (shuffle) mode, contacts closed on the ``contact`` side, TCC locked."""
     return modes(params, gear, engine_speed, **kw)[0]
+
+
+def transmission_open_ring(params: DrivelineParams, gear: int | str, engine_speed: float, *,
+                           delivered_torque: float = -10.0, crossing_speed: float = 1.0) -> Mode:
+    """The output side's free ring while the transmission's lash is open: the gear set,
+    propshaft and differential against the wheels, the final drive loaded on its negative
+    flank (a tip-in). ``engine_speed`` in rad/s.
+
+    The plant is linearized in the middle of the transmission's gap with the input side
+    crossing it at ``crossing_speed`` [rad/s]: at zero relative speed the dead zone's min/max
+    ties let the derivative take the damping branch of the lash law, a coupling a crossing does
+    not see (3rd gear: ζ = 0.18 against the 0.07 a closed-loop crossing rings at)."""
+    op = solve_operating_point(params, gear, engine_speed, delivered_torque, contact="negative")
+    model = model_for(params)
+    x = op.x.copy()
+    x[model.state_index("transmission_rel_angle")] = 0.0
+    x[model.state_index("engine_speed")] += crossing_speed
+    x[model.state_index("turbine_speed")] += crossing_speed
+    A, _ = linearize(model, x, op.u, model.parameters(params, gear))
+    lowest = min((e for e in np.linalg.eigvals(A) if e.imag > 1e-6), key=abs)
+    return Mode(float(abs(lowest) / (2 * np.pi)), float(-lowest.real / abs(lowest)))

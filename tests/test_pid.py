@@ -1,6 +1,6 @@
 """The active-damping PID: its design rule's margins, its traversal logic and rise, and the
-issue's drivability targets on the seed tip-ins, the tip-out and 3rd/8th gear (the two misses
-are strict xfails with their measured figures)."""
+issue's drivability targets on the seed tip-ins, the tip-out and 3rd/8th gear (the one miss,
+8th-gear response, is a strict xfail with its measured figures)."""
 
 from __future__ import annotations
 
@@ -178,20 +178,13 @@ def test_tip_out_meets_the_shuffle_and_jerk_targets():
     assert _unmet(m, base, "shuffle_p2p_m_s2", "jerk_peak_m_s3") == []
 
 
-def test_third_gear_meets_shuffle_jerk_and_response():
-    """Measured: shuffle −69%, jerk −57%, response +114 ms."""
-    _, m, base = _targets("tip-in-gear3-500")
-    assert _unmet(m, base, "shuffle_p2p_m_s2", "jerk_peak_m_s3", "response_time_s") == []
-
-
-@pytest.mark.xfail(strict=True, reason="3rd gear: the transmission lands at 1.27 rad/s, −43% "
-                   "against the −50% bound (1.11): the push is a fixed rate-limited pulse, the "
-                   "pre-push's torque arrives inside the gap, and the gear set's 15.4 Hz ring "
-                   "is at its peak when the gap closes; tunings that meet it do so in a 2 N·m "
-                   "window of the push (docs/pid.md)")
-def test_third_gear_clunk_target():
-    _, m, base = _targets("tip-in-gear3-500")
-    assert _unmet(m, base, "clunk_rad_s") == []
+def test_third_gear_meets_every_target():
+    """Met by the landing guard (the push planned on the crossing model). Measured: clunk
+    0.97 rad/s (−56%), shuffle −67%, jerk −52%, response +128 ms; without the guard the
+    transmission landed at 1.27 rad/s (−43%)."""
+    res, m, base = _targets("tip-in-gear3-500")
+    assert _unmet(m, base, *_ALL) == []
+    assert res.fallbacks == 0
 
 
 def test_eighth_gear_meets_clunk_shuffle_and_jerk():
