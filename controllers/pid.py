@@ -317,6 +317,12 @@ class ActiveDampingPid(Controller):
         return s * self._alpha
 
     @property
+    def plan(self) -> Plan | None:
+        """The landing guard's plan for the last tip-in (None: none made, or none landed
+        soft enough, and the push was left alone)."""
+        return None if self._plan is None else self._plan[1]
+
+    @property
     def crossing(self) -> CrossingModel | None:
         """The tip-in crossing's model the landing guard plans on (None: guard off)."""
         return self._crossing

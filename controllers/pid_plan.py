@@ -18,8 +18,8 @@ Crossing model (engine-side frame, SI), stepped at ``step`` seconds:
   plant's ring (:func:`plant.modes.transmission_open_ring`);
 - the gap closes when ∫(y − r) ds reaches its width 2·b_tx; the landing is y − r there;
 - the final drive's push (the PID's pre-push) starts, as the PID starts it, the period after
-  the flank comes within ``pre_push``·y·(delay + lag), and ramps at the torque-rate limit to
-  hold + its push torque.
+  a sample finds the flank within ``pre_push``·y·(delay + lag), and ramps at the torque-rate
+  limit to hold + its push torque.
 
 Against the full plant, driven by the PID's own commands, the prediction lands within
 0.15 rad/s (engine side) and 4 ms of the crossing in 3rd, 5th and 8th gear, and predicts
@@ -77,6 +77,7 @@ def predict_landing(m: CrossingModel, arrivals: list[float], delivered: float, t
     torque = delivered
     opened, s_open, r0, rd0, x = False, 0.0, 0.0, 0.0, 0.0
     push_from = None  # arrival index from which the final drive's push arrives
+    per = max(1, round(T / h))  # sub-steps per period: the PID checks its trigger at its samples
     for i in range(int(m.horizon / h)):
         t = i * h
         n = int(t / T + 1e-9)
@@ -98,7 +99,8 @@ def predict_landing(m: CrossingModel, arrivals: list[float], delivered: float, t
         s = t - s_open
         r = math.exp(-sig * s) * (r0 * math.cos(w * s) + (rd0 + sig * r0) / w * math.sin(w * s))
         x += h * (y - r)
-        if push_from is None and m.gap - x <= m.pre_push * max(y, 0.0) * m.pipeline_time:
+        if (push_from is None and i % per == 0
+                and m.gap - x <= m.pre_push * max(y, 0.0) * m.pipeline_time):
             push_from = n + 1 + m.delay_steps  # issued next period, arriving a delay later
         if x >= m.gap:
             return y - r, t
