@@ -406,6 +406,9 @@ class ActiveDampingPid(Controller):
                 self._turned = False
                 self._plan = None
         if self.mode in ("push", "approach"):
+            if self._t_traversal == t:
+                # a traversal starting now: the hold torque above was the old target's gap's
+                hold = self._hold_torque(w_e, measurement.wheel_speed)
             j = self._inertia()
             loaded = self._stage == 0 and self.mode == "push" and not self._turned
             sg = self._target
