@@ -224,20 +224,20 @@ class ActiveDampingPid(Controller):
             rate_step=self.settings.torque_rate_limit * T, motoring=self._lo,
             full_load=self._hi)
 
-    def _guarded_plan(self, delivered: float, y: float, w_wheel: float, request: float,
-                      rate: float) -> Plan | None:
+    def _guarded_plan(self, delivered: float, y: float, w_wheel: float, hold: float,
+                      request: float, rate: float) -> Plan | None:
         """The fastest push into the transmission's gap whose predicted landing is at most
-        max(landing_clunk, landing_guard × the pedal's own predicted landing)."""
+        max(landing_clunk, landing_guard × the pedal's own predicted landing). ``hold``: the
+        transmission's gap's hold torque."""
         m = self._crossing
         road = float(self._road(self._n * w_wheel))
-        hold = -self._j_tx * road / self._j2  # keeps y constant in the transmission's gap
         theta = m.contact_twist(delivered, road)
         target = self.settings.landing_clunk * self._i_t
         pedal = pedal_landing(m, request, rate, delivered, theta, y, road)
         if pedal is not None:
             target = max(target, self.settings.landing_guard * pedal)
         return plan_push(m, list(self._pipeline), self._last, hold,
-                         hold + self.settings.push_torque, delivered, y, road, target)
+                         hold + self.settings.push_torque, delivered, theta, y, road, target)
 
     # ---- helpers ---------------------------------------------------------------------
     def _predicted_speed(self, y: float, delivered: float, hold: float, j: float,
@@ -458,7 +458,7 @@ class ActiveDampingPid(Controller):
                 # overshoots what its prediction asked for)
                 if self._plan is None:
                     self._plan = (t, self._guarded_plan(delivered, y, measurement.wheel_speed,
-                                                        driver_request, rate))
+                                                        hold, driver_request, rate))
                 t_plan, plan = self._plan
                 if plan is not None:
                     k = round((t - t_plan) / T)

@@ -130,13 +130,12 @@ class Plan:
 
 
 def plan_push(m: CrossingModel, pipeline: list[float], last: float, hold: float,
-              pre_push_level: float, delivered: float, y: float, road: float, target: float,
-              pulse_periods: int = 2) -> Plan | None:
+              pre_push_level: float, delivered: float, theta: float, y: float, road: float,
+              target: float, pulse_periods: int = 2) -> Plan | None:
     """The push that closes the transmission's gap soonest with a predicted landing of at
     most ``target``: hold + P for ``pulse_periods``, the motoring torque for B periods, then
     hold (P = 30 … 150 N·m, B = 0 … 9), each rate limited. None if no such push lands soft
     enough within the horizon."""
-    theta = m.contact_twist(delivered, road)
     best: Plan | None = None
     for push in range(30, 151, 10):
         for brake in range(10):

@@ -51,9 +51,13 @@ def modes(
                                tcc_capacity=tcc_capacity)
     model = model_for(params)
     A, _ = linearize(model, op.x, op.u, model.parameters(params, gear))
-    eig = np.linalg.eigvals(A)
-    pairs = sorted((e for e in eig if e.imag > 1e-6), key=abs)
-    return [Mode(abs(e) / (2 * np.pi), -e.real / abs(e)) for e in pairs]
+    return _oscillatory(A)
+
+
+def _oscillatory(A: np.ndarray) -> list[Mode]:
+    """One Mode per complex pair of eigenvalues of A, lowest |λ| first."""
+    pairs = sorted((e for e in np.linalg.eigvals(A) if e.imag > 1e-6), key=abs)
+    return [Mode(float(abs(e) / (2 * np.pi)), float(-e.real / abs(e))) for e in pairs]
 
 
 def shuffle_mode(params: DrivelineParams, gear: int | str, engine_speed: float, **kw) -> Mode:
@@ -78,5 +82,4 @@ def transmission_open_ring(params: DrivelineParams, gear: int | str, engine_spee
     x[model.state_index("engine_speed")] += crossing_speed
     x[model.state_index("turbine_speed")] += crossing_speed
     A, _ = linearize(model, x, op.u, model.parameters(params, gear))
-    lowest = min((e for e in np.linalg.eigvals(A) if e.imag > 1e-6), key=abs)
-    return Mode(float(abs(lowest) / (2 * np.pi)), float(-lowest.real / abs(lowest)))
+    return _oscillatory(A)[0]
