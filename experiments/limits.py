@@ -16,7 +16,7 @@ a scenario: ``torqueshape limits``.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -27,6 +27,7 @@ from experiments.metrics import (
     SHUFFLE_WINDOW_S,
     oscillation,
 )
+from experiments.rise_limits import RiseFloor, rise_floor
 from experiments.scenario import Scenario
 from plant.errors import ParameterError
 
@@ -260,6 +261,7 @@ def shuffle_floor(a_start: float, a_final: float, t_closure: float, response_lim
 
 RESPONSE_ALLOWANCES_S = (0.10, 0.15)  # the MPC's and the PID's response bounds against none
 CLUNK_CUTS = (0.8, 0.5)  # the MPC's and the PID's clunk bounds against none
+RISE_ALLOWANCE_S = {"mpc": 0.10, "pid": 0.15}  # each controller's own response bound
 
 
 @dataclass(frozen=True)
@@ -271,11 +273,15 @@ class TipInLimits:
     traversals: dict[str, TraversalBound]  # by label: "clunk −80%", …
     floors: dict[str, dict[str, float]]  # traversal label → "none + 100 ms" → m/s²
     measured: dict[str, dict[str, float]]  # controller → last_closure_s, shuffle, response
+    # controller → the best rise from its own last closure at its own response bound
+    # (experiments.rise_limits); empty when not asked for
+    rises: dict[str, RiseFloor] = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         return {"scenario": self.scenario, "none": self.none,
                 "traversals": {k: v.as_dict() for k, v in self.traversals.items()},
-                "floors": self.floors, "measured": self.measured}
+                "floors": self.floors, "measured": self.measured,
+                "rises": {k: v.as_dict() for k, v in self.rises.items()}}
 
 
 def _allowance_label(extra: float) -> str:
@@ -283,10 +289,12 @@ def _allowance_label(extra: float) -> str:
 
 
 def tip_in_limits(scenario: Scenario, controllers: tuple[str, ...] = ("mpc", "pid"),
-                  progress=None) -> TipInLimits:
+                  progress=None, rises: bool = True) -> TipInLimits:
     """Run `none` (and ``controllers``, for their measured points), then the fastest traversal
     at each clunk bound (every lash at that fraction of `none`'s clunk) and the shuffle floor at
-    its last closure for each response allowance."""
+    its last closure for each response allowance. ``rises``: also the best rise from each
+    controller's own last closure at its own response bound (:func:`rise_limits.rise_floor`;
+    `none` + 150 ms for a controller without one)."""
     from controllers import registry
     from experiments.closed_loop import run_closed_loop
     from experiments.compare import _row, reference_acceleration
@@ -320,7 +328,17 @@ def tip_in_limits(scenario: Scenario, controllers: tuple[str, ...] = ("mpc", "pi
                        "shuffle_p2p_m_s2": mm["shuffle_p2p_m_s2"],
                        "response_time_s": mm["response_time_s"]}
                 for name, (_, mm, closure) in runs.items() if name != "none"}
-    return TipInLimits(scenario.name, none, traversals, floors, measured)
+    best_rises = {}
+    if rises:
+        for name in controllers:
+            res = runs[name][0]
+            if not res.trace.closures():
+                continue
+            extra = RISE_ALLOWANCE_S.get(name, 0.15)
+            best_rises[name] = rise_floor(scenario, res, m["response_time_s"] + extra)
+            progress(f"{scenario.name}: best rise from {name}'s closure at "
+                     f"{_allowance_label(extra)}: {best_rises[name].floor:.3f} m/s² on the model")
+    return TipInLimits(scenario.name, none, traversals, floors, measured, best_rises)
 
 
 def floor_curve(lim: TipInLimits, extra: float, closures_s: np.ndarray) -> np.ndarray:
@@ -329,6 +347,10 @@ def floor_curve(lim: TipInLimits, extra: float, closures_s: np.ndarray) -> np.nd
     n = lim.none
     return np.array([shuffle_floor(n["a_start"], n["a_final"], c, n["response_time_s"] + extra)
                      for c in closures_s])
+
+
+def _vs(value: float, reference: float) -> str:
+    return f"{value:.3f} ({100 * (value / reference - 1):+.0f}%)"
 
 
 def limits_markdown(items: list[TipInLimits]) -> str:
@@ -361,6 +383,23 @@ def limits_markdown(items: list[TipInLimits]) -> str:
             lines.append(f"| {name} | +{mm['last_closure_s'] * 1e3:.0f} ms | "
                          f"{mm['clunk_rad_s']:.2f} | {mm['shuffle_p2p_m_s2']:.2f} | "
                          f"{mm['response_time_s']:.3f} s |")
+        if lim.rises:
+            lines += ["", ("Best rise from each controller's own last closure (the commands from "
+                           "the next period on chosen by a linear program on the reduced model, "
+                           "then replayed on the full plant with the plant's residual fed back "
+                           "(`experiments/rise_limits.py`): what a better rise alone could "
+                           "give, at the controller's own response bound."), "",
+                      ("| controller | response bound | from | floor on the model | "
+                       "on the plant: shuffle | response | model error |"),
+                      "|---|---|---|---|---|---|---|"]
+            ref = n["shuffle_p2p_m_s2"]
+            for name, rf in lim.rises.items():
+                rep = rf.replayed
+                plant = (f"{_vs(rep['shuffle_p2p_m_s2'], ref)} | {rep['response_time_s']:.3f} s"
+                         if rep else "— | —")
+                model = _vs(rf.floor, ref) if math.isfinite(rf.floor) else "none meets it"
+                lines.append(f"| {name} | {rf.response_limit_s:.3f} s | +{rf.start_s * 1e3:.0f} ms"
+                             f" | {model} | {plant} | {rf.model_error:.3f} m/s² |")
         lines.append("")
     return "\n".join(lines)
 
@@ -381,7 +420,11 @@ def limits_figure(items: list[TipInLimits]):
             ax.axvline(b.last_closure_s * 1e3, color=col, lw=1,
                        label=f"fastest traversal, {label}")
         for name, mm in lim.measured.items():
-            ax.plot(mm["last_closure_s"] * 1e3, mm["shuffle_p2p_m_s2"], "o", label=name)
+            (dot,) = ax.plot(mm["last_closure_s"] * 1e3, mm["shuffle_p2p_m_s2"], "o", label=name)
+            rf = lim.rises.get(name)
+            if rf is not None and rf.replayed is not None:
+                ax.plot(mm["last_closure_s"] * 1e3, rf.replayed["shuffle_p2p_m_s2"], "x",
+                        color=dot.get_color(), label=f"{name}, best rise from its closure")
         ax.axhline(lim.none["shuffle_p2p_m_s2"], color="0.6", lw=0.8, label="none")
         for cut, style in ((0.7, ":"), (0.6, "-.")):
             ax.axhline((1 - cut) * lim.none["shuffle_p2p_m_s2"], color="0.4", lw=0.8, ls=style,

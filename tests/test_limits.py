@@ -78,8 +78,13 @@ def test_a_looser_clunk_bound_crosses_sooner_and_no_controller_beats_the_floor(s
     assert seed_500.measured["mpc"]["clunk_rad_s"] <= tight.landing_speed_final_drive
     floors = seed_500.floors["clunk −80%"]
     assert floors["none + 150 ms"] < floors["none + 100 ms"]
+    # the best rise from the PID's own closure, at its own bound, replayed on the plant
+    rise = seed_500.rises["pid"]
+    assert rise.response_limit_s == pytest.approx(seed_500.none["response_time_s"] + 0.15)
+    assert rise.replayed["response_time_s"] <= rise.response_limit_s + 1e-9
+    assert rise.start_s >= seed_500.measured["pid"]["last_closure_s"]
     text = limits_markdown([seed_500])
-    assert "| clunk −80% |" in text and "| mpc |" in text
+    assert "| clunk −80% |" in text and "| mpc |" in text and "Best rise" in text
     limits_figure([seed_500])
 
 

@@ -1,0 +1,309 @@
+"""What the rise after a run's last closure can still do: the best commands from there on.
+
+:func:`rise_floor` takes a closed-loop run of a tip-in and asks whether *any* command sequence
+issued from the first controller period at or after its last lash closure (t_s) could have met a
+response bound at less shuffle. The driveline is then in positive contact, so its reduced model
+(:mod:`reduced.two_inertia`, the positive mode, ZOH at ``sample_time`` with the engine delay as
+states) is linear and the question is a linear program (SciPy HiGHS)::
+
+    min  max_w osc(a)_w − min_w osc(a)_w       w ∈ [t_c, t_c + 1 s]  (shuffle_p2p_m_s2's window)
+    over u_0 … u_{N−1}  (one per controller period T from t_s; the final request held after)
+    s.t. T_motor ≤ u_j ≤ T_full,  |u_j − u_{j−1}| ≤ R·T   (u_{−1}: the run's last command)
+         k·(φ_k − α) ≥ T_min                        (the lash stays closed, with a margin)
+         a_k ≤ a_final + o·|Δa|                     (no surge past the final value)
+         a_h ≥ a_start + 90%·Δa  at one sample h ≤ t_change + response limit
+
+the first two rows of constraints from t_s + delay (before that the delay line decides alone),
+the third from t_s + delay + lag. z_{k+1} = A z_k + B u + f starts from the run's own state at
+t_s (the full plant's, replayed and reduced by :func:`controllers.mpc.reduced_state`), the
+commands the run had already issued in the delay line; a = (r/n)·ω̇₂; osc is
+:func:`experiments.metrics.oscillation` over the run's own acceleration before t_s followed by
+the model's. The minimum is over every h on the controller grid.
+
+The constraints are never tighter than the run itself: T_min is at most the run's own least
+twist torque on the model, o at least the run's own overshoot (and 2% of |Δa|, the model's
+steady-state offset), so the run's own commands are a candidate and the floor compares rises
+no more surging, no closer to the flank than the run's. Unlike
+:func:`experiments.limits.shuffle_floor` the acceleration may fall back: the landing's ring is
+already in the state. At T_min = 0 the optimum holds the lumped shaft at the edge of contact
+and the full plant's final drive opens again (8th gear: a rattle, shuffle −11%), hence the
+margin. The optimum is replayed on the full plant (the run's commands up to t_s, the optimum's
+after) and its harness metrics are reported next to the model's floor.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from controllers.base import Controller
+from experiments.metrics import RESPONSE_FRACTION, SHUFFLE_WINDOW_S, oscillation
+from plant.errors import ParameterError
+
+MODEL_OFFSET = 0.02  # of |Δa|: the reduced model settles ≈0.3% off the plant's a_final
+MODEL_CHECK_S = 0.4  # the model against the plant under the run's commands, from t_s [s]
+
+
+class CommandReplay(Controller):
+    """Sends a fixed command sequence, one per period (the last one held after it), and keeps
+    the true state it saw at period ``record_at``."""
+
+    name = "replay"
+    uses_oracle = True
+
+    def __init__(self, commands: list[float], record_at: int | None = None) -> None:
+        if not commands:
+            raise ParameterError("replay.commands", commands, "at least one command")
+        self.commands = [float(c) for c in commands]
+        self.record_at = record_at
+        self.recorded: np.ndarray | None = None
+
+    def step(self, t, measurement, driver_request):
+        k = round(t / self.context.sample_time)
+        if k == self.record_at:
+            self.recorded = measurement.state.copy()
+        return self.commands[min(k, len(self.commands) - 1)]
+
+
+def run_commands(result) -> list[float]:
+    """The commands a closed-loop run sent, one per controller period [N·m]: the trace's
+    ``torque_request`` at each period's middle (it is held over the period)."""
+    tr = result.trace
+    period = float(tr.info["period_s"])
+    n = round(float(tr.time[-1]) / period)
+    return [float(np.interp((k + 0.5) * period, tr.time, tr["torque_request"])) for k in range(n)]
+
+
+@dataclass(frozen=True)
+class RiseProblem:
+    """The run's rise as an affine function of the commands from t_s (module docstring)."""
+
+    t_change: float
+    t_closure: float  # the run's last closure [s]
+    t_start: float  # t_s [s]
+    a_start: float
+    a_final: float
+    last_command: float  # the run's command before t_s [N·m]
+    own: np.ndarray  # the run's own commands from t_s, one per period [N·m]
+    time: np.ndarray  # the model's samples from t_s [s]
+    acc0: np.ndarray  # a = acc0 + acc_gain @ u on those samples [m/s²]
+    acc_gain: np.ndarray
+    twist0: np.ndarray  # k·(φ − α) = twist0 + twist_gain @ u [N·m]
+    twist_gain: np.ndarray
+    osc0: np.ndarray  # osc(a) over the window = osc0 + osc_gain @ u [m/s²]
+    osc_gain: np.ndarray
+    acting: np.ndarray  # sample indices from t_s + delay
+    late: np.ndarray  # ... from t_s + delay + lag
+    model_error: float  # max |a_model − a_plant| over MODEL_CHECK_S under the run's commands
+    series_time: np.ndarray  # the run's samples before t_s, then the model's [s]
+    series: np.ndarray  # the acceleration osc is taken of: the run's, then acc0 [m/s²]
+    window: np.ndarray  # indices of the shuffle window in series
+
+    def acceleration(self, u: np.ndarray) -> np.ndarray:
+        return self.acc0 + self.acc_gain @ u
+
+    def shuffle(self, u: np.ndarray) -> float:
+        return float(np.ptp(self.osc0 + self.osc_gain @ u))
+
+    def corrected(self, offset: np.ndarray) -> RiseProblem:
+        """The same problem with ``offset`` [m/s²] added to the model's acceleration from t_s
+        (the plant's residual under a replayed rise): osc is linear, so osc0 moves by
+        osc(series + offset) − osc(series)."""
+        pad = np.concatenate([np.zeros(self.series.size - offset.size), offset])
+        d = (oscillation(self.series_time, self.series + pad)
+             - oscillation(self.series_time, self.series))[self.window]
+        return replace(self, acc0=self.acc0 + offset, osc0=self.osc0 + d)
+
+
+def rise_problem(scenario, result, sample_time: float = 0.005,
+                 horizon_s: float = 1.5) -> RiseProblem:
+    """Build the affine maps of the module docstring for ``result`` (a
+    :class:`experiments.closed_loop.ClosedLoopResult` of ``scenario``)."""
+    from controllers.mpc import reduced_state
+    from experiments.closed_loop import run_closed_loop
+    from experiments.compare import reference_acceleration
+    from experiments.limits import start_acceleration
+    from reduced.discretize import discretize
+    from reduced.validate import build_reduced
+
+    closures = result.trace.closures()
+    if not closures:
+        raise ParameterError("limits.result", result.controller, "a run with a lash closure")
+    t_change, a_final = reference_acceleration(scenario)
+    t_c = closures[-1].time
+    period = float(result.trace.info["period_s"])
+    sub = round(period / sample_time)
+    cmds = run_commands(result)
+    ks = math.ceil(t_c / period - 1e-9)
+    t_s = ks * period
+    replay = CommandReplay(cmds, record_at=ks)
+    run_closed_loop(scenario, replay)
+    params, gear = scenario.params(), scenario.gear
+    red = build_reduced(params, gear)
+    L = red.lumped
+    d = discretize(red, sample_time)
+    pos = d.modes["positive"]
+    z = np.zeros(len(d.state_names))
+    z[:4] = reduced_state(replay.context.state_names, replay.recorded, params, gear)
+    for j in range(d.delay_steps):  # demand_delayed_{j+1}: the command (j + 1) samples ago
+        z[4 + j] = cmds[ks - 1 - j // sub]
+    hold = float(scenario.request()(scenario.duration))
+    n = round(horizon_s / period)
+    steps = n * sub + round(1.5 / sample_time)
+    Z0, S = np.empty((steps + 1, z.size)), np.zeros((steps + 1, z.size, n))
+    Z0[0], b = z, pos.B.ravel()
+    for k in range(steps):
+        j = k // sub
+        Z0[k + 1] = pos.A @ Z0[k] + pos.f + (b * hold if j >= n else 0.0)
+        S[k + 1] = pos.A @ S[k]
+        if j < n:
+            S[k + 1][:, j] += b
+    cont = red.modes["positive"]
+    scale = L.rolling_radius / L.total_ratio
+    acc0 = Z0[:, :4] @ (scale * cont.A[1]) + scale * cont.f[1]
+    acc_gain = np.einsum("i,kij->kj", scale * cont.A[1], S[:, :4, :])
+    t_model = t_s + sample_time * np.arange(steps + 1)
+    tr = result.trace
+    t_pre = np.arange(float(tr.time[0]), t_s - 1e-9, sample_time)
+    tt = np.concatenate([t_pre, t_model])
+    base = np.concatenate([np.interp(t_pre, tr.time, tr["vehicle_acceleration"]), acc0])
+    osc_base = oscillation(tt, base)
+    win = np.flatnonzero((tt >= t_c - 1e-9) & (tt <= t_c + SHUFFLE_WINDOW_S))
+    osc_gain = np.empty((win.size, n))
+    pad = np.zeros(t_pre.size)
+    for j in range(n):
+        osc_gain[:, j] = (oscillation(tt, base + np.concatenate([pad, acc_gain[:, j]]))
+                          - osc_base)[win]
+    own = np.array((cmds[ks:] + [hold] * n)[:n])
+    check = t_model <= t_s + MODEL_CHECK_S
+    error = float(np.max(np.abs((acc0 + acc_gain @ own)[check]
+                                - np.interp(t_model[check], tr.time, tr["vehicle_acceleration"]))))
+    on_grid = np.arange(0, steps + 1, sub)
+    return RiseProblem(
+        t_change=t_change, t_closure=t_c, t_start=t_s, a_start=start_acceleration(scenario),
+        a_final=a_final, last_command=cmds[ks - 1], own=own, time=t_model, acc0=acc0,
+        acc_gain=acc_gain, twist0=L.stiffness * (Z0[:, 2] - L.half_gap),
+        twist_gain=L.stiffness * S[:, 2, :], osc0=osc_base[win], osc_gain=osc_gain,
+        acting=on_grid[t_model[on_grid] >= t_s + L.delay - 1e-9],
+        late=on_grid[t_model[on_grid] >= t_s + L.delay + L.time_constant - 1e-9],
+        model_error=error, series_time=tt, series=base, window=win)
+
+
+@dataclass(frozen=True)
+class RiseFloor:
+    """The best rise from a run's last closure (module docstring); times from the request change."""
+
+    controller: str
+    start_s: float  # t_s [s]
+    response_limit_s: float  # 90% of the change by then [s]
+    contact_margin: float  # T_min used [N·m]
+    overshoot: float  # o used, of |Δa|
+    floor: float  # least shuffle_p2p_m_s2 on the reduced model [m/s²]; NaN: no rise makes it
+    commands: tuple[float, ...]  # the optimum's, one per period from t_s [N·m]
+    replayed: dict[str, float] | None  # the optimum replayed on the full plant: harness metrics
+    model_error: float  # max |a_model − a_plant| over MODEL_CHECK_S under the run's commands [m/s²]
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def solve_rise(problem: RiseProblem, response_limit_s: float, contact_margin: float = 20.0,
+               torque_limits: tuple[float, float] = (-math.inf, math.inf),
+               torque_rate_limit: float = 5000.0, period: float = 0.01):
+    """(floor, commands, T_min, o) of the linear program of the module docstring; floor NaN and
+    no commands when nothing meets the response limit."""
+    from scipy.optimize import linprog
+
+    P = problem
+    n = P.own.size
+    delta = P.a_final - P.a_start
+    sign = 1.0 if delta >= 0 else -1.0
+    own_acc = P.acceleration(P.own)
+    t_min = min(contact_margin, float(np.min((P.twist0 + P.twist_gain @ P.own)[P.acting])))
+    over = max(MODEL_OFFSET, float(np.max(sign * (own_acc[P.late] - P.a_final))) / abs(delta))
+    blocks = [np.hstack([P.osc_gain, -np.ones((P.osc0.size, 1)), np.zeros((P.osc0.size, 1))]),
+              np.hstack([-P.osc_gain, np.zeros((P.osc0.size, 1)), np.ones((P.osc0.size, 1))])]
+    rhs = [-P.osc0, P.osc0]
+    D = np.eye(n) - np.eye(n, k=-1)
+    first = np.zeros(n)
+    first[0] = P.last_command
+    step = torque_rate_limit * period
+    blocks += [np.hstack([D, np.zeros((n, 2))]), np.hstack([-D, np.zeros((n, 2))])]
+    rhs += [step + first, step - first]
+    blocks.append(np.hstack([-P.twist_gain[P.acting], np.zeros((P.acting.size, 2))]))
+    rhs.append(P.twist0[P.acting] - t_min)
+    blocks.append(np.hstack([sign * P.acc_gain[P.late], np.zeros((P.late.size, 2))]))
+    rhs.append(sign * (P.a_final - P.acc0[P.late]) + over * abs(delta))
+    A_ub, b_ub = np.vstack(blocks), np.concatenate(rhs)
+    c = np.zeros(n + 2)
+    c[-2], c[-1] = 1.0, -1.0
+    lo, hi = torque_limits
+    bounds = [(None if math.isinf(lo) else lo, None if math.isinf(hi) else hi)] * n
+    bounds += [(None, None)] * 2
+    target = P.a_start + RESPONSE_FRACTION * delta
+    best = None
+    grid = np.flatnonzero(np.isin(np.arange(P.time.size), P.acting)
+                          & (P.time <= P.t_change + response_limit_s + 1e-9))
+    for h in grid:
+        row = np.hstack([-sign * P.acc_gain[h], [0.0, 0.0]])[None, :]
+        res = linprog(c, A_ub=np.vstack([A_ub, row]),
+                      b_ub=np.concatenate([b_ub, [sign * (P.acc0[h] - target)]]),
+                      bounds=bounds, method="highs")
+        if res.status == 0 and (best is None or res.fun < best.fun):
+            best = res
+    if best is None:
+        return math.nan, (), t_min, over
+    return float(best.fun), tuple(float(u) for u in best.x[:n]), t_min, over
+
+
+def rise_floor(scenario, result, response_limit_s: float, *, contact_margin: float = 20.0,
+               corrections: int = 3, torque_rate_limit: float = 5000.0) -> RiseFloor:
+    """The least shuffle of any rise from ``result``'s last closure that covers 90% of the
+    acceleration change by ``response_limit_s`` after the request change, on the reduced
+    model (``floor``), and that rise replayed on the full plant (``replayed``).
+
+    ``corrections``: after each replay the plant's acceleration residual (plant − model under
+    the replayed rise) is added to the model and the program solved again, as iterative
+    learning control would; ``replayed`` is the best replay that meets the response limit (the
+    lowest shuffle), else the last one. 0: the model's optimum replayed once.
+    """
+    from experiments.closed_loop import run_closed_loop
+    from experiments.compare import _row
+    from reduced.validate import build_reduced
+
+    if not (isinstance(contact_margin, (int, float)) and not isinstance(contact_margin, bool)
+            and 0 <= contact_margin < 1e4):
+        raise ParameterError("limits.contact_margin", contact_margin, "a torque in [0, 1e4) N·m")
+    if not (isinstance(corrections, int) and not isinstance(corrections, bool)
+            and 0 <= corrections <= 20):
+        raise ParameterError("limits.corrections", corrections, "an integer in [0, 20]")
+    P = rise_problem(scenario, result)
+    L = build_reduced(scenario.params(), scenario.gear).lumped
+    period = float(result.trace.info["period_s"])
+    limits = (L.motoring_torque, L.max_torque)
+    floor, commands, t_min, over = solve_rise(P, response_limit_s, contact_margin, limits,
+                                              torque_rate_limit, period)
+    cmds = run_commands(result)
+    ks = round(P.t_start / period)
+    hold = float(scenario.request()(scenario.duration))
+    best, best_commands, Q, u = None, commands, P, commands
+    for _ in range(corrections + 1):
+        if not u:
+            break
+        rerun = run_closed_loop(scenario, CommandReplay(cmds[:ks] + list(u) + [hold]))
+        m = _row(rerun, (P.t_change, P.a_final)).metrics
+        rep = {k: m[k] for k in ("clunk_rad_s", "shuffle_p2p_m_s2", "jerk_peak_m_s3",
+                                 "response_time_s")}
+        rep["last_closure_s"] = rerun.trace.closures()[-1].time - P.t_change
+        meets = rep["response_time_s"] <= response_limit_s + 1e-9
+        if (best is None or (meets and not best[0])
+                or (meets == best[0] and rep["shuffle_p2p_m_s2"] < best[1]["shuffle_p2p_m_s2"])):
+            best, best_commands = (meets, rep), u
+        plant = np.interp(P.time, rerun.trace.time, rerun.trace["vehicle_acceleration"])
+        Q = P.corrected(plant - P.acceleration(np.asarray(u)))
+        _, u, _, _ = solve_rise(Q, response_limit_s, t_min, limits, torque_rate_limit, period)
+    return RiseFloor(result.controller, P.t_start - P.t_change, response_limit_s, t_min, over,
+                     floor, tuple(best_commands), None if best is None else best[1],
+                     P.model_error)
