@@ -124,7 +124,6 @@ def rise_problem(scenario, result, sample_time: float = 0.005,
     from controllers.mpc import reduced_state
     from experiments.closed_loop import run_closed_loop
     from experiments.compare import reference_acceleration
-    from experiments.limits import start_acceleration
     from reduced.discretize import discretize
     from reduced.validate import build_reduced
 
@@ -182,7 +181,9 @@ def rise_problem(scenario, result, sample_time: float = 0.005,
                                 - np.interp(t_model[check], tr.time, tr["vehicle_acceleration"]))))
     on_grid = np.arange(0, steps + 1, sub)
     return RiseProblem(
-        t_change=t_change, t_closure=t_c, t_start=t_s, a_start=start_acceleration(scenario),
+        t_change=t_change, t_closure=t_c, t_start=t_s,
+        # as response_time_s takes it: the run's own acceleration at the request change
+        a_start=float(np.interp(t_change, tr.time, tr["vehicle_acceleration"])),
         a_final=a_final, last_command=cmds[ks - 1], own=own, time=t_model, acc0=acc0,
         acc_gain=acc_gain, twist0=L.stiffness * (Z0[:, 2] - L.half_gap),
         twist_gain=L.stiffness * S[:, 2, :], osc0=osc_base[win], osc_gain=osc_gain,
