@@ -26,15 +26,19 @@ steady-state offset), so the run's own commands are a candidate and the floor co
 no more surging, no closer to the flank than the run's. Unlike
 :func:`experiments.limits.shuffle_floor` the acceleration may fall back: the landing's ring is
 already in the state. At T_min = 0 the optimum holds the lumped shaft at the edge of contact
-and the full plant's final drive opens again (8th gear: a rattle, shuffle −11%), hence the
-margin. The optimum is replayed on the full plant (the run's commands up to t_s, the optimum's
-after) and its harness metrics are reported next to the model's floor.
+and the full plant's final drive opens again (8th gear: a rattle, shuffle −12% replayed as it
+is, −37% after three corrections, against −60% at 20 N·m), hence the margin.
+
+The optimum is replayed on the full plant (the run's commands up to t_s, the optimum's after)
+and its harness metrics are reported next to the model's floor; :func:`rise_floor` can feed
+the plant's residual back and solve again (``corrections``).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -210,11 +214,20 @@ class RiseFloor:
         return asdict(self)
 
 
+class RiseSolution(NamedTuple):
+    floor: float  # m/s²; NaN when nothing meets the response limit
+    commands: tuple[float, ...]  # () then
+    contact_margin: float  # T_min used [N·m]
+    overshoot: float  # o used, of |Δa|
+    hit: int | None  # the sample index the 90% line is met at
+
+
 def solve_rise(problem: RiseProblem, response_limit_s: float, contact_margin: float = 20.0,
                torque_limits: tuple[float, float] = (-math.inf, math.inf),
-               torque_rate_limit: float = 5000.0, period: float = 0.01):
-    """(floor, commands, T_min, o) of the linear program of the module docstring; floor NaN and
-    no commands when nothing meets the response limit."""
+               torque_rate_limit: float = 5000.0, period: float = 0.01,
+               hits: np.ndarray | None = None) -> RiseSolution:
+    """The linear program of the module docstring, the least over the 90% samples ``hits``
+    (default: every controller period from t_s + delay up to the response limit)."""
     from scipy.optimize import linprog
 
     P = problem
@@ -245,18 +258,19 @@ def solve_rise(problem: RiseProblem, response_limit_s: float, contact_margin: fl
     bounds += [(None, None)] * 2
     target = P.a_start + RESPONSE_FRACTION * delta
     best = None
-    grid = np.flatnonzero(np.isin(np.arange(P.time.size), P.acting)
-                          & (P.time <= P.t_change + response_limit_s + 1e-9))
-    for h in grid:
+    if hits is None:
+        hits = P.acting[P.time[P.acting] <= P.t_change + response_limit_s + 1e-9]
+    for h in hits:
         row = np.hstack([-sign * P.acc_gain[h], [0.0, 0.0]])[None, :]
         res = linprog(c, A_ub=np.vstack([A_ub, row]),
                       b_ub=np.concatenate([b_ub, [sign * (P.acc0[h] - target)]]),
                       bounds=bounds, method="highs")
-        if res.status == 0 and (best is None or res.fun < best.fun):
-            best = res
+        if res.status == 0 and (best is None or res.fun < best[0].fun):
+            best = (res, int(h))
     if best is None:
-        return math.nan, (), t_min, over
-    return float(best.fun), tuple(float(u) for u in best.x[:n]), t_min, over
+        return RiseSolution(math.nan, (), t_min, over, None)
+    res, h = best
+    return RiseSolution(float(res.fun), tuple(float(u) for u in res.x[:n]), t_min, over, h)
 
 
 def rise_floor(scenario, result, response_limit_s: float, *, contact_margin: float = 20.0,
@@ -284,8 +298,8 @@ def rise_floor(scenario, result, response_limit_s: float, *, contact_margin: flo
     L = build_reduced(scenario.params(), scenario.gear).lumped
     period = float(result.trace.info["period_s"])
     limits = (L.motoring_torque, L.max_torque)
-    floor, commands, t_min, over = solve_rise(P, response_limit_s, contact_margin, limits,
-                                              torque_rate_limit, period)
+    first = solve_rise(P, response_limit_s, contact_margin, limits, torque_rate_limit, period)
+    floor, commands, t_min, over, _ = first
     cmds = run_commands(result)
     ks = round(P.t_start / period)
     hold = float(scenario.request()(scenario.duration))
@@ -304,7 +318,9 @@ def rise_floor(scenario, result, response_limit_s: float, *, contact_margin: flo
             best, best_commands = (meets, rep), u
         plant = np.interp(P.time, rerun.trace.time, rerun.trace["vehicle_acceleration"])
         Q = P.corrected(plant - P.acceleration(np.asarray(u)))
-        _, u, _, _ = solve_rise(Q, response_limit_s, t_min, limits, torque_rate_limit, period)
+        # the corrections refine the optimum where it meets the 90% line
+        u = solve_rise(Q, response_limit_s, t_min, limits, torque_rate_limit, period,
+                       hits=np.array([first.hit])).commands
     return RiseFloor(result.controller, P.t_start - P.t_change, response_limit_s, t_min, over,
                      floor, tuple(best_commands), None if best is None else best[1],
                      P.model_error)

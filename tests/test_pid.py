@@ -197,7 +197,7 @@ def test_eighth_gear_meets_clunk_shuffle_and_jerk():
                    "(+201 ms). none gets to 90% on its clunk spike; within the shuffle bound "
                    "only a rise of the floor's shape gets to 90% in time after the pid's "
                    "closure at +303 ms (about 5 ms to spare), and its rise follows the "
-                   "request: 202 ms; the best rise from that closure (rise_limits) is 1.5% "
+                   "request: 202 ms; the best rise from that closure (rise_limits) is 1% "
                    "inside the bound, as an offline plant-corrected bang-bang sequence "
                    "(docs/pid.md)")
 def test_eighth_gear_response_target():

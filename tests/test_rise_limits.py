@@ -64,16 +64,16 @@ def test_the_runs_own_rise_is_a_candidate_and_more_time_never_costs(gear8):
     k = P.acting[np.argmax(own[P.acting] >= target)]
     assert own[k] >= target
     limit = P.time[k] - P.t_change
-    floor, commands, _, _ = solve_rise(P, limit, 20.0, limits)
+    floor, commands, *_ = solve_rise(P, limit, 20.0, limits)
     assert commands and floor <= P.shuffle(P.own) + 1e-9
     # the floor is the shuffle of its own commands, and they meet the 90% line in time
     best = np.array(commands)
     assert floor == pytest.approx(P.shuffle(best), abs=1e-6)
     reach = P.acceleration(best)[P.acting]
     assert np.any(reach[P.time[P.acting] <= P.t_change + limit + 1e-9] >= target - 1e-9)
-    later, _, _, _ = solve_rise(P, limit + 0.03, 20.0, limits)
+    later = solve_rise(P, limit + 0.03, 20.0, limits).floor
     assert later <= floor + 1e-9
-    early, none_, _, _ = solve_rise(P, P.t_start - P.t_change - 0.01, 20.0, limits)
+    early, none_, *_ = solve_rise(P, P.t_start - P.t_change - 0.01, 20.0, limits)
     assert math.isnan(early) and none_ == ()
 
 
