@@ -10,7 +10,9 @@
   linear filter of the acceleration.
 
 Together they say whether a set of targets (clunk, shuffle, response time) can be met at all on
-a scenario: ``torqueshape limits``.
+a scenario: ``torqueshape limits``. The report adds, per controller, the best rise from that
+controller's own last closure (:mod:`experiments.rise_limits`): whether its miss is in the rise
+or already in the state at the closure.
 """
 
 from __future__ import annotations
@@ -384,11 +386,11 @@ def limits_markdown(items: list[TipInLimits]) -> str:
                          f"{mm['clunk_rad_s']:.2f} | {mm['shuffle_p2p_m_s2']:.2f} | "
                          f"{mm['response_time_s']:.3f} s |")
         if lim.rises:
-            lines += ["", ("Best rise from each controller's own last closure (the commands from "
-                           "the next period on chosen by a linear program on the reduced model, "
-                           "then replayed on the full plant with the plant's residual fed back "
-                           "(`experiments/rise_limits.py`): what a better rise alone could "
-                           "give, at the controller's own response bound."), "",
+            lines += ["", ("Best rise from each controller's own last closure: the commands "
+                           "from the next period on chosen by a linear program on the reduced "
+                           "model, then replayed on the full plant with the plant's residual "
+                           "fed back (`experiments/rise_limits.py`). What a better rise alone "
+                           "could give, at the controller's own response bound."), "",
                       ("| controller | response bound | from | floor on the model | "
                        "on the plant: shuffle | response | model error |"),
                       "|---|---|---|---|---|---|---|"]
