@@ -89,8 +89,11 @@ class RiseProblem:
     t_start: float  # t_s [s]
     a_start: float
     a_final: float
-    last_command: float  # the run's command before t_s [N·m]
+    period: float  # the controller period [s]
+    before: tuple[float, ...]  # the run's commands before t_s, one per period [N·m]
     own: np.ndarray  # the run's own commands from t_s, one per period [N·m]
+    hold: float  # the final request, held after the free commands [N·m]
+    torque_limits: tuple[float, float]  # motoring … full load [N·m]
     time: np.ndarray  # the model's samples from t_s [s]
     acc0: np.ndarray  # a = acc0 + acc_gain @ u on those samples [m/s²]
     acc_gain: np.ndarray
@@ -104,6 +107,11 @@ class RiseProblem:
     series_time: np.ndarray  # the run's samples before t_s, then the model's [s]
     series: np.ndarray  # the acceleration osc is taken of: the run's, then acc0 [m/s²]
     window: np.ndarray  # indices of the shuffle window in series
+
+    @property
+    def last_command(self) -> float:
+        """The run's command in the period before t_s [N·m]."""
+        return self.before[-1]
 
     def acceleration(self, u: np.ndarray) -> np.ndarray:
         return self.acc0 + self.acc_gain @ u
@@ -188,7 +196,8 @@ def rise_problem(scenario, result, sample_time: float = 0.005,
         t_change=t_change, t_closure=t_c, t_start=t_s,
         # as response_time_s takes it: the run's own acceleration at the request change
         a_start=float(np.interp(t_change, tr.time, tr["vehicle_acceleration"])),
-        a_final=a_final, last_command=cmds[ks - 1], own=own, time=t_model, acc0=acc0,
+        a_final=a_final, period=period, before=tuple(cmds[:ks]), own=own, hold=hold,
+        torque_limits=(L.motoring_torque, L.max_torque), time=t_model, acc0=acc0,
         acc_gain=acc_gain, twist0=L.stiffness * (Z0[:, 2] - L.half_gap),
         twist_gain=L.stiffness * S[:, 2, :], osc0=osc_base[win], osc_gain=osc_gain,
         acting=on_grid[t_model[on_grid] >= t_s + L.delay - 1e-9],
@@ -223,11 +232,12 @@ class RiseSolution(NamedTuple):
 
 
 def solve_rise(problem: RiseProblem, response_limit_s: float, contact_margin: float = 20.0,
-               torque_limits: tuple[float, float] = (-math.inf, math.inf),
-               torque_rate_limit: float = 5000.0, period: float = 0.01,
+               torque_limits: tuple[float, float] | None = None,
+               torque_rate_limit: float = 5000.0,
                hits: np.ndarray | None = None) -> RiseSolution:
     """The linear program of the module docstring, the least over the 90% samples ``hits``
-    (default: every controller period from t_s + delay up to the response limit)."""
+    (default: every controller period from t_s + delay up to the response limit).
+    ``torque_limits`` default to the problem's (motoring … full load)."""
     from scipy.optimize import linprog
 
     P = problem
@@ -243,7 +253,7 @@ def solve_rise(problem: RiseProblem, response_limit_s: float, contact_margin: fl
     D = np.eye(n) - np.eye(n, k=-1)
     first = np.zeros(n)
     first[0] = P.last_command
-    step = torque_rate_limit * period
+    step = torque_rate_limit * P.period
     blocks += [np.hstack([D, np.zeros((n, 2))]), np.hstack([-D, np.zeros((n, 2))])]
     rhs += [step + first, step - first]
     blocks.append(np.hstack([-P.twist_gain[P.acting], np.zeros((P.acting.size, 2))]))
@@ -253,7 +263,7 @@ def solve_rise(problem: RiseProblem, response_limit_s: float, contact_margin: fl
     A_ub, b_ub = np.vstack(blocks), np.concatenate(rhs)
     c = np.zeros(n + 2)
     c[-2], c[-1] = 1.0, -1.0
-    lo, hi = torque_limits
+    lo, hi = P.torque_limits if torque_limits is None else torque_limits
     bounds = [(None if math.isinf(lo) else lo, None if math.isinf(hi) else hi)] * n
     bounds += [(None, None)] * 2
     target = P.a_start + RESPONSE_FRACTION * delta
@@ -286,7 +296,6 @@ def rise_floor(scenario, result, response_limit_s: float, *, contact_margin: flo
     """
     from experiments.closed_loop import run_closed_loop
     from experiments.compare import _row
-    from reduced.validate import build_reduced
 
     if not (isinstance(contact_margin, (int, float)) and not isinstance(contact_margin, bool)
             and 0 <= contact_margin < 1e4):
@@ -295,19 +304,13 @@ def rise_floor(scenario, result, response_limit_s: float, *, contact_margin: flo
             and 0 <= corrections <= 20):
         raise ParameterError("limits.corrections", corrections, "an integer in [0, 20]")
     P = rise_problem(scenario, result)
-    L = build_reduced(scenario.params(), scenario.gear).lumped
-    period = float(result.trace.info["period_s"])
-    limits = (L.motoring_torque, L.max_torque)
-    first = solve_rise(P, response_limit_s, contact_margin, limits, torque_rate_limit, period)
+    first = solve_rise(P, response_limit_s, contact_margin, None, torque_rate_limit)
     floor, commands, t_min, over, _ = first
-    cmds = run_commands(result)
-    ks = round(P.t_start / period)
-    hold = float(scenario.request()(scenario.duration))
-    best, best_commands, Q, u = None, commands, P, commands
-    for _ in range(corrections + 1):
+    best, best_commands, u = None, commands, commands
+    for i in range(corrections + 1):
         if not u:
             break
-        rerun = run_closed_loop(scenario, CommandReplay(cmds[:ks] + list(u) + [hold]))
+        rerun = run_closed_loop(scenario, CommandReplay([*P.before, *u, P.hold]))
         m = _row(rerun, (P.t_change, P.a_final)).metrics
         rep = {k: m[k] for k in ("clunk_rad_s", "shuffle_p2p_m_s2", "jerk_peak_m_s3",
                                  "response_time_s")}
@@ -316,10 +319,12 @@ def rise_floor(scenario, result, response_limit_s: float, *, contact_margin: flo
         if (best is None or (meets and not best[0])
                 or (meets == best[0] and rep["shuffle_p2p_m_s2"] < best[1]["shuffle_p2p_m_s2"])):
             best, best_commands = (meets, rep), u
+        if i == corrections:
+            break
         plant = np.interp(P.time, rerun.trace.time, rerun.trace["vehicle_acceleration"])
         Q = P.corrected(plant - P.acceleration(np.asarray(u)))
         # the corrections refine the optimum where it meets the 90% line
-        u = solve_rise(Q, response_limit_s, t_min, limits, torque_rate_limit, period,
+        u = solve_rise(Q, response_limit_s, t_min, None, torque_rate_limit,
                        hits=np.array([first.hit])).commands
     return RiseFloor(result.controller, P.t_start - P.t_change, response_limit_s, t_min, over,
                      floor, tuple(best_commands), None if best is None else best[1],
