@@ -1,0 +1,52 @@
+"""Re-record the golden outputs: ``python tests/golden/record.py`` (about 5 minutes).
+
+Each file here is what one command wrote (or printed), on every shipped scenario:
+
+- ``metrics.csv``, ``tuning.csv``: ``torqueshape compare experiments/scenarios/*.toml --tuning``
+  (every registered controller, and the tuning levels of every tunable one);
+- ``limits.json``: ``torqueshape limits`` on the seed tip-ins and the 8th-gear tip-in;
+- ``claims.json``: ``torqueshape reproduce``;
+- ``pid-design.txt``: ``torqueshape pid-design --gear all``.
+
+``tests/test_golden.py`` runs the same commands and compares, timing columns aside. A change
+that moves a figure re-records these in the same commit and says why in ``CHANGELOG.md``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+SCENARIOS = HERE.parents[1] / "experiments" / "scenarios"
+LIMITS_SCENARIOS = ("seed-3.1.2.2-tip-in-traversal-500.toml",
+                    "seed-3.1.3.1-tip-in-traversal-1000.toml", "tip-in-gear8-500.toml")
+
+
+def main() -> int:
+    from torqueshape.experiments.cli import main as cli
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        scenarios = sorted(str(p) for p in SCENARIOS.glob("*.toml"))
+        assert cli(["compare", *scenarios, "--tuning", "--out", str(out / "compare")]) == 0
+        assert cli(["limits", *(str(SCENARIOS / s) for s in LIMITS_SCENARIOS),
+                    "--out", str(out / "limits")]) == 0
+        cli(["reproduce", "--out", str(out / "reproduce")])  # exit 1 while a claim fails
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            assert cli(["pid-design", "--gear", "all"]) == 0
+        for src in ("compare/metrics.csv", "compare/tuning.csv", "limits/limits.json",
+                    "reproduce/claims.json"):
+            shutil.copyfile(out / src, HERE / Path(src).name)
+        (HERE / "pid-design.txt").write_text(buf.getvalue())
+    print(f"recorded the golden outputs in {HERE}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

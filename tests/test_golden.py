@@ -1,0 +1,91 @@
+"""The golden outputs (``tests/golden/``): every shipped scenario through ``compare`` with its
+tuning levels, ``limits``, ``reproduce`` and ``pid-design``, against what was recorded.
+
+A refactoring leaves every figure identical; a change that moves one re-records the files
+(``python tests/golden/record.py``) in the same commit and says why in ``CHANGELOG.md``.
+Only wall-clock columns are left out. Numbers are compared as written (``metrics.csv`` at six
+significant digits) or, in JSON, to 1e-9 relative: the runs are deterministic, so anything
+larger is a changed result, not noise.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from experiments.cli import main
+
+GOLDEN = Path(__file__).parent / "golden"
+SCENARIOS = Path(__file__).parents[1] / "experiments" / "scenarios"
+SCENARIO_FILES = sorted(p.name for p in SCENARIOS.glob("*.toml"))
+LIMITS_SCENARIOS = ("seed-3.1.2.2-tip-in-traversal-500.toml",
+                    "seed-3.1.3.1-tip-in-traversal-1000.toml", "tip-in-gear8-500.toml")
+WALL_CLOCK = {"solve_ms_median", "solve_ms_p99"}
+
+pytestmark = pytest.mark.slow
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return [{k: v for k, v in r.items() if k not in WALL_CLOCK} for r in csv.DictReader(fh)]
+
+
+def _scenario_name(file: str) -> str:
+    import tomllib
+
+    return tomllib.loads((SCENARIOS / file).read_text())["name"]
+
+
+def _same_json(a, b, where: str = "") -> None:
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), where
+        for k in a:
+            _same_json(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same_json(x, y, f"{where}[{i}]")
+    elif isinstance(a, float) and isinstance(b, (int, float)):
+        assert (math.isnan(a) and math.isnan(b)) or math.isclose(a, b, rel_tol=1e-9,
+                                                                  abs_tol=1e-12), (where, a, b)
+    else:
+        assert a == b, (where, a, b)
+
+
+@pytest.mark.parametrize("file", SCENARIO_FILES)
+def test_compare_matches_the_golden_rows(file, tmp_path):
+    out = tmp_path / "compare"
+    assert main(["compare", str(SCENARIOS / file), "--sweep", "--out", str(out)]) == 0
+    name = _scenario_name(file)
+    for ours, golden in (("metrics.csv", "metrics.csv"), ("sweep.csv", "tuning.csv")):
+        want = [r for r in _rows(GOLDEN / golden) if r["scenario"] == name]
+        assert want, f"no golden rows for {name}"
+        assert _rows(out / ours) == want
+
+
+@pytest.mark.parametrize("file", LIMITS_SCENARIOS)
+def test_limits_match_the_golden_json(file, tmp_path):
+    assert main(["limits", str(SCENARIOS / file), "--out", str(tmp_path)]) == 0
+    ours = json.loads((tmp_path / "limits.json").read_text())
+    golden = json.loads((GOLDEN / "limits.json").read_text())
+    (want,) = [g for g in golden if g["scenario"] == _scenario_name(file)]
+    _same_json(ours, [want])
+
+
+def test_reproduce_matches_the_golden_claims(tmp_path):
+    main(["reproduce", "--out", str(tmp_path)])  # exit 1 while a claim fails
+    _same_json(json.loads((tmp_path / "claims.json").read_text()),
+               json.loads((GOLDEN / "claims.json").read_text()))
+
+
+def test_pid_design_matches_the_golden_table():
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["pid-design", "--gear", "all"]) == 0
+    assert buf.getvalue() == (GOLDEN / "pid-design.txt").read_text()
