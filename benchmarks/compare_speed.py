@@ -14,8 +14,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from controllers import registry
-from experiments.compare import default_scenarios, run_comparison, write_outputs
+from torqueshape.controllers import registry
+from torqueshape.experiments.compare import default_scenarios, run_comparison, write_outputs
 
 
 def main() -> int:
@@ -33,7 +33,8 @@ def main() -> int:
               f"({'met' if total < 60 else 'NOT met'}: goal < 60 s)")
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "experiments.cli", "compare", "--out", tmp],
+        subprocess.run([sys.executable, "-m", "torqueshape.experiments.cli", "compare",
+                       "--out", tmp],
                        check=True, capture_output=True)
         cli = time.perf_counter() - t0
     print(f"`torqueshape compare` as a fresh process (imports, JIT, runs, outputs): {cli:.2f} s "

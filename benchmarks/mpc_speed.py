@@ -23,10 +23,15 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from controllers.mpc import LinearMpc
-from controllers.mpc_qp import MODE_ORDER, PARAMETERS, prediction_function, qp_data_function
-from experiments.closed_loop import run_closed_loop
-from experiments.scenario import scenario_by_name
+from torqueshape.controllers.mpc import LinearMpc
+from torqueshape.controllers.mpc_qp import (
+    MODE_ORDER,
+    PARAMETERS,
+    prediction_function,
+    qp_data_function,
+)
+from torqueshape.experiments.closed_loop import run_closed_loop
+from torqueshape.experiments.scenario import scenario_by_name
 
 SCENARIOS = ("tip-in-traversal-500", "tip-in-traversal-1000", "tip-out-traversal-150")
 

@@ -25,15 +25,16 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the goal says
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from plant.model import model_for
-from plant.modes import linearize
-from plant.parameters import DrivelineParams
-from plant.simulate import (
+from torqueshape.core.units import REFERENCE_ENGINE_SPEED, rad_s_to_rpm
+from torqueshape.plant.model import model_for
+from torqueshape.plant.modes import linearize
+from torqueshape.plant.parameters import DrivelineParams
+from torqueshape.plant.simulate import (
     PiecewiseLinear,
     SimulationSettings,
     Simulator,
 )
-from plant.steady_state import solve_operating_point
+from torqueshape.plant.steady_state import solve_operating_point
 
 DURATION = 20.0
 REQUEST = PiecewiseLinear([
@@ -43,7 +44,7 @@ REQUEST = PiecewiseLinear([
 
 
 def _err(t_ref, y_ref, t, y) -> float:
-    return float(np.max(np.abs(np.interp(t_ref, t, y) - y_ref)) * 30 / math.pi)
+    return float(rad_s_to_rpm(np.max(np.abs(np.interp(t_ref, t, y) - y_ref))))
 
 
 def main() -> int:
@@ -51,7 +52,7 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="skip the slowest peer tolerances")
     args = ap.parse_args()
     params = DrivelineParams()
-    op = solve_operating_point(params, 5, 2090 * math.pi / 30, -10.0, contact="negative")
+    op = solve_operating_point(params, 5, REFERENCE_ENGINE_SPEED, -10.0, contact="negative")
     model = model_for(params)
     i_w = model.state_index("engine_speed")
 

@@ -12,14 +12,12 @@ state (for development); reports say which each controller used.
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from plant.errors import ParameterError
-from plant.parameters import DrivelineParams
+from torqueshape.plant.parameters import DrivelineParams
 
 
 @dataclass(frozen=True)
@@ -34,7 +32,7 @@ class ControllerContext:
 
     @property
     def total_ratio(self) -> float:
-        return self.params.gear_ratio(self.gear) * self.params.final_drive.ratio
+        return self.params.total_ratio(self.gear)
 
 
 @dataclass(frozen=True)
@@ -87,11 +85,3 @@ def rate_limit(previous: float, target: float, rate: float, period: float) -> fl
     """Move from ``previous`` towards ``target`` by at most rate·period [N·m]."""
     step = rate * period
     return previous + min(max(target - previous, -step), step)
-
-
-def check_positive(name: str, value: float) -> float:
-    """Validation at construction: one clear error naming the option and its range."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-            math.isfinite(value) and value > 0):
-        raise ParameterError(name, value, "(0, inf)")
-    return float(value)

@@ -7,15 +7,10 @@ setting), mapped onto its own parameter, so a sweep traces its clunk/response tr
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
-from controllers.base import (
-    Controller,
-    ControllerContext,
-    Measurement,
-    check_positive,
-    rate_limit,
-)
-from plant.errors import ParameterError
+from torqueshape.controllers.base import Controller, ControllerContext, Measurement, rate_limit
+from torqueshape.core.settings import Settings, number, positive
 
 
 class PassThrough(Controller):
@@ -27,13 +22,28 @@ class PassThrough(Controller):
         return driver_request
 
 
-class RateLimit(Controller):
+class _Tuned(Controller):
+    """A baseline whose tuning is a :class:`Settings` (``settings_class``): built from it, or
+    from the defaults with some fields changed (``RateLimit(rate=800)``)."""
+
+    settings_class: type[Settings]
+
+    def __init__(self, settings: Settings | None = None, **changes: float) -> None:
+        base = settings if settings is not None else self.settings_class()
+        self.settings = base.replace(**changes) if changes else base
+
+
+@dataclass(frozen=True)
+class RateLimitSettings(Settings):
+    group = "ratelimit"
+    rate: float = positive(400.0, "|dT/dt| bound on the request, both directions [N·m/s]")
+
+
+class RateLimit(_Tuned):
     """``ratelimit``: |dT/dt| ≤ rate on the request, both directions [N·m/s]."""
 
     name = "ratelimit"
-
-    def __init__(self, rate: float = 400.0) -> None:
-        self.rate = check_positive("ratelimit.rate", rate)
+    settings_class = RateLimitSettings
 
     @classmethod
     def with_aggressiveness(cls, a: float) -> RateLimit:
@@ -44,24 +54,28 @@ class RateLimit(Controller):
         self._last = context.initial_request
 
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
-        self._last = rate_limit(self._last, driver_request, self.rate, self.context.sample_time)
+        self._last = rate_limit(self._last, driver_request, self.settings.rate,
+                                self.context.sample_time)
         return self._last
 
     def describe(self) -> str:
-        return f"ratelimit (rate {self.rate:.0f} N·m/s)"
+        return f"ratelimit (rate {self.settings.rate:.0f} N·m/s)"
 
 
-class LashZone(Controller):
+@dataclass(frozen=True)
+class LashZoneSettings(Settings):
+    group = "lashzone"
+    band: float = positive(40.0, "half width of the band around zero torque [N·m]")
+    slow_rate: float = positive(150.0, "rate limit inside the band [N·m/s]")
+    fast_rate: float = positive(3000.0, "rate limit outside it [N·m/s]")
+
+
+class LashZone(_Tuned):
     """``lashzone``: the production approach. Full rate outside a band around zero torque,
     a slow rate inside it (where the gap is crossed) [N·m, N·m/s]."""
 
     name = "lashzone"
-
-    def __init__(self, band: float = 40.0, slow_rate: float = 150.0,
-                 fast_rate: float = 3000.0) -> None:
-        self.band = check_positive("lashzone.band", band)
-        self.slow_rate = check_positive("lashzone.slow_rate", slow_rate)
-        self.fast_rate = check_positive("lashzone.fast_rate", fast_rate)
+    settings_class = LashZoneSettings
 
     @classmethod
     def with_aggressiveness(cls, a: float) -> LashZone:
@@ -72,29 +86,34 @@ class LashZone(Controller):
         self._last = context.initial_request
 
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
-        inside = -self.band <= self._last <= self.band
-        crossing = (self._last < -self.band and driver_request > -self.band) or (
-            self._last > self.band and driver_request < self.band)
-        rate = self.slow_rate if inside else self.fast_rate
+        s = self.settings
+        inside = -s.band <= self._last <= s.band
+        crossing = (self._last < -s.band and driver_request > -s.band) or (
+            self._last > s.band and driver_request < s.band)
+        rate = s.slow_rate if inside else s.fast_rate
         target = driver_request
         if crossing and not inside:  # arrive at the band edge, then go slow
-            edge = -self.band if self._last < 0 else self.band
+            edge = -s.band if self._last < 0 else s.band
             target = edge if abs(driver_request - self._last) > abs(edge - self._last) else target
         self.mode = "slow" if inside else "fast"
         self._last = rate_limit(self._last, target, rate, self.context.sample_time)
         return self._last
 
     def describe(self) -> str:
-        return f"lashzone (±{self.band:.0f} N·m at {self.slow_rate:.0f} N·m/s)"
+        return f"lashzone (±{self.settings.band:.0f} N·m at {self.settings.slow_rate:.0f} N·m/s)"
 
 
-class LowPass(Controller):
+@dataclass(frozen=True)
+class LowPassSettings(Settings):
+    group = "filter"
+    time_constant: float = positive(0.15, "first-order low-pass time constant τ [s]")
+
+
+class LowPass(_Tuned):
     """``filter``: first-order low-pass on the request, T⁺ = T + (1 − e^{−T_s/τ})(r − T)."""
 
     name = "filter"
-
-    def __init__(self, time_constant: float = 0.15) -> None:
-        self.time_constant = check_positive("filter.time_constant", time_constant)
+    settings_class = LowPassSettings
 
     @classmethod
     def with_aggressiveness(cls, a: float) -> LowPass:
@@ -103,17 +122,24 @@ class LowPass(Controller):
     def reset(self, context: ControllerContext) -> None:
         super().reset(context)
         self._last = context.initial_request
-        self._alpha = 1.0 - math.exp(-context.sample_time / self.time_constant)
+        self._alpha = 1.0 - math.exp(-context.sample_time / self.settings.time_constant)
 
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
         self._last += self._alpha * (driver_request - self._last)
         return self._last
 
     def describe(self) -> str:
-        return f"filter (τ = {1e3 * self.time_constant:.0f} ms)"
+        return f"filter (τ = {1e3 * self.settings.time_constant:.0f} ms)"
 
 
-class TorqueDip(Controller):
+@dataclass(frozen=True)
+class TorqueDipSettings(Settings):
+    group = "dip"
+    level: float = number(-20.0, doc="command during the dip [N·m]")
+    duration: float = positive(0.1, "how long the dip lasts [s]")
+
+
+class TorqueDip(_Tuned):
     """``dip``: the seed's open-loop dip (Section 3.1.4), triggered from measured signals.
 
     On a tip-in, once the delivered-torque estimate turns positive (the gap starts opening),
@@ -121,12 +147,7 @@ class TorqueDip(Controller):
     """
 
     name = "dip"
-
-    def __init__(self, level: float = -20.0, duration: float = 0.1) -> None:
-        if not math.isfinite(level):
-            raise ParameterError("dip.level", level, "a finite torque in N·m")
-        self.level = float(level)
-        self.duration = check_positive("dip.duration", duration)
+    settings_class = TorqueDipSettings
 
     @classmethod
     def with_aggressiveness(cls, a: float) -> TorqueDip:
@@ -142,16 +163,16 @@ class TorqueDip(Controller):
         d = measurement.delivered_torque_estimate
         if self._armed and driver_request > 0 and self._prev_delivered is not None and (
                 self._prev_delivered <= 0.0 < d):
-            self._until = t + self.duration
+            self._until = t + self.settings.duration
             self._armed = False
         if driver_request < 0:
             self._armed = True
         self._prev_delivered = d
         if t < self._until:
             self.mode = "dip"
-            return min(self.level, driver_request)
+            return min(self.settings.level, driver_request)
         self.mode = ""
         return driver_request
 
     def describe(self) -> str:
-        return f"dip ({self.level:.0f} N·m for {1e3 * self.duration:.0f} ms)"
+        return f"dip ({self.settings.level:.0f} N·m for {1e3 * self.settings.duration:.0f} ms)"

@@ -1,14 +1,15 @@
 """``mpc``: backlash-aware linear MPC on the piecewise-affine reduced model.
 
 Prediction model: the reduced two-inertia model discretized at the controller period with the
-engine delay as shift-register states (:mod:`reduced.discretize`), four affine modes switched
+engine delay as shift-register states (:mod:`torqueshape.reduced.discretize`), four affine modes
+switched
 by the lash angle: both contacts and the lumped gap split where the transmission's sub-gap ends
 (engine and turbine move alone below it; the gear set and its losses join them above it, after
 a plastic impact). Each step the mode schedule along the horizon is re-derived by rolling that
 model forward under the previous solution (shifted), never back against the side the driver
 asks for, and the QP is posed on the time-varying affine model along that schedule (condensed:
 the commands are the unknowns); the maths and the one symbolic Function that builds it are in
-:mod:`controllers.mpc_qp`.
+:mod:`torqueshape.controllers.mpc_qp`.
 
 Objective: the delivered torque follows the driver's request (extrapolated along its current
 rate over the horizon, clipped to the engine's range), the command stays near it, command steps
@@ -33,7 +34,6 @@ fill the same four numbers from production sensors.
 from __future__ import annotations
 
 import functools
-import math
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -42,8 +42,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from controllers.base import Controller, ControllerContext, Measurement, check_positive
-from controllers.mpc_qp import (
+from torqueshape.controllers.base import Controller, ControllerContext, Measurement
+from torqueshape.controllers.mpc_qp import (
     MODE_CODES,
     MODE_ORDER,
     PARAMETERS,
@@ -55,11 +55,11 @@ from controllers.mpc_qp import (
     schedule_function,
     shape_of,
 )
-from plant.errors import ParameterError
-from plant.jit import Buffered, compile_external
-from reduced.discretize import DiscretePWA, discretize
-from reduced.two_inertia import TwoInertiaParams
-from reduced.validate import build_reduced
+from torqueshape.core.jit import Buffered, compile_external
+from torqueshape.core.settings import Settings, choice, flag, integer, number, positive
+from torqueshape.reduced.discretize import DiscretePWA, discretize
+from torqueshape.reduced.two_inertia import TwoInertiaParams
+from torqueshape.reduced.validate import build_reduced
 
 SOLVERS = ("daqp", "qpoases", "osqp", "qrqp")
 RISE_RATE_FLOOR = 300.0  # N·m/s: the slowest post-closure rise, whatever the pedal's pace
@@ -68,67 +68,49 @@ _MODE_NAMES = dict(zip(MODE_CODES, MODE_ORDER, strict=True))  # the step's mode 
 
 
 @dataclass(frozen=True)
-class MpcSettings:
-    """Weights, horizon and solver, validated at construction."""
+class MpcSettings(Settings):
+    """Weights, horizon and solver, validated at construction (``[mpc]`` in a settings file)."""
 
-    horizon: int = 30  # steps (300 ms at 10 ms: the 50 ms delay plus two shuffle periods)
-    w_request: float = 0.05  # per (N·m)² of command away from the request
-    w_delivered: float = 1.0  # per (N·m)² of delivered torque away from the request
-    w_rate: float = 0.02  # per (N·m)² of command change
-    w_twist_rate: float = 400.0  # per (rad/s)² of Δω in contact: no shaft oscillation
-    # rad/s at each lash's output shaft when it closes (soft bound), as the harness's clunk:
-    # the transmission's and the final drive's (measured on the seed tip-ins, docs/mpc.md: the
-    # pair keeps clunk 80% below `none`'s on both; landing faster responds sooner)
-    landing_speed: float = 0.45
-    landing_speed_final_drive: float = 0.7
-    # rad/s² (engine side) of the braking curve towards the flank ahead, inside the gap …
-    approach_deceleration: float = 8.0
-    # … over this many stages past the delay: a curve bound far out, on a schedule rolled from
-    # a plan that idles in the gap, would make every push look like a run-away and pin it there
-    approach_stages: int = 10
-    slack_penalty: float = 5e4  # exact (ℓ₁) penalty per rad/s (engine side) over a bound
-    torque_rate_limit: float = 5000.0  # N·m/s, hard
-    preview: str = "ramp"  # the request over the horizon: held, or extrapolated at its rate
-    # N·m/s: from a closure on the request's side the QP tracks the request no faster than a
-    # ramp from zero (rise_shaped): a torque step at the closure rings the shafts. The ramp's
-    # rate is this many times the fastest request rate of the last second (the pedal's pace:
-    # a gentle tip-in rises gently) …
-    rise_per_request_rate: float = 2.0
-    rise_rate: float = 1850.0  # … and never more than this (a pedal step); 0: no shaping
-    solver: str = "daqp"
-    # QPs per step: re-posed on the solution's own mode schedule while it differs (1: never)
-    max_solves: int = 1
-    # at a departure from the start contact, the first schedule from the request itself when
-    # it leaves sooner than the previous plan's (see controllers.mpc._departure_plan)
-    seed_departure: bool = True
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.horizon, int) and 5 <= self.horizon <= 200):
-            raise ParameterError("mpc.horizon", self.horizon, "an integer in [5, 200]")
-        if not (isinstance(self.approach_stages, int) and 0 <= self.approach_stages <= 200):
-            raise ParameterError("mpc.approach_stages", self.approach_stages,
-                                 "an integer in [0, 200]")
-        if not (isinstance(self.max_solves, int) and 1 <= self.max_solves <= 10):
-            raise ParameterError("mpc.max_solves", self.max_solves, "an integer in [1, 10]")
-        if not isinstance(self.seed_departure, bool):
-            raise ParameterError("mpc.seed_departure", self.seed_departure, "true or false")
-        if not (isinstance(self.rise_rate, (int, float)) and not isinstance(self.rise_rate, bool)
-                and 0.0 <= self.rise_rate <= 1e5):
-            raise ParameterError("mpc.rise_rate", self.rise_rate,
-                                 "a number of N·m/s in [0, 1e5] (0: no shaping)")
-        if not (isinstance(self.rise_per_request_rate, (int, float))
-                and not isinstance(self.rise_per_request_rate, bool)
-                and 0.0 <= self.rise_per_request_rate <= 100.0):
-            raise ParameterError("mpc.rise_per_request_rate", self.rise_per_request_rate,
-                                 "a factor in [0, 100] (0: always rise_rate)")
-        for name in ("w_request", "w_delivered", "w_rate", "w_twist_rate", "landing_speed",
-                     "landing_speed_final_drive", "approach_deceleration", "slack_penalty",
-                     "torque_rate_limit"):
-            check_positive(f"mpc.{name}", getattr(self, name))
-        if self.preview not in PREVIEWS:
-            raise ParameterError("mpc.preview", self.preview, f"one of {', '.join(PREVIEWS)}")
-        if self.solver not in SOLVERS:
-            raise ParameterError("mpc.solver", self.solver, f"one of {', '.join(SOLVERS)}")
+    group = "mpc"
+    horizon: int = integer(
+        30, 5, 200, doc="prediction horizon (at 10 ms: the 50 ms delay plus two shuffle "
+                        "periods) [steps]")
+    w_request: float = positive(0.05, "weight per (N·m)² of command away from the request")
+    w_delivered: float = positive(
+        1.0, "weight per (N·m)² of delivered torque away from the request")
+    w_rate: float = positive(0.02, "weight per (N·m)² of command change")
+    w_twist_rate: float = positive(
+        400.0, "weight per (rad/s)² of twist rate in contact: no shaft oscillation")
+    landing_speed: float = positive(
+        0.45, "soft bound on the transmission's relative speed at its output shaft when it "
+              "closes, as the harness's clunk [rad/s]")
+    landing_speed_final_drive: float = positive(
+        0.7, "… and the final drive's, at its output shaft [rad/s]")
+    approach_deceleration: float = positive(
+        8.0, "deceleration of the braking curve towards the flank ahead, engine side [rad/s²]")
+    approach_stages: int = integer(
+        10, 0, 200, doc="stages past the delay the braking curve bounds: further out, on a "
+                        "schedule rolled from a plan that idles in the gap, every push would "
+                        "look like a run-away and be pinned there [-]")
+    slack_penalty: float = positive(
+        5e4, "exact (ℓ₁) penalty per rad/s (engine side) over a soft bound")
+    torque_rate_limit: float = positive(5000.0, "command rate limit, hard [N·m/s]")
+    preview: str = choice("ramp", PREVIEWS,
+                          doc="the request over the horizon: held, or extrapolated at its rate")
+    rise_per_request_rate: float = number(
+        2.0, 0.0, 100.0,
+        doc="from a closure on the request's side the QP tracks the request no faster than a "
+            "ramp from zero (a torque step at the closure rings the shafts), of this many times "
+            "the fastest request rate of the last second (0: always rise_rate) [-]")
+    rise_rate: float = number(
+        1850.0, 0.0, 1e5, doc="… and never faster than this (0: no shaping) [N·m/s]")
+    solver: str = choice("daqp", SOLVERS, doc="QP solver (CasADi plugin)")
+    max_solves: int = integer(
+        1, 1, 10, doc="QPs per step: re-posed on the solution's own mode schedule while it "
+                      "differs (1: never) [-]")
+    seed_departure: bool = flag(
+        True, doc="at a departure from the start contact, take the first schedule from the "
+                  "request itself when it leaves sooner than the previous plan's")
 
 
 def solver_options(solver: str) -> dict:
@@ -253,7 +235,8 @@ def compiled_step(shape: QpShape, solver: str, max_solves: int = 1,
 
 def parameter_vector(settings: MpcSettings, lumped: TwoInertiaParams, params,
                      sample_time: float) -> np.ndarray:
-    """The QP's numbers in :data:`controllers.mpc_qp.PARAMETERS` order. The landing speed is
+    """The QP's numbers in :data:`torqueshape.controllers.mpc_qp.PARAMETERS` order. The landing
+    speed is
     set at each lash's output shaft (as ``clunk_rad_s`` measures it) and seen from the engine
     side: ×i_t for the transmission, ×i_t·i_fd for the final drive."""
     i_t = abs(params.gear_ratio(lumped.gear))
@@ -320,8 +303,8 @@ def reduced_state(model_names: tuple[str, ...], x: np.ndarray, params, gear) -> 
     phi = (s["damper_deflection"] + tx + i_t * s["propshaft_twist"] + n * fd
            + n * 0.5 * (s["driveshaft_twist_left"] + s["driveshaft_twist_right"]
                         + s["tire_twist_left"] + s["tire_twist_right"]))
-    b_tx = math.radians(params.transmission.backlash_deg)
-    b_fd = math.radians(params.final_drive.backlash_deg)
+    b_tx = params.si.transmission_half_gap
+    b_fd = params.si.final_drive_half_gap
     flank = b_tx - n * b_fd  # −α + 2·b_tx
     if tx >= b_tx:
         phi = max(phi, flank)

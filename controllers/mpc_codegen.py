@@ -8,7 +8,8 @@ solves)`` has the gear's matrices and the settings baked in as constants:
   then the commands still in the engine delay, newest first [N·m];
 - ``plan`` (N): the previous ``commands`` shifted by one (last repeated) [N·m];
 - ``request`` (N): the tracked request over the horizon [N·m] — the driver's, extrapolated and
-  rise-shaped after a closure (``controllers.mpc.LinearMpc.tracked_request``, a few lines the
+  rise-shaped after a closure (``torqueshape.controllers.mpc.LinearMpc.tracked_request``, a few
+  lines the
   ECU wrapper carries); ``last``: the previous command;
 - ``commands`` (N): the plan, apply ``commands[0]``; ``modes`` (N+1): the mode schedule
   (+2 positive contact, +1 final drive's sub-gap, −1 transmission's, −2 negative contact);
@@ -35,9 +36,15 @@ from pathlib import Path
 
 import casadi as ca
 
-from controllers.mpc import MpcProblem, MpcSettings, build_problem, daqp_files, step_function
-from plant.errors import ParameterError
-from plant.parameters import DrivelineParams, validate_gear
+from torqueshape.controllers.mpc import (
+    MpcProblem,
+    MpcSettings,
+    build_problem,
+    daqp_files,
+    step_function,
+)
+from torqueshape.core.errors import ParameterError
+from torqueshape.plant.parameters import DrivelineParams, validate_gear
 
 CODEGEN_SOLVERS = ("daqp",)
 FUNCTION_NAME = "torqueshape_mpc_step"
@@ -109,7 +116,7 @@ def generate(out: Path, gear, *, solver: str = "daqp", settings: MpcSettings | N
                         "horizon and clipped to the engine's range; from a closure on its side "
                         "a ramp from zero at settings.rise_per_request_rate x the fastest "
                         "request rate of the last second, at most settings.rise_rate [N·m/s] "
-                        "(controllers.mpc.LinearMpc.tracked_request, rise_shaped)"),
+                        "(torqueshape.controllers.mpc.LinearMpc.tracked_request, rise_shaped)"),
             "build": build_command(solver, f"{FUNCTION_NAME}.c", f"lib{FUNCTION_NAME}.so"),
         }
         names = [f"{FUNCTION_NAME}.c", f"{FUNCTION_NAME}.h", f"{FUNCTION_NAME}.json"]

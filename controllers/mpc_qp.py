@@ -1,6 +1,7 @@
 """The MPC's condensed QP, built once as CasADi symbolics: one source for Python and for C.
 
-Prediction model, per stage k = 0 … N−1 (:mod:`reduced.discretize`, engine delay as states)::
+Prediction model, per stage k = 0 … N−1 (:mod:`torqueshape.reduced.discretize`, engine delay as
+states)::
 
     z_{k+1} = J_k (A_{m_k} z_k + B_{m_k} u_k + f_{m_k})
 
@@ -42,8 +43,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from plant.jit import compile_function
-from reduced.discretize import DiscretePWA
+from torqueshape.core.jit import compile_function
+from torqueshape.reduced.discretize import DiscretePWA
 
 MODE_ORDER = ("positive", "gap_final_drive", "gap_transmission", "negative")
 MODE_CODES = (2.0, 1.0, -1.0, -2.0)  # how a schedule reports each mode

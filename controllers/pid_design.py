@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant.parameters import DrivelineParams, validate_gear
-from reduced.discretize import discretize
-from reduced.validate import build_reduced
+from torqueshape.plant.parameters import DrivelineParams, validate_gear
+from torqueshape.reduced.discretize import discretize
+from torqueshape.reduced.validate import build_reduced
 
 MIN_GAIN_MARGIN_DB = 6.0
 MIN_PHASE_MARGIN_DEG = 45.0

@@ -15,7 +15,7 @@ Crossing model (engine-side frame, SI), stepped at ``step`` seconds:
 - in the gap the engine side J_tx alone, ẏ = T_d/J_tx + T_road/J₂ (the wheels keep slowing
   down), while the output side rings freely from the motion it had at the opening:
   r(s) = e^{−σs}·(r₀·cos ω s + (ṙ₀ + σ·r₀)/ω·sin ω s), r₀ = y, ṙ₀ = ẏ there, with ω, σ the
-  plant's ring (:func:`plant.modes.transmission_open_ring`);
+  plant's ring (:func:`torqueshape.plant.modes.transmission_open_ring`);
 - the gap closes when ∫(y − r) ds reaches its width 2·b_tx; the landing is y − r there;
 - the final drive's push (the PID's pre-push) starts, as the PID starts it, the period after
   a sample finds the flank within ``pre_push``·y·(delay + lag), and ramps at the torque-rate

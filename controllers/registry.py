@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from controllers.base import Controller
-from controllers.baselines import LashZone, LowPass, PassThrough, RateLimit, TorqueDip
-from controllers.mpc import LinearMpc
-from controllers.pid import ActiveDampingPid
-from plant.errors import ParameterError
+from torqueshape.controllers.base import Controller
+from torqueshape.controllers.baselines import LashZone, LowPass, PassThrough, RateLimit, TorqueDip
+from torqueshape.controllers.mpc import LinearMpc
+from torqueshape.controllers.pid import ActiveDampingPid
+from torqueshape.core.errors import ParameterError
 
 # name → (default factory, aggressiveness factory or None)
 REGISTRY: dict[str, tuple[Callable[[], Controller], Callable[[float], Controller] | None]] = {

@@ -13,8 +13,9 @@ import tomllib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from plant.errors import OperatingPointError, ParameterError
-from plant.parameters import DrivelineParams
+from torqueshape.core.errors import OperatingPointError, ParameterError
+from torqueshape.core.units import REFERENCE_ENGINE_SPEED_RPM, rad_to_deg, rpm_to_rad_s
+from torqueshape.plant.parameters import DrivelineParams
 
 EXIT_BAD_INPUT = 2
 
@@ -51,7 +52,7 @@ def cmd_params(args: argparse.Namespace) -> int:
         params.save(args.save)
         print(f"wrote {args.save}")
         return 0
-    rows = params.rows()
+    rows = params.table()
     width = max(len(r[0]) for r in rows)
     print(f"{'parameter':<{width}}  {'value':>14}  description")
     for name, value, doc in rows:
@@ -62,18 +63,18 @@ def cmd_params(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from experiments.open_loop import simulate_scenario
-    from experiments.plots import save_figure, three_panel
-    from experiments.scenario import load_scenario, scenario_by_name
-    from plant.simulate import SimulationSettings
+    from torqueshape.experiments.open_loop import simulate_scenario
+    from torqueshape.experiments.plots import save_figure, three_panel
+    from torqueshape.experiments.scenario import load_scenario, scenario_by_name
+    from torqueshape.plant.simulate import SimulationSettings
 
     scenario = (load_scenario(args.scenario) if args.scenario
                 else scenario_by_name("tip-in-traversal-500"))
     settings = SimulationSettings(step=args.step) if args.step else None
     base = _load_params(args)
     if args.controller:
-        from controllers import registry
-        from experiments.closed_loop import HarnessSettings, run_closed_loop
+        from torqueshape.controllers import registry
+        from torqueshape.experiments.closed_loop import HarnessSettings, run_closed_loop
 
         ctrl = registry.make(args.controller)
         scenario = scenario.with_parameters(base)
@@ -94,7 +95,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from experiments.reproduce import run_all, write_outputs
+    from torqueshape.experiments.reproduce import run_all, write_outputs
 
     runs, claims, extra = run_all(progress=lambda msg: print(msg, flush=True))
     out = Path(args.out)
@@ -107,16 +108,15 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_reduce(args: argparse.Namespace) -> int:
-    import math
 
-    from reduced.discretize import discretize
-    from reduced.export import export_all
-    from reduced.linearize import linearize_plant
-    from reduced.report import write_report
-    from reduced.validate import build_reduced
+    from torqueshape.reduced.discretize import discretize
+    from torqueshape.reduced.export import export_all
+    from torqueshape.reduced.linearize import linearize_plant
+    from torqueshape.reduced.report import write_report
+    from torqueshape.reduced.validate import build_reduced
 
     params = _load_params(args)
-    speed = args.engine_speed_rpm * math.pi / 30
+    speed = rpm_to_rad_s(args.engine_speed_rpm)
     # the operating point must exist: the full linearization there is the reference
     full = linearize_plant(params, args.gear, speed, args.torque, contact=args.contact)
     model = build_reduced(params, args.gear, speed)
@@ -129,15 +129,15 @@ def cmd_reduce(args: argparse.Namespace) -> int:
     L = model.lumped
     print(f"gear {args.gear}: J1 = {L.inertia_engine:.4f} kg·m², J2 = {L.inertia_wheel:.3f} "
           f"kg·m², k = {L.stiffness:.1f} N·m/rad, c = {L.damping:.3f} N·m·s/rad, "
-          f"half gap = {L.half_gap * 180 / math.pi:.2f}°, shuffle {L.shuffle_frequency_hz:.2f} Hz;"
+          f"half gap = {rad_to_deg(L.half_gap):.2f}°, shuffle {L.shuffle_frequency_hz:.2f} Hz;"
           f" Ts = {dpwa.sample_time} s, {dpwa.delay_steps} delay states")
     print(f"wrote {len(written)} files to {out}" + (" and report.md" if args.report else ""))
     return 0 if ok else 1
 
 
 def cmd_mpc_codegen(args: argparse.Namespace) -> int:
-    from controllers.mpc import MpcSettings
-    from controllers.mpc_codegen import generate
+    from torqueshape.controllers.mpc import MpcSettings
+    from torqueshape.controllers.mpc_codegen import generate
 
     params = _load_params(args)
     settings = MpcSettings(horizon=args.horizon)
@@ -152,10 +152,10 @@ def cmd_mpc_codegen(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from controllers import registry
-    from experiments.closed_loop import HarnessSettings
-    from experiments.compare import default_scenarios, run_comparison, write_outputs
-    from experiments.scenario import load_scenario
+    from torqueshape.controllers import registry
+    from torqueshape.experiments.closed_loop import HarnessSettings
+    from torqueshape.experiments.compare import default_scenarios, run_comparison, write_outputs
+    from torqueshape.experiments.scenario import load_scenario
 
     names = [c.strip() for c in args.controllers.split(",")] if args.controllers else (
         registry.names())
@@ -180,10 +180,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
 def cmd_limits(args: argparse.Namespace) -> int:
     import json
 
-    from experiments.limits import check_tip_in, limits_figure, limits_markdown, tip_in_limits
-    from experiments.plots import save_figure
-    from experiments.scenario import load_scenario, scenario_by_name
-    from plant.atomic import atomic_write_text
+    from torqueshape.core.atomic import atomic_write_text
+    from torqueshape.experiments.limits import (
+        check_tip_in,
+        limits_figure,
+        limits_markdown,
+        tip_in_limits,
+    )
+    from torqueshape.experiments.plots import save_figure
+    from torqueshape.experiments.scenario import load_scenario, scenario_by_name
 
     scenarios = [load_scenario(p) for p in args.scenarios] if args.scenarios else [
         scenario_by_name(n) for n in ("tip-in-traversal-500", "tip-in-traversal-1000")]
@@ -203,8 +208,8 @@ def cmd_limits(args: argparse.Namespace) -> int:
 
 
 def cmd_pid_design(args: argparse.Namespace) -> int:
-    from controllers.pid_design import design_gains
-    from plant.parameters import validate_gear
+    from torqueshape.controllers.pid_design import design_gains
+    from torqueshape.plant.parameters import validate_gear
 
     params = _load_params(args)
     gears = range(1, 11) if args.gear == "all" else [validate_gear(args.gear)]
@@ -262,8 +267,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("reduce", help="derive, validate and export the reduced model")
     sp.add_argument("--gear", default="5", help="gear 1..10 or R (default 5)")
-    sp.add_argument("--engine-speed-rpm", type=float, default=2090.0,
-                    help="operating point engine speed [rpm] (default 2090)")
+    sp.add_argument("--engine-speed-rpm", type=float, default=REFERENCE_ENGINE_SPEED_RPM,
+                    help="operating point engine speed [rpm] (default: "
+                    f"{REFERENCE_ENGINE_SPEED_RPM:g}, the seed's cruise point)")
     sp.add_argument("--torque", type=float, default=None,
                     help="delivered torque at the point [N·m] (default: cruise)")
     sp.add_argument("--contact", default="positive", help="positive or negative")
@@ -290,7 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from experiments.scenario import ScenarioError
+    from torqueshape.experiments.scenario import ScenarioError
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -19,36 +19,31 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controllers.base import Controller, ControllerContext, Measurement, rate_limit
-from experiments.open_loop import initial_point
-from experiments.scenario import Scenario
-from plant.errors import ParameterError
-from plant.simulate import SimulationSettings, Simulator
-from plant.trace import Trace
+from torqueshape.controllers.base import Controller, ControllerContext, Measurement, rate_limit
+from torqueshape.core.errors import ParameterError
+from torqueshape.core.settings import Settings, positive
+from torqueshape.experiments.open_loop import initial_point
+from torqueshape.experiments.scenario import Scenario
+from torqueshape.plant.simulate import SimulationSettings, Simulator
+from torqueshape.plant.trace import Trace
 
 
 @dataclass(frozen=True)
-class HarnessSettings:
+class HarnessSettings(Settings):
     """Validated at construction. ``period`` must be a whole number of plant sub-steps."""
 
-    period: float = 0.01  # s
-    fallback_rate: float = 1000.0  # N·m/s, rate limit of the safe fallback
-    time_budget: float = 0.5  # s of wall time per controller step
+    group = "harness"
+    period: float = positive(0.01, "controller period [s]")
+    fallback_rate: float = positive(1000.0, "rate limit of the safe fallback [N·m/s]")
+    time_budget: float = positive(0.5, "wall time a controller step may take [s]")
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
         h = self.simulation.step
-        if not (isinstance(self.period, (int, float)) and math.isfinite(self.period)
-                and self.period > 0):
-            raise ParameterError("period", self.period, "(0, inf) s")
         n = self.period / h
         if abs(n - round(n)) > 1e-9 or round(n) < 1:
-            raise ParameterError("period", self.period,
+            raise ParameterError("harness.period", self.period,
                                  f"a whole multiple of the plant step {h} s")
-        for name in ("fallback_rate", "time_budget"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ParameterError(name, v, "(0, inf)")
 
     @property
     def substeps(self) -> int:

@@ -11,14 +11,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
-from controllers import registry
-from experiments.closed_loop import ClosedLoopResult, HarnessSettings, run_closed_loop
-from experiments.metrics import METRIC_NAMES, drivability_metrics
-from experiments.scenario import Scenario, scenario_by_name
-from plant.atomic import atomic_write_text
-from plant.steady_state import solve_operating_point
+from torqueshape.controllers import registry
+from torqueshape.core.atomic import atomic_write_text
+from torqueshape.experiments.closed_loop import ClosedLoopResult, HarnessSettings, run_closed_loop
+from torqueshape.experiments.metrics import METRIC_NAMES, drivability_metrics
+from torqueshape.experiments.scenario import Scenario, scenario_by_name
+from torqueshape.plant.steady_state import solve_operating_point
 
 DEFAULT_SCENARIOS = ("tip-in-traversal-500", "tip-in-traversal-1000", "tip-out-traversal-150")
 SWEEP_LEVELS = (0.05, 0.15, 0.3, 0.45, 0.6, 0.75, 0.9, 1.0)
@@ -34,7 +32,7 @@ def reference_acceleration(scenario: Scenario) -> tuple[float, float]:
     params = scenario.params()
     final = float(scenario.request()(scenario.duration))
     e = params.engine
-    top = float(np.interp(scenario.engine_speed_rpm, e.full_load_speed_rpm, e.full_load_torque))
+    top = params.si.full_load_torque_at(scenario.engine_speed)
     delivered = min(max(final, e.motoring_torque), top)
     contact = "positive" if delivered >= 0 else "negative"
     op = solve_operating_point(params, scenario.gear, scenario.engine_speed, delivered,
@@ -215,7 +213,7 @@ def pareto_figure(rows: list[Row], sweep_rows: list[Row]):
 
 def write_outputs(out: Path, results, rows: list[Row], sweep_rows: list[Row]) -> None:
     """Render everything first, then write each file atomically."""
-    from experiments.plots import save_figure
+    from torqueshape.experiments.plots import save_figure
 
     summary = summary_markdown(rows)
     metrics_json = json.dumps({"runs": [r.flat() for r in rows],

@@ -11,7 +11,8 @@
 
 Together they say whether a set of targets (clunk, shuffle, response time) can be met at all on
 a scenario: ``torqueshape limits``. The report adds, per controller, the best rise from that
-controller's own last closure (:mod:`experiments.rise_limits`): whether its miss is in the rise
+controller's own last closure (:mod:`torqueshape.experiments.rise_limits`): whether its miss is in
+the rise
 or already in the state at the closure.
 """
 
@@ -23,15 +24,15 @@ from dataclasses import asdict, dataclass, field
 import casadi as ca
 import numpy as np
 
-from experiments.metrics import (
+from torqueshape.core.errors import ParameterError
+from torqueshape.experiments.metrics import (
     DEFAULT_CUTOFF_HZ,
     RESPONSE_FRACTION,
     SHUFFLE_WINDOW_S,
     oscillation,
 )
-from experiments.rise_limits import RiseFloor, rise_floor
-from experiments.scenario import Scenario
-from plant.errors import ParameterError
+from torqueshape.experiments.rise_limits import RiseFloor, rise_floor
+from torqueshape.experiments.scenario import Scenario
 
 
 @dataclass(frozen=True)
@@ -57,10 +58,10 @@ class TraversalBound:
 
 def _start(scenario: Scenario):
     """(params, reduced model, z0): z0 the settled state at the request change, reduced."""
-    from controllers.mpc import reduced_state
-    from experiments.open_loop import initial_point
-    from plant.simulate import Simulator
-    from reduced.validate import build_reduced
+    from torqueshape.controllers.mpc import reduced_state
+    from torqueshape.experiments.open_loop import initial_point
+    from torqueshape.plant.simulate import Simulator
+    from torqueshape.reduced.validate import build_reduced
 
     params = scenario.params()
     op = initial_point(scenario, params)
@@ -72,7 +73,7 @@ def _start(scenario: Scenario):
 
 def start_acceleration(scenario: Scenario) -> float:
     """The settled vehicle acceleration the scenario starts from [m/s²]."""
-    from experiments.open_loop import initial_point
+    from torqueshape.experiments.open_loop import initial_point
 
     return float(initial_point(scenario, scenario.params()).acceleration)
 
@@ -93,7 +94,8 @@ def fastest_traversal(scenario: Scenario, landing_speed_transmission: float,
                       torque_rate_limit: float = 5000.0) -> TraversalBound:
     """Minimum time from the request change until the final drive closes, on the reduced model.
 
-    ż = A_m z + B_m u + f_m per mode (:meth:`reduced.two_inertia.TwoInertiaModel.sub_gap_modes`),
+    ż = A_m z + B_m u + f_m per mode
+    (:meth:`torqueshape.reduced.two_inertia.TwoInertiaModel.sub_gap_modes`),
     u the delivered-torque command after the engine delay d (over [0, d] the old command
     acts). Phase p has ``intervals`` equal steps of free length h_p (RK4, 4 sub-steps); u is
     held per step, T_motor ≤ u ≤ T_full, |Δu| ≤ R·h_p (R = ``torque_rate_limit`` [N·m/s], the
@@ -198,7 +200,8 @@ def shuffle_floor(a_start: float, a_final: float, t_closure: float, response_lim
       settled there 2 s after t_c,
     - has covered 90% of the change by ``t_change + response_limit_s`` (the response time).
 
-    osc is :func:`experiments.metrics.oscillation` on a ``sample_time`` grid, the window that of
+    osc is :func:`torqueshape.experiments.metrics.oscillation` on a ``sample_time`` grid, the
+    window that of
     ``shuffle_p2p_m_s2``. A floor, not a design: an acceleration that may fall back (a slow
     surge under the 2 Hz cutoff) is not bounded by it.
     """
@@ -276,7 +279,7 @@ class TipInLimits:
     floors: dict[str, dict[str, float]]  # traversal label → "none + 100 ms" → m/s²
     measured: dict[str, dict[str, float]]  # controller → last_closure_s, shuffle, response
     # controller → the best rise from its own last closure at its own response bound
-    # (experiments.rise_limits); empty when not asked for
+    # (torqueshape.experiments.rise_limits); empty when not asked for
     rises: dict[str, RiseFloor] = field(default_factory=dict)
 
     def as_dict(self) -> dict:
@@ -297,9 +300,9 @@ def tip_in_limits(scenario: Scenario, controllers: tuple[str, ...] = ("mpc", "pi
     its last closure for each response allowance. ``rises``: also the best rise from each
     controller's own last closure at its own response bound (:func:`rise_limits.rise_floor`;
     `none` + 150 ms for a controller without one)."""
-    from controllers import registry
-    from experiments.closed_loop import run_closed_loop
-    from experiments.compare import _row, reference_acceleration
+    from torqueshape.controllers import registry
+    from torqueshape.experiments.closed_loop import run_closed_loop
+    from torqueshape.experiments.compare import _row, reference_acceleration
 
     progress = progress or (lambda _msg: None)
     t_change, a_final = reference_acceleration(scenario)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import butter, filtfilt
 
-from plant.trace import Trace
+from torqueshape.plant.trace import Trace
 
 DEFAULT_CUTOFF_HZ = 2.0
 

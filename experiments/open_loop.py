@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import numpy as np
-
-from experiments.scenario import Scenario
-from plant.components import full_load_torque
-from plant.parameters import DrivelineParams
-from plant.simulate import SimulationSettings, Simulator
-from plant.steady_state import OperatingPoint, solve_operating_point
-from plant.trace import Trace
+from torqueshape.experiments.scenario import Scenario
+from torqueshape.plant.parameters import DrivelineParams
+from torqueshape.plant.simulate import SimulationSettings, Simulator
+from torqueshape.plant.steady_state import OperatingPoint, solve_operating_point
+from torqueshape.plant.trace import Trace
 
 
 def initial_point(scenario: Scenario, params: DrivelineParams) -> OperatingPoint:
@@ -17,9 +14,7 @@ def initial_point(scenario: Scenario, params: DrivelineParams) -> OperatingPoint
     bounded by the engine's motoring and full-load torque (so -30 N·m asks for -10 N·m)."""
     e = params.engine
     req0 = float(scenario.request()(0.0))
-    top = float(full_load_torque(scenario.engine_speed,
-                                 np.array(e.full_load_speed_rpm) * np.pi / 30,
-                                 np.array(e.full_load_torque)))
+    top = params.si.full_load_torque_at(scenario.engine_speed)
     delivered = min(max(req0, e.motoring_torque), top)
     return solve_operating_point(
         params, scenario.gear, scenario.engine_speed, delivered, contact=scenario.contact,

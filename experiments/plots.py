@@ -9,8 +9,8 @@ import matplotlib
 matplotlib.use("Agg")  # files only; never needs a display
 import matplotlib.pyplot as plt
 
-from plant.atomic import atomic_write
-from plant.trace import Trace
+from torqueshape.core.atomic import atomic_write
+from torqueshape.plant.trace import Trace
 
 
 def three_panel(trace: Trace, title: str = ""):

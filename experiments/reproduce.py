@@ -26,12 +26,17 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize
 
-from experiments.metrics import dominant_frequency, oscillation, peak_to_peak, shuffle_p2p
-from experiments.open_loop import simulate_scenario
-from experiments.scenario import Scenario, seed_scenarios
-from plant.atomic import atomic_write_text
-from plant.simulate import SimulationSettings
-from plant.trace import Trace
+from torqueshape.core.atomic import atomic_write_text
+from torqueshape.experiments.metrics import (
+    dominant_frequency,
+    oscillation,
+    peak_to_peak,
+    shuffle_p2p,
+)
+from torqueshape.experiments.open_loop import simulate_scenario
+from torqueshape.experiments.scenario import Scenario, seed_scenarios
+from torqueshape.plant.simulate import SimulationSettings
+from torqueshape.plant.trace import Trace
 
 SETTINGS = SimulationSettings(output_interval=5e-4)  # every sub-step: 0.5 ms event resolution
 
@@ -402,7 +407,7 @@ def _sweep_summary(runs: dict[str, Run], sweep: list[dict]) -> str:
 
 
 def write_outputs(out: Path, runs: dict[str, Run], claims: list[Claim], extra: dict) -> None:
-    from experiments.plots import save_figure, three_panel
+    from torqueshape.experiments.plots import save_figure, three_panel
 
     report = render_report(runs, claims, extra)
     claims_json = json.dumps({"claims": [asdict(c) for c in claims], **extra}, indent=2,

@@ -3,7 +3,8 @@
 :func:`rise_floor` takes a closed-loop run of a tip-in and asks whether *any* command sequence
 issued from the first controller period at or after its last lash closure (t_s) could have met a
 response bound at less shuffle. The driveline is then in positive contact, so its reduced model
-(:mod:`reduced.two_inertia`, the positive mode, ZOH at ``sample_time`` with the engine delay as
+(:mod:`torqueshape.reduced.two_inertia`, the positive mode, ZOH at ``sample_time`` with the engine
+delay as
 states) is linear and the question is a linear program (SciPy HiGHS)::
 
     min  max_w osc(a)_w − min_w osc(a)_w       w ∈ [t_c, t_c + 1 s]  (shuffle_p2p_m_s2's window)
@@ -15,16 +16,19 @@ states) is linear and the question is a linear program (SciPy HiGHS)::
 
 the first two rows of constraints from t_s + delay (before that the delay line decides alone),
 the third from t_s + delay + lag. z_{k+1} = A z_k + B u + f starts from the run's own state at
-t_s (the full plant's, replayed and reduced by :func:`controllers.mpc.reduced_state`), the
+t_s (the full plant's, replayed and reduced by :func:`torqueshape.controllers.mpc.reduced_state`),
+the
 commands the run had already issued in the delay line; a = (r/n)·ω̇₂; osc is
-:func:`experiments.metrics.oscillation` over the run's own acceleration before t_s followed by
+:func:`torqueshape.experiments.metrics.oscillation` over the run's own acceleration before t_s
+followed by
 the model's. The minimum is over every h on the controller grid.
 
 The constraints are never tighter than the run itself: T_min is at most the run's own least
 twist torque on the model, o at least the run's own overshoot (and 2% of |Δa|, the model's
 steady-state offset), so the run's own commands are a candidate and the floor compares rises
 no more surging, no closer to the flank than the run's. Unlike
-:func:`experiments.limits.shuffle_floor` the acceleration may fall back: the landing's ring is
+:func:`torqueshape.experiments.limits.shuffle_floor` the acceleration may fall back: the landing's
+ring is
 already in the state. At T_min = 0 the optimum holds the lumped shaft at the edge of contact
 and the full plant's final drive opens again (8th gear: a rattle, shuffle −12% replayed as it
 is, −37% after three corrections, against −60% at 20 N·m), hence the margin.
@@ -42,9 +46,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from controllers.base import Controller
-from experiments.metrics import RESPONSE_FRACTION, SHUFFLE_WINDOW_S, oscillation
-from plant.errors import ParameterError
+from torqueshape.controllers.base import Controller
+from torqueshape.core.errors import ParameterError
+from torqueshape.experiments.metrics import RESPONSE_FRACTION, SHUFFLE_WINDOW_S, oscillation
 
 MODEL_OFFSET = 0.02  # of |Δa|: the reduced model settles ≈0.3% off the plant's a_final
 MODEL_CHECK_S = 0.4  # the model against the plant under the run's commands, from t_s [s]
@@ -132,12 +136,12 @@ class RiseProblem:
 def rise_problem(scenario, result, sample_time: float = 0.005,
                  horizon_s: float = 1.5) -> RiseProblem:
     """Build the affine maps of the module docstring for ``result`` (a
-    :class:`experiments.closed_loop.ClosedLoopResult` of ``scenario``)."""
-    from controllers.mpc import reduced_state
-    from experiments.closed_loop import run_closed_loop
-    from experiments.compare import reference_acceleration
-    from reduced.discretize import discretize
-    from reduced.validate import build_reduced
+    :class:`torqueshape.experiments.closed_loop.ClosedLoopResult` of ``scenario``)."""
+    from torqueshape.controllers.mpc import reduced_state
+    from torqueshape.experiments.closed_loop import run_closed_loop
+    from torqueshape.experiments.compare import reference_acceleration
+    from torqueshape.reduced.discretize import discretize
+    from torqueshape.reduced.validate import build_reduced
 
     closures = result.trace.closures()
     if not closures:
@@ -294,8 +298,8 @@ def rise_floor(scenario, result, response_limit_s: float, *, contact_margin: flo
     learning control would; ``replayed`` is the best replay that meets the response limit (the
     lowest shuffle), else the last one. 0: the model's optimum replayed once.
     """
-    from experiments.closed_loop import run_closed_loop
-    from experiments.compare import _row
+    from torqueshape.experiments.closed_loop import run_closed_loop
+    from torqueshape.experiments.compare import _row
 
     if not (isinstance(contact_margin, (int, float)) and not isinstance(contact_margin, bool)
             and 0 <= contact_margin < 1e4):

@@ -37,9 +37,10 @@ from typing import Any
 
 import numpy as np
 
-from plant.errors import ParameterError
-from plant.parameters import DrivelineParams, validate_gear
-from plant.simulate import PiecewiseLinear
+from torqueshape.core.errors import ParameterError
+from torqueshape.core.units import rpm_to_rad_s
+from torqueshape.plant.parameters import DrivelineParams, validate_gear
+from torqueshape.plant.simulate import PiecewiseLinear
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 
@@ -225,7 +226,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "") -> Scenario:
                                 source)
         window = (start, end)
     return Scenario(
-        name=name.strip(), gear=gear, duration=duration, engine_speed=rpm * math.pi / 30.0,
+        name=name.strip(), gear=gear, duration=duration, engine_speed=rpm_to_rad_s(rpm),
         contact=contact, request_points=req, tcc_points=tcc_pts, grade_percent=grade,
         wind_speed=wind, description=description, parameter_overrides=dict(overrides),
         metrics_window=window, source=source,

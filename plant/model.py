@@ -9,7 +9,8 @@ Topology (rear-wheel drive, fixed gear, locked differential), speeds in rad/s::
 
 Elastic elements carry their twist (relative angle) as a state, inertias their speed, so there
 is no drifting absolute angle. The transport delay of the engine is not an ODE: the input
-``engine_torque_demand`` is the request *after* the delay; :mod:`plant.simulate` applies the
+``engine_torque_demand`` is the request *after* the delay; :mod:`torqueshape.plant.simulate`
+applies the
 delay, :mod:`reduced` augments it as states.
 
 States, inputs and outputs are looked up by name (``model.state_index("engine_speed")``).
@@ -21,7 +22,6 @@ compiled Function serves every gear, parameter set and robustness sweep.
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -30,10 +30,8 @@ from typing import ClassVar
 import casadi as ca
 import numpy as np
 
-from plant import components as cp
-from plant.parameters import DrivelineParams, validate_gear
-
-RPM = 30.0 / math.pi  # rad/s → rpm
+from torqueshape.plant import components as cp
+from torqueshape.plant.parameters import DrivelineParams, validate_gear
 
 # (name, SI unit) in state-vector order.
 STATES: tuple[tuple[str, str], ...] = (
@@ -142,28 +140,28 @@ _SCALAR_PARAMS: tuple[str, ...] = (
 
 
 def parameter_values(params: DrivelineParams, gear: int | str) -> dict[str, float]:
-    """The scalar plant parameters in SI for ``gear`` (degrees/rpm converted here, once)."""
+    """The scalar plant parameters in SI for ``gear`` (unit-named fields from ``params.si``)."""
     e, tc, tr, ps = params.engine, params.torque_converter, params.transmission, params.propshaft
     fd, ds, ty, v = params.final_drive, params.driveshaft, params.tire, params.vehicle
+    si = params.si
     i_t = params.gear_ratio(validate_gear(gear))
-    k_stall_si = tc.stall_k_factor_rpm_per_sqrt_nm / RPM  # (rad/s)/sqrt(N·m)
     return {
         "engine_inertia": e.inertia,
         "engine_time_constant": e.time_constant,
         "motoring_torque": e.motoring_torque,
         "turbine_inertia": tc.turbine_inertia,
-        "pump_coefficient": (1.0 / k_stall_si**2) if tc.fluid_coupling else 0.0,
+        "pump_coefficient": (1.0 / si.stall_k_factor**2) if tc.fluid_coupling else 0.0,
         "stall_torque_ratio": tc.stall_torque_ratio,
         "coupling_speed_ratio": tc.coupling_speed_ratio,
         "damper_stiffness": tc.damper_stiffness,
         "damper_damping": tc.damper_damping,
-        "damper_clearance": math.radians(tc.damper_clearance_deg),
+        "damper_clearance": si.damper_clearance,
         "damper_stop_stiffness": tc.damper_stop_stiffness,
         "hysteresis_torque": tc.hysteresis_torque,
         "hysteresis_stiffness": tc.hysteresis_stiffness,
         "gear_ratio": i_t,
         "gearset_inertia": tr.input_inertia + tr.output_inertia / i_t**2,
-        "transmission_half_gap": math.radians(tr.backlash_deg),
+        "transmission_half_gap": si.transmission_half_gap,
         "transmission_stiffness": tr.stiffness,
         "transmission_damping": tr.damping,
         "transmission_drag_torque": tr.drag_torque,
@@ -172,7 +170,7 @@ def parameter_values(params: DrivelineParams, gear: int | str) -> dict[str, floa
         "propshaft_stiffness": ps.stiffness,
         "propshaft_damping": ps.damping,
         "final_drive_ratio": fd.ratio,
-        "final_drive_half_gap": math.radians(fd.backlash_deg),
+        "final_drive_half_gap": si.final_drive_half_gap,
         "final_drive_stiffness": fd.stiffness,
         "final_drive_damping": fd.damping,
         "differential_inertia": fd.output_inertia,
@@ -242,7 +240,7 @@ class DrivelineModel:
                 f"got {len(e.full_load_speed_rpm)}: use build_model({len(e.full_load_speed_rpm)})"
             )
         vals = parameter_values(params, gear)
-        curve = [s / RPM for s in e.full_load_speed_rpm] + list(e.full_load_torque)
+        curve = list(params.si.full_load_speed) + list(e.full_load_torque)
         return np.array([vals[n] for n in _SCALAR_PARAMS] + curve, dtype=float)
 
     def inputs(self, **values: float) -> np.ndarray:

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from plant.model import DrivelineModel, model_for
-from plant.parameters import DrivelineParams
-from plant.steady_state import Contact, solve_operating_point
+from torqueshape.plant.model import DrivelineModel, model_for
+from torqueshape.plant.parameters import DrivelineParams
+from torqueshape.plant.steady_state import Contact, solve_operating_point
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,8 @@
 
 Every field is SI (kg·m², N·m/rad, N·m·s/rad, N·m, s, kg, m) unless its name carries the unit
 (``backlash_deg``, ``full_load_speed_rpm``): those are the few values engineers read in degrees
-or rpm, converted once in :func:`parameter_vector`. The default set is the Ford F-150 of the seed
+or rpm, converted once per parameter set into :class:`SIView` (``params.si``), which every layer
+reads instead of converting again. The default set is the Ford F-150 of the seed
 report (5.0 L V8, 10R80, 3.55 axle, 275/65R18); ``docs/parameters.md`` gives the source or the
 reasoning behind each number.
 
@@ -14,122 +15,49 @@ integrator.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
-import math
-import os
-import tomllib
 from dataclasses import dataclass, field, fields
-from pathlib import Path
 from typing import Any
 
-import tomli_w
+import numpy as np
 
-from plant.atomic import atomic_write_bytes
-from plant.errors import ParameterError
+from torqueshape.core.errors import ParameterError
+from torqueshape.core.settings import (
+    Settings,
+    flag,
+    nonnegative,
+    number,
+    numbers,
+    positive,
+)
+from torqueshape.core.units import RPM_PER_RAD_S, deg_to_rad
 
 # Gears are numbered 1..10 forward; reverse is named "R" (also accepted: "reverse", -1).
 FORWARD_GEARS = tuple(range(1, 11))
 REVERSE = "R"
 
-_NONNEGATIVE = "[0, inf)"
-_POSITIVE = "(0, inf)"
-
-
-def _check_number(name: str, value: Any, allowed: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParameterError(name, value, f"a number in {allowed}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ParameterError(name, value, f"a finite number in {allowed}")
-    if allowed == _POSITIVE and not v > 0.0:
-        raise ParameterError(name, value, _POSITIVE)
-    if allowed == _NONNEGATIVE and not v >= 0.0:
-        raise ParameterError(name, value, _NONNEGATIVE)
-    return v
-
-
-class _Validated:
-    """Mixin: each float field declares its range in ``metadata['range']``; checked on build."""
-
-    _group = ""
-
-    def __post_init__(self) -> None:
-        for f in fields(self):  # type: ignore[arg-type]
-            rng = f.metadata.get("range")
-            name = f"{self._group}.{f.name}" if self._group else f.name
-            value = getattr(self, f.name)
-            if rng is None:
-                continue
-            if rng == "curve":
-                seq = tuple(value)
-                if len(seq) < 2:
-                    raise ParameterError(name, value, "a list of at least 2 numbers")
-                for i, item in enumerate(seq):
-                    _check_number(f"{name}[{i}]", item, "(-inf, inf)")
-                object.__setattr__(self, f.name, tuple(float(v) for v in seq))
-                continue
-            if rng == "ratios":
-                seq = tuple(value)
-                if len(seq) != len(FORWARD_GEARS):
-                    raise ParameterError(name, value, "a list of exactly 10 gear ratios")
-                object.__setattr__(
-                    self,
-                    f.name,
-                    tuple(_check_number(f"{name}[{i}]", r, _POSITIVE) for i, r in enumerate(seq)),
-                )
-                continue
-            if rng == "bool":
-                if not isinstance(value, bool):
-                    raise ParameterError(name, value, "true or false")
-                continue
-            if isinstance(rng, tuple):
-                lo, hi = rng
-                v = _check_number(name, value, f"[{lo}, {hi}]")
-                if not (lo <= v <= hi):
-                    raise ParameterError(name, value, f"[{lo}, {hi}]")
-                object.__setattr__(self, f.name, v)
-                continue
-            object.__setattr__(self, f.name, _check_number(name, value, rng))
-
-
-def _pos(default: float, doc: str) -> Any:
-    return field(default=default, metadata={"range": _POSITIVE, "doc": doc})
-
-
-def _nonneg(default: float, doc: str) -> Any:
-    return field(default=default, metadata={"range": _NONNEGATIVE, "doc": doc})
-
-
-def _bounded(default: float, lo: float, hi: float, doc: str) -> Any:
-    return field(default=default, metadata={"range": (lo, hi), "doc": doc})
-
-
 @dataclass(frozen=True)
-class EngineParams(_Validated):
+class EngineParams(Settings):
     """Engine torque actuator and crank-side inertia (seed eqs. 1-2)."""
 
-    _group = "engine"
-    inertia: float = _pos(0.25, "engine + flexplate + converter cover + impeller [kg·m²]")
-    time_constant: float = _pos(0.08, "first-order torque lag (manifold filling) [s]")
-    delay: float = _nonneg(0.05, "transport delay of the torque request (combustion) [s]")
-    delay_crank_angle_deg: float = _nonneg(
+    group = "engine"
+    inertia: float = positive(0.25, "engine + flexplate + converter cover + impeller [kg·m²]")
+    time_constant: float = positive(0.08, "first-order torque lag (manifold filling) [s]")
+    delay: float = nonnegative(0.05, "transport delay of the torque request (combustion) [s]")
+    delay_crank_angle_deg: float = nonnegative(
         0.0, "extra speed-dependent delay, as crank angle: adds angle/engine speed [deg]"
     )
-    motoring_torque: float = field(
-        default=-10.0,
-        metadata={"range": (-500.0, 0.0), "doc": "lowest delivered torque (motoring) [N·m]"},
-    )
-    full_load_speed_rpm: tuple[float, ...] = field(
-        default=(600.0, 1000.0, 2000.0, 3000.0, 4500.0, 6000.0, 7000.0),
-        metadata={"range": "curve", "doc": "full-load curve breakpoints [rpm]"},
-    )
-    full_load_torque: tuple[float, ...] = field(
-        default=(250.0, 380.0, 470.0, 510.0, 542.0, 469.0, 380.0),
-        metadata={"range": "curve", "doc": "full-load torque at the breakpoints [N·m]"},
-    )
+    motoring_torque: float = number(-10.0, -500.0, 0.0,
+                                    doc="lowest delivered torque (motoring) [N·m]")
+    full_load_speed_rpm: tuple[float, ...] = numbers(
+        (600.0, 1000.0, 2000.0, 3000.0, 4500.0, 6000.0, 7000.0), min_length=2,
+        doc="full-load curve breakpoints [rpm]")
+    full_load_torque: tuple[float, ...] = numbers(
+        (250.0, 380.0, 470.0, 510.0, 542.0, 469.0, 380.0), min_length=2,
+        doc="full-load torque at the breakpoints [N·m]")
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
+    def check(self) -> None:
         rpm, tq = self.full_load_speed_rpm, self.full_load_torque
         if len(rpm) != len(tq):
             raise ParameterError(
@@ -142,119 +70,118 @@ class EngineParams(_Validated):
 
 
 @dataclass(frozen=True)
-class TorqueConverterParams(_Validated):
+class TorqueConverterParams(Settings):
     """Hydraulic converter, lock-up clutch and lock-up damper (seed eqs. 3-9, Fig. 2.9)."""
 
-    _group = "torque_converter"
-    turbine_inertia: float = _pos(0.05, "turbine + transmission input shaft [kg·m²]")
-    fluid_coupling: bool = field(
-        default=True, metadata={"range": "bool", "doc": "include the hydraulic torque path"}
-    )
-    stall_k_factor_rpm_per_sqrt_nm: float = _pos(
+    group = "torque_converter"
+    turbine_inertia: float = positive(0.05, "turbine + transmission input shaft [kg·m²]")
+    fluid_coupling: bool = flag(True, doc="include the hydraulic torque path")
+    stall_k_factor_rpm_per_sqrt_nm: float = positive(
         100.0, "capacity factor K = N_impeller/sqrt(T_impeller) at stall [rpm/sqrt(N·m)]"
     )
-    stall_torque_ratio: float = field(
-        default=2.0, metadata={"range": (1.0, 5.0), "doc": "torque ratio TR at stall [-]"}
-    )
-    coupling_speed_ratio: float = field(
-        default=0.85,
-        metadata={"range": (0.3, 0.99), "doc": "speed ratio where TR reaches 1 [-]"},
-    )
-    damper_stiffness: float = _pos(2500.0, "lock-up damper spring stiffness [N·m/rad]")
-    damper_damping: float = _nonneg(5.0, "lock-up damper viscous damping [N·m·s/rad]")
-    damper_clearance_deg: float = _nonneg(
+    stall_torque_ratio: float = number(2.0, 1.0, 5.0, doc="torque ratio TR at stall [-]")
+    coupling_speed_ratio: float = number(0.85, 0.3, 0.99,
+                                         doc="speed ratio where TR reaches 1 [-]")
+    damper_stiffness: float = positive(2500.0, "lock-up damper spring stiffness [N·m/rad]")
+    damper_damping: float = nonnegative(5.0, "lock-up damper viscous damping [N·m·s/rad]")
+    damper_clearance_deg: float = nonnegative(
         10.0, "damper travel before the stop (rotary clearance), each side [deg]"
     )
-    damper_stop_stiffness: float = _nonneg(20000.0, "damper stop stiffness [N·m/rad]")
-    hysteresis_torque: float = _nonneg(8.0, "damper friction hysteresis, half loop height [N·m]")
-    hysteresis_stiffness: float = _nonneg(
+    damper_stop_stiffness: float = nonnegative(20000.0, "damper stop stiffness [N·m/rad]")
+    hysteresis_torque: float = nonnegative(
+        8.0, "damper friction hysteresis, half loop height [N·m]")
+    hysteresis_stiffness: float = nonnegative(
         1500.0, "initial slope of the Dahl hysteresis loop [N·m/rad]"
     )
 
 
 @dataclass(frozen=True)
-class TransmissionParams(_Validated):
+class TransmissionParams(Settings):
     """10R80 gear set with its backlash at the input side (seed eq. 11)."""
 
-    _group = "transmission"
-    ratios: tuple[float, ...] = field(
-        default=(4.696, 2.985, 2.146, 1.769, 1.520, 1.275, 1.000, 0.854, 0.689, 0.636),
-        metadata={"range": "ratios", "doc": "forward gear ratios, 1st..10th [-]"},
-    )
-    reverse_ratio: float = _pos(4.866, "reverse gear ratio (magnitude) [-]")
-    input_inertia: float = _pos(0.03, "gear-node inertia on the input side [kg·m²]")
-    output_inertia: float = _pos(0.04, "gear-node inertia at the output shaft [kg·m²]")
-    backlash_deg: float = _nonneg(5.0, "half gap at the input side: flanks at ±backlash [deg]")
-    stiffness: float = _pos(15000.0, "input shaft + mesh stiffness at the input [N·m/rad]")
-    damping: float = _nonneg(2.0, "input shaft + mesh damping at the input [N·m·s/rad]")
-    drag_torque: float = _nonneg(3.0, "spin loss, speed-independent part, at the input [N·m]")
-    drag_damping: float = _nonneg(0.01, "spin loss, viscous part, at the input [N·m·s/rad]")
+    group = "transmission"
+    ratios: tuple[float, ...] = numbers(
+        (4.696, 2.985, 2.146, 1.769, 1.520, 1.275, 1.000, 0.854, 0.689, 0.636),
+        0.0, None, lo_open=True, length=len(FORWARD_GEARS),
+        doc="forward gear ratios, 1st..10th [-]")
+    reverse_ratio: float = positive(4.866, "reverse gear ratio (magnitude) [-]")
+    input_inertia: float = positive(0.03, "gear-node inertia on the input side [kg·m²]")
+    output_inertia: float = positive(0.04, "gear-node inertia at the output shaft [kg·m²]")
+    backlash_deg: float = nonnegative(5.0, "half gap at the input side: flanks at ±backlash [deg]")
+    stiffness: float = positive(15000.0, "input shaft + mesh stiffness at the input [N·m/rad]")
+    damping: float = nonnegative(2.0, "input shaft + mesh damping at the input [N·m·s/rad]")
+    drag_torque: float = nonnegative(3.0, "spin loss, speed-independent part, at the input [N·m]")
+    drag_damping: float = nonnegative(0.01, "spin loss, viscous part, at the input [N·m·s/rad]")
 
 
 @dataclass(frozen=True)
-class PropshaftParams(_Validated):
+class PropshaftParams(Settings):
     """Propeller shaft as a damped torsional flexibility with inertia (seed eq. 12)."""
 
-    _group = "propshaft"
-    inertia: float = _pos(0.03, "propshaft (output half) + pinion [kg·m²]")
-    stiffness: float = _pos(30000.0, "torsional stiffness [N·m/rad]")
-    damping: float = _nonneg(5.0, "torsional damping [N·m·s/rad]")
+    group = "propshaft"
+    inertia: float = positive(0.03, "propshaft (output half) + pinion [kg·m²]")
+    stiffness: float = positive(30000.0, "torsional stiffness [N·m/rad]")
+    damping: float = nonnegative(5.0, "torsional damping [N·m·s/rad]")
 
 
 @dataclass(frozen=True)
-class FinalDriveParams(_Validated):
+class FinalDriveParams(Settings):
     """Axle: ratio, backlash at the output, locked differential (seed eqs. 13-15)."""
 
-    _group = "final_drive"
-    ratio: float = _pos(3.55, "axle ratio [-]")
-    backlash_deg: float = _nonneg(2.0, "half gap at the output: flanks at ±backlash [deg]")
-    stiffness: float = _pos(200000.0, "mesh/spline contact stiffness at the output [N·m/rad]")
-    damping: float = _nonneg(20.0, "contact damping at the output [N·m·s/rad]")
-    output_inertia: float = _pos(0.15, "ring gear + differential case + side gears [kg·m²]")
-    bearing_damping: float = _nonneg(0.02, "pinion bearing viscous loss [N·m·s/rad]")
+    group = "final_drive"
+    ratio: float = positive(3.55, "axle ratio [-]")
+    backlash_deg: float = nonnegative(2.0, "half gap at the output: flanks at ±backlash [deg]")
+    stiffness: float = positive(200000.0, "mesh/spline contact stiffness at the output [N·m/rad]")
+    damping: float = nonnegative(20.0, "contact damping at the output [N·m·s/rad]")
+    output_inertia: float = positive(0.15, "ring gear + differential case + side gears [kg·m²]")
+    bearing_damping: float = nonnegative(0.02, "pinion bearing viscous loss [N·m·s/rad]")
 
 
 @dataclass(frozen=True)
-class DriveshaftParams(_Validated):
+class DriveshaftParams(Settings):
     """Two axle half-shafts, each a damped torsional flexibility (seed eq. 16)."""
 
-    _group = "driveshaft"
-    stiffness_left: float = _pos(18500.0, "left half-shaft stiffness [N·m/rad]")
-    stiffness_right: float = _pos(18500.0, "right half-shaft stiffness [N·m/rad]")
-    damping: float = _nonneg(30.0, "half-shaft damping, each [N·m·s/rad]")
-    hub_inertia: float = _pos(1.0, "hub + rotor + rim, each side [kg·m²]")
+    group = "driveshaft"
+    stiffness_left: float = positive(18500.0, "left half-shaft stiffness [N·m/rad]")
+    stiffness_right: float = positive(18500.0, "right half-shaft stiffness [N·m/rad]")
+    damping: float = nonnegative(30.0, "half-shaft damping, each [N·m·s/rad]")
+    hub_inertia: float = positive(1.0, "hub + rotor + rim, each side [kg·m²]")
 
 
 @dataclass(frozen=True)
-class TireParams(_Validated):
+class TireParams(Settings):
     """Tires as torsional spring-dampers between hub and road (seed eq. 17)."""
 
-    _group = "tire"
-    stiffness: float = _pos(100000.0, "torsional (carcass) stiffness, each [N·m/rad]")
-    damping: float = _nonneg(200.0, "torsional damping, each [N·m·s/rad]")
-    tread_inertia: float = _pos(1.5, "tread + belt inertia, each, moves with the road [kg·m²]")
-    rolling_radius: float = _pos(0.386, "effective rolling radius [m]")
+    group = "tire"
+    stiffness: float = positive(100000.0, "torsional (carcass) stiffness, each [N·m/rad]")
+    damping: float = nonnegative(200.0, "torsional damping, each [N·m·s/rad]")
+    tread_inertia: float = positive(1.5, "tread + belt inertia, each, moves with the road [kg·m²]")
+    rolling_radius: float = positive(0.386, "effective rolling radius [m]")
 
 
 @dataclass(frozen=True)
-class VehicleParams(_Validated):
+class VehicleParams(Settings):
     """Longitudinal vehicle and road load (seed eqs. 18-22)."""
 
-    _group = "vehicle"
-    mass: float = _pos(2400.0, "vehicle mass [kg]")
-    rolling_resistance: float = _nonneg(0.010, "rolling coefficient a in m·g·(a + b·v²) [-]")
-    rolling_resistance_quadratic: float = _nonneg(
+    group = "vehicle"
+    mass: float = positive(2400.0, "vehicle mass [kg]")
+    rolling_resistance: float = nonnegative(0.010, "rolling coefficient a in m·g·(a + b·v²) [-]")
+    rolling_resistance_quadratic: float = nonnegative(
         4.0e-6, "rolling coefficient b in m·g·(a + b·v²) [s²/m²]"
     )
-    drag_coefficient: float = _nonneg(0.40, "aerodynamic drag coefficient Cd [-]")
-    frontal_area: float = _pos(3.4, "frontal area [m²]")
-    air_density: float = _pos(1.2, "air density [kg/m³]")
-    gravity: float = _pos(9.81, "gravitational acceleration [m/s²]")
+    drag_coefficient: float = nonnegative(0.40, "aerodynamic drag coefficient Cd [-]")
+    frontal_area: float = positive(3.4, "frontal area [m²]")
+    air_density: float = positive(1.2, "air density [kg/m³]")
+    gravity: float = positive(9.81, "gravitational acceleration [m/s²]")
 
 
 @dataclass(frozen=True)
-class DrivelineParams:
-    """The full parameter set, one field per component group."""
+class DrivelineParams(Settings):
+    """The full parameter set, one field per component group.
+
+    ``from_dict``/``load`` take nested ``{group: {field: value}}`` tables (TOML ``[group]``);
+    missing fields keep their defaults, unknown names are errors naming them.
+    """
 
     engine: EngineParams = field(default_factory=EngineParams)
     torque_converter: TorqueConverterParams = field(default_factory=TorqueConverterParams)
@@ -265,50 +192,11 @@ class DrivelineParams:
     tire: TireParams = field(default_factory=TireParams)
     vehicle: VehicleParams = field(default_factory=VehicleParams)
 
-    # ---- construction -------------------------------------------------------------------
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> DrivelineParams:
-        """Build from nested ``{group: {field: value}}``; unknown names are errors."""
-        if not isinstance(data, dict):
-            raise ParameterError("<root>", data, "a table of component groups")
-        groups = {f.name: f.type for f in fields(cls)}
-        kwargs: dict[str, Any] = {}
-        for gname, gdata in data.items():
-            if gname not in groups:
-                raise ParameterError(gname, gdata, f"one of the groups {sorted(groups)}")
-            gcls = _GROUP_CLASSES[gname]
-            if not isinstance(gdata, dict):
-                raise ParameterError(gname, gdata, "a table of fields")
-            known = {f.name for f in fields(gcls)}
-            for k in gdata:
-                if k not in known:
-                    raise ParameterError(f"{gname}.{k}", gdata[k], f"one of {sorted(known)}")
-            kwargs[gname] = gcls(**gdata)
-        return cls(**kwargs)
-
-    def to_dict(self) -> dict[str, dict[str, Any]]:
-        out: dict[str, dict[str, Any]] = {}
-        for g in fields(self):
-            grp = getattr(self, g.name)
-            out[g.name] = {
-                f.name: (list(v) if isinstance(v := getattr(grp, f.name), tuple) else v)
-                for f in fields(grp)
-            }
-        return out
-
-    @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> DrivelineParams:
-        """Read a TOML file of ``[group]`` tables; missing fields keep their defaults."""
-        try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
-        except tomllib.TOMLDecodeError as exc:
-            raise ParameterError(str(path), "<file>", f"valid TOML ({exc})") from None
-        return cls.from_dict(data)
-
-    def save(self, path: str | os.PathLike[str]) -> None:
-        """Write every field to TOML, atomically (temp file, then rename)."""
-        atomic_write_bytes(Path(path), tomli_w.dumps(self.to_dict()).encode())
+    def check(self) -> None:
+        for f in fields(self):
+            if not isinstance(getattr(self, f.name), f.default_factory):
+                raise ParameterError(f.name, getattr(self, f.name),
+                                     f"a {f.default_factory.__name__}")
 
     def with_overrides(self, overrides: dict[str, Any]) -> DrivelineParams:
         """Return a copy with fields replaced by dotted name, e.g. ``{"vehicle.mass": 2500}``."""
@@ -327,6 +215,11 @@ class DrivelineParams:
         return dataclasses.replace(self, **new)
 
     # ---- derived values -----------------------------------------------------------------
+    @functools.cached_property
+    def si(self) -> SIView:
+        """The fields with a unit in their name, in SI, computed once for this set."""
+        return SIView.of(self)
+
     def gear_ratio(self, gear: int | str) -> float:
         """Signed transmission ratio ω_in/ω_out of ``gear`` (1..10, or "R": negative)."""
         g = validate_gear(gear)
@@ -334,7 +227,11 @@ class DrivelineParams:
             return -self.transmission.reverse_ratio
         return self.transmission.ratios[g - 1]
 
-    def rows(self) -> list[tuple[str, Any, str]]:
+    def total_ratio(self, gear: int | str) -> float:
+        """Signed ratio engine → wheels, i_t·i_fd, of ``gear`` [-]."""
+        return self.gear_ratio(gear) * self.final_drive.ratio
+
+    def table(self) -> list[tuple[str, Any, str]]:
         """(dotted name, value, description) for every field: the ``params`` table."""
         out = []
         for g in fields(self):
@@ -344,16 +241,50 @@ class DrivelineParams:
         return out
 
 
-_GROUP_CLASSES = {
-    "engine": EngineParams,
-    "torque_converter": TorqueConverterParams,
-    "transmission": TransmissionParams,
-    "propshaft": PropshaftParams,
-    "final_drive": FinalDriveParams,
-    "driveshaft": DriveshaftParams,
-    "tire": TireParams,
-    "vehicle": VehicleParams,
-}
+@dataclass(frozen=True)
+class SIView:
+    """The SI values derived from a :class:`DrivelineParams`' unit-named fields.
+
+    φ [rad] = φ_deg·π/180, ω [rad/s] = N_rpm·π/30 (:mod:`torqueshape.core.units`); the
+    converter's capacity factor K = N/√T goes to (rad/s)/√(N·m) the same way.
+
+    >>> si = DrivelineParams().si
+    >>> round(si.transmission_half_gap, 5), round(si.final_drive_half_gap, 5)
+    (0.08727, 0.03491)
+    >>> from torqueshape.core.units import rpm_to_rad_s
+    >>> round(si.full_load_torque_at(rpm_to_rad_s(2000.0)), 1)
+    470.0
+    """
+
+    transmission_half_gap: float  # rad, flanks at ± this at the transmission's input side
+    final_drive_half_gap: float  # rad, flanks at ± this at the final drive's output
+    damper_clearance: float  # rad, lock-up damper travel before its stop, each side
+    delay_crank_angle: float  # rad, the speed-dependent part of the engine's delay
+    stall_k_factor: float  # (rad/s)/√(N·m), the converter's capacity factor at stall
+    full_load_speed: tuple[float, ...]  # rad/s, the full-load curve's breakpoints
+    full_load_torque: tuple[float, ...]  # N·m at those breakpoints
+
+    @classmethod
+    def of(cls, params: DrivelineParams) -> SIView:
+        e, tc = params.engine, params.torque_converter
+        return cls(
+            transmission_half_gap=deg_to_rad(params.transmission.backlash_deg),
+            final_drive_half_gap=deg_to_rad(params.final_drive.backlash_deg),
+            damper_clearance=deg_to_rad(tc.damper_clearance_deg),
+            delay_crank_angle=deg_to_rad(e.delay_crank_angle_deg),
+            # the curve and K divide by 30/π (the plant's conversion from its first version),
+            # which differs from ·π/30 in the last bit for some values; the golden outputs pin it
+            stall_k_factor=tc.stall_k_factor_rpm_per_sqrt_nm / RPM_PER_RAD_S,
+            full_load_speed=tuple(s / RPM_PER_RAD_S for s in e.full_load_speed_rpm),
+            full_load_torque=e.full_load_torque,
+        )
+
+    def full_load_torque_at(self, engine_speed: float) -> float:
+        """Full-load torque [N·m] at ``engine_speed`` [rad/s], linear between breakpoints and
+        held beyond them."""
+        return float(np.interp(engine_speed, self.full_load_speed, self.full_load_torque))
+
+
 
 
 def validate_gear(gear: Any) -> int | str:

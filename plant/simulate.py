@@ -36,44 +36,40 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from plant.errors import ParameterError
-from plant.jit import Buffered, compile_function
-from plant.model import DrivelineModel, model_for
-from plant.modes import linearize
-from plant.parameters import DrivelineParams, validate_gear
-from plant.trace import BacklashEvent, Trace, detect_backlash_events
+from torqueshape.core.errors import ParameterError
+from torqueshape.core.jit import Buffered, compile_function
+from torqueshape.core.settings import Settings, flag, integer, number, positive
+from torqueshape.plant.model import DrivelineModel, model_for
+from torqueshape.plant.modes import linearize
+from torqueshape.plant.parameters import DrivelineParams, validate_gear
+from torqueshape.plant.trace import BacklashEvent, Trace, detect_backlash_events
 
 Signal = Callable[[np.ndarray], np.ndarray] | float
 
 
 @dataclass(frozen=True)
-class SimulationSettings:
+class SimulationSettings(Settings):
     """Integration settings, validated at construction.
 
-    ``step``: RK4 sub-step [s], in (0, 1 ms]. ``output_interval``: spacing of the stored trace
-    [s], a whole multiple of ``step``. ``chunk``: sub-steps per compiled call in whole-trace
-    runs. ``jit``: compile the RK4 chunk to C (falls back to CasADi's VM, with a warning, when
-    no C compiler works).
+    ``step``: RK4 sub-step [s]. ``output_interval``: spacing of the stored trace [s], a whole
+    multiple of ``step``. ``chunk``: sub-steps per compiled call in whole-trace runs. ``jit``:
+    compile the RK4 chunk to C (falls back to CasADi's VM, with a warning, when no C compiler
+    works).
     """
 
-    step: float = 5e-4
-    output_interval: float = 1e-3
-    chunk: int = 400
-    jit: bool = True
-    cvodes_tolerance: float = 1e-10
+    group = "simulation"
+    step: float = number(5e-4, 0.0, 1e-3, lo_open=True, doc="RK4 sub-step [s]")
+    output_interval: float = positive(1e-3, "spacing of the stored trace [s]")
+    chunk: int = integer(400, 1, 100_000, doc="sub-steps per compiled call [-]")
+    jit: bool = flag(True, doc="compile the RK4 chunk to C")
+    cvodes_tolerance: float = number(1e-10, 0.0, 1e-4, lo_open=True,
+                                     doc="CVODES relative and absolute tolerance [-]")
 
-    def __post_init__(self) -> None:
-        if not (isinstance(self.step, (int, float)) and math.isfinite(self.step)
-                and 0 < self.step <= 1e-3):
-            raise ParameterError("step", self.step, "(0, 0.001] s")
+    def check(self) -> None:
         ratio = self.output_interval / self.step
-        if not (math.isfinite(ratio) and ratio >= 1 and abs(ratio - round(ratio)) < 1e-9):
-            raise ParameterError("output_interval", self.output_interval,
-                                 f"a whole multiple (≥ 1) of step = {self.step} s")
-        if not (isinstance(self.chunk, int) and 1 <= self.chunk <= 100_000):
-            raise ParameterError("chunk", self.chunk, "an integer in [1, 100000]")
-        if not 0 < self.cvodes_tolerance <= 1e-4:
-            raise ParameterError("cvodes_tolerance", self.cvodes_tolerance, "(0, 1e-4]")
+        if not (ratio >= 1 and abs(ratio - round(ratio)) < 1e-9):
+            raise ParameterError("simulation.output_interval", self.output_interval,
+                                 f"a whole multiple (≥ 1) of simulation.step = {self.step} s")
 
     @property
     def decimation(self) -> int:
@@ -264,10 +260,10 @@ class Simulator:
         self.p = self.model.parameters(params, self.gear)
         e = params.engine
         self._delay = e.delay
-        self._crank = math.radians(e.delay_crank_angle_deg)
+        self._crank = params.si.delay_crank_angle
         self._i_fd = params.final_drive.ratio
-        self._b_tx = math.radians(params.transmission.backlash_deg)
-        self._b_fd = math.radians(params.final_drive.backlash_deg)
+        self._b_tx = params.si.transmission_half_gap
+        self._b_fd = params.si.final_drive_half_gap
         self.stiffest_mode = stiffest_mode(self.model, self.p)
         if self.settings.step * self.stiffest_mode > RK4_STABLE_PRODUCT:
             raise ParameterError(

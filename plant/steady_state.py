@@ -19,9 +19,9 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from plant.errors import OperatingPointError, ParameterError
-from plant.model import DrivelineModel, model_for
-from plant.parameters import DrivelineParams, validate_gear
+from torqueshape.core.errors import OperatingPointError, ParameterError
+from torqueshape.plant.model import DrivelineModel, model_for
+from torqueshape.plant.parameters import DrivelineParams, validate_gear
 
 Contact = Literal["positive", "negative"]
 
@@ -187,8 +187,8 @@ def solve_operating_point(
     # transmission output turns backwards, so those are the negative final-drive flanks.
     sign = 1.0 if contact == "positive" else -1.0
     sign_fd = sign * np.sign(i_t)
-    b_tx = np.radians(params.transmission.backlash_deg)
-    b_fd = np.radians(params.final_drive.backlash_deg)
+    b_tx = params.si.transmission_half_gap
+    b_fd = params.si.final_drive_half_gap
     z0 = np.zeros(len(_TWISTS) + 1)
     z0[_TWISTS.index("transmission_rel_angle")] = sign * (b_tx + 1e-3)
     z0[_TWISTS.index("final_drive_rel_angle")] = sign_fd * (b_fd + 1e-4)
@@ -259,8 +259,7 @@ def _explain_failure(fn, z0, args, n_p, solve_torque, given, contact, tcc_capaci
 
 def _check_engine_range(params: DrivelineParams, engine_speed: float, torque: float) -> None:
     lo = params.engine.motoring_torque
-    hi = float(np.interp(engine_speed * 30 / np.pi, params.engine.full_load_speed_rpm,
-                         params.engine.full_load_torque))
+    hi = params.si.full_load_torque_at(engine_speed)
     if not lo - 1e-9 <= torque <= hi + 1e-9:
         raise OperatingPointError(
             f"delivered torque {torque:.2f} N·m is outside the engine's range [{lo}, {hi:.1f}] N·m"

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from plant.atomic import atomic_write_text
+from torqueshape.core.atomic import atomic_write_text
+from torqueshape.core.units import rad_s_to_rpm
 
 # SI unit → (edge unit suffix, factor from SI to the edge unit)
 _EDGE = {
@@ -108,7 +109,7 @@ class Trace:
         w.writerow(["time_s", "element", "kind", "flank", "rel_speed_rad_s", "rel_speed_rpm"])
         for e in self.events:
             w.writerow([f"{e.time:.6f}", e.element, e.kind, e.flank, f"{e.rel_speed:.6g}",
-                        f"{e.rel_speed * 30 / math.pi:.6g}"])
+                        f"{rad_s_to_rpm(e.rel_speed):.6g}"])
         return buf.getvalue()
 
     def events_to_csv(self, path: str | Path) -> None:

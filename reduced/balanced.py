@@ -11,7 +11,7 @@ from __future__ import annotations
 import control
 import numpy as np
 
-from reduced.linearize import LinearModel
+from torqueshape.reduced.linearize import LinearModel
 
 
 def balanced_truncation(full: LinearModel, order: int, inputs: list[str],

@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import expm
 
-from plant.errors import ParameterError
-from reduced.two_inertia import MODES, TwoInertiaModel
+from torqueshape.core.errors import ParameterError
+from torqueshape.reduced.two_inertia import MODES, TwoInertiaModel
 
 
 @dataclass(frozen=True)

@@ -29,10 +29,10 @@ import casadi as ca
 import numpy as np
 import scipy.io
 
-from plant import components as cp
-from plant.atomic import atomic_write_bytes
-from reduced.discretize import DiscretePWA
-from reduced.two_inertia import TwoInertiaModel
+from torqueshape.core.atomic import atomic_write_bytes
+from torqueshape.plant import components as cp
+from torqueshape.reduced.discretize import DiscretePWA
+from torqueshape.reduced.two_inertia import TwoInertiaModel
 
 MODE_EQUATIONS = {
     "positive": "T_s = k*(lash_angle - alpha) + c*(w1 - w2)",

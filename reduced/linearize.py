@@ -13,9 +13,10 @@ import casadi as ca
 import control
 import numpy as np
 
-from plant.model import DrivelineModel, model_for
-from plant.parameters import DrivelineParams, validate_gear
-from plant.steady_state import Contact, OperatingPoint, solve_operating_point
+from torqueshape.core.units import rad_s_to_rpm
+from torqueshape.plant.model import DrivelineModel, model_for
+from torqueshape.plant.parameters import DrivelineParams, validate_gear
+from torqueshape.plant.steady_state import Contact, OperatingPoint, solve_operating_point
 
 
 @dataclass(frozen=True)
@@ -31,7 +32,7 @@ class OperatingPointInfo:
 
     def as_dict(self) -> dict:
         return {"gear": self.gear, "engine_speed_rad_s": self.engine_speed,
-                "engine_speed_rpm": self.engine_speed * 30 / np.pi,
+                "engine_speed_rpm": rad_s_to_rpm(self.engine_speed),
                 "delivered_torque_nm": self.delivered_torque, "contact": self.contact,
                 "tcc_capacity_nm": self.tcc_capacity, "acceleration_m_s2": self.acceleration}
 

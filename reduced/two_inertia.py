@@ -47,10 +47,10 @@ import casadi as ca
 import numpy as np
 from scipy.linalg import eigh
 
-from plant import components as cp
-from plant.errors import ParameterError
-from plant.model import RPM
-from plant.parameters import DrivelineParams, validate_gear
+from torqueshape.core.errors import ParameterError
+from torqueshape.core.units import REFERENCE_ENGINE_SPEED
+from torqueshape.plant import components as cp
+from torqueshape.plant.parameters import DrivelineParams, validate_gear
 
 STATES = (("engine_speed", "rad/s"), ("wheel_speed_reflected", "rad/s"),
           ("lash_angle", "rad"), ("delivered_torque", "N·m"))
@@ -118,7 +118,7 @@ class TwoInertiaParams:
 
 
 def lumped_parameters(params: DrivelineParams, gear: int | str,
-                      engine_speed: float = 2090 * math.pi / 30) -> TwoInertiaParams:
+                      engine_speed: float = REFERENCE_ENGINE_SPEED) -> TwoInertiaParams:
     """Compute the two-inertia values from the full parameter set (module docstring)."""
     gear = validate_gear(gear)
     e, tc, tr, ps = params.engine, params.torque_converter, params.transmission, params.propshaft
@@ -130,7 +130,8 @@ def lumped_parameters(params: DrivelineParams, gear: int | str,
     nodes = [e.inertia, tc.turbine_inertia, tr.input_inertia + tr.output_inertia / i_t**2,
              ps.inertia / i_t**2, fd.output_inertia / n**2, 2 * ds.hub_inertia / n**2,
              (v.mass * r**2 + 2 * ty.tread_inertia) / n**2]
-    k_stall = tc.stall_k_factor_rpm_per_sqrt_nm / RPM
+    units = params.si
+    k_stall = units.stall_k_factor
     pump_slope = (2.0 * engine_speed / k_stall**2) if tc.fluid_coupling else 0.0
     elements = [  # (stiffness, damping) reflected to the input
         (tc.damper_stiffness + tc.hysteresis_stiffness, tc.damper_damping + pump_slope),
@@ -162,8 +163,8 @@ def lumped_parameters(params: DrivelineParams, gear: int | str,
     j2 = j_tot - j1
     c = 2 * k * zeta / omega
     c_abs = tr.drag_damping + fd.bearing_damping / i_t**2
-    full = float(np.interp(engine_speed * RPM, e.full_load_speed_rpm, e.full_load_torque))
-    b = math.radians(tr.backlash_deg) + math.radians(fd.backlash_deg) * n
+    full = units.full_load_torque_at(engine_speed)
+    b = units.transmission_half_gap + units.final_drive_half_gap * n
     return TwoInertiaParams(
         gear=gear, total_ratio=n, rolling_radius=r, inertia_engine=j1, inertia_wheel=j2,
         stiffness=k, damping=c, engine_damping=c_abs, half_gap=b, time_constant=e.time_constant,
@@ -172,7 +173,7 @@ def lumped_parameters(params: DrivelineParams, gear: int | str,
         rolling_resistance_quadratic=v.rolling_resistance_quadratic,
         air_density=v.air_density, frontal_area=v.frontal_area,
         drag_coefficient=v.drag_coefficient,
-        transmission_half_gap=math.radians(tr.backlash_deg),
+        transmission_half_gap=units.transmission_half_gap,
         inertia_upstream_transmission=float(sum(nodes[:2])),
         inertia_upstream_final_drive=float(sum(nodes[:4])),
         spin_loss_torque=tr.drag_torque)

@@ -19,14 +19,15 @@ import casadi as ca
 import control
 import numpy as np
 
-from plant.parameters import DrivelineParams
-from plant.simulate import PiecewiseLinear, Simulator
-from plant.steady_state import solve_operating_point
-from reduced.balanced import balanced_truncation
-from reduced.linearize import linearize_plant, shuffle_frequency_hz
-from reduced.two_inertia import TwoInertiaModel, lumped_parameters
+from torqueshape.core.units import REFERENCE_ENGINE_SPEED
+from torqueshape.plant.parameters import DrivelineParams
+from torqueshape.plant.simulate import PiecewiseLinear, Simulator
+from torqueshape.plant.steady_state import solve_operating_point
+from torqueshape.reduced.balanced import balanced_truncation
+from torqueshape.reduced.linearize import linearize_plant, shuffle_frequency_hz
+from torqueshape.reduced.two_inertia import TwoInertiaModel, lumped_parameters
 
-REFERENCE_SPEED = 2090 * math.pi / 30
+REFERENCE_SPEED = REFERENCE_ENGINE_SPEED  # rad/s, the linearization point of the reduced model
 
 
 def build_reduced(params: DrivelineParams, gear, engine_speed: float = REFERENCE_SPEED):

@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import math
-
 import pytest
 
-from plant.parameters import DrivelineParams
-from plant.steady_state import solve_operating_point
-
-RPM = math.pi / 30.0
+from torqueshape.core.units import REFERENCE_ENGINE_SPEED
+from torqueshape.plant.parameters import DrivelineParams
+from torqueshape.plant.steady_state import solve_operating_point
 
 
 @pytest.fixture(scope="session")
@@ -20,7 +17,7 @@ def params() -> DrivelineParams:
 @pytest.fixture(scope="session")
 def negative_point(params):
     """Seed 3.1.2.2 start: 5th gear, 2090 rpm, -10 N·m delivered, both flanks negative."""
-    return solve_operating_point(params, 5, 2090 * RPM, -10.0, contact="negative")
+    return solve_operating_point(params, 5, REFERENCE_ENGINE_SPEED, -10.0, contact="negative")
 
 
 def perturbed_plant(params: DrivelineParams, backlash: float, stiffness: float,

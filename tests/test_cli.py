@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from experiments.cli import main
+from torqueshape.experiments.cli import main
 
 
 def test_params_prints_the_table(capsys):
@@ -18,7 +18,7 @@ def test_params_prints_the_table(capsys):
 
 
 def test_params_saves_toml_that_loads_back(tmp_path):
-    from plant.parameters import DrivelineParams
+    from torqueshape.plant.parameters import DrivelineParams
 
     path = tmp_path / "p.toml"
     assert main(["params", "--set", "vehicle.mass=2450", "--save", str(path)]) == 0
@@ -53,7 +53,7 @@ def test_bad_input_exits_2_without_output(tmp_path, capsys, argv, needle):
 
 
 def test_console_script_reports_usage_errors_with_exit_2():
-    proc = subprocess.run([sys.executable, "-m", "experiments.cli", "simulate"],
+    proc = subprocess.run([sys.executable, "-m", "torqueshape.experiments.cli", "simulate"],
                           capture_output=True, text=True, check=False)
     assert proc.returncode == 2
     assert "--out" in proc.stderr and "Traceback" not in proc.stderr

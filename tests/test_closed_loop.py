@@ -7,15 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from controllers import registry
-from controllers.base import Controller
-from controllers.baselines import LashZone, PassThrough, RateLimit
-from experiments.closed_loop import HarnessSettings, run_closed_loop
-from experiments.compare import reference_acceleration, run_comparison
-from experiments.metrics import drivability_metrics
-from experiments.open_loop import simulate_scenario
-from experiments.scenario import scenario_by_name
-from plant.errors import ParameterError
+from torqueshape.controllers import registry
+from torqueshape.controllers.base import Controller
+from torqueshape.controllers.baselines import LashZone, PassThrough, RateLimit
+from torqueshape.core.errors import ParameterError
+from torqueshape.experiments.closed_loop import HarnessSettings, run_closed_loop
+from torqueshape.experiments.compare import reference_acceleration, run_comparison
+from torqueshape.experiments.metrics import drivability_metrics
+from torqueshape.experiments.open_loop import simulate_scenario
+from torqueshape.experiments.scenario import scenario_by_name
 
 
 @pytest.fixture(scope="module")
@@ -158,11 +158,11 @@ def test_comparison_with_sweep_produces_rows(tip_in):
 
 
 def test_compare_cli_outputs_and_bad_input(tmp_path, capsys):
-    from experiments.cli import main
+    from torqueshape.experiments.cli import main
 
     out = tmp_path / "cmp"
     scn = tmp_path / "s.toml"
-    scn.write_text((scenario_path := __import__("experiments.scenario", fromlist=["x"])
+    scn.write_text((scenario_path := __import__("torqueshape.experiments.scenario", fromlist=["x"])
                     .SCENARIO_DIR / "seed-3.1.2.2-tip-in-traversal-500.toml").read_text())
     assert scenario_path.exists()
     assert main(["compare", str(scn), "--controllers", "none,ratelimit", "--out", str(out)]) == 0

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from plant import components as cp
+from torqueshape.plant import components as cp
 
 finite = st.floats(-1e3, 1e3, allow_nan=False)
 gap = st.floats(1e-4, 0.2)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments.cli import main
+from torqueshape.experiments.cli import main
 
 GOLDEN = Path(__file__).parent / "golden"
 SCENARIOS = Path(__file__).parents[1] / "experiments" / "scenarios"
@@ -67,6 +67,13 @@ def test_compare_matches_the_golden_rows(file, tmp_path):
         want = [r for r in _rows(GOLDEN / golden) if r["scenario"] == name]
         assert want, f"no golden rows for {name}"
         assert _rows(out / ours) == want
+    # and at full precision
+    ours = json.loads((out / "metrics.json").read_text())
+    golden = json.loads((GOLDEN / "metrics.json").read_text())
+    for key, golden_key in (("runs", "runs"), ("sweep", "sweep")):
+        want = [{k: v for k, v in r.items() if k not in WALL_CLOCK}
+                for r in golden[golden_key] if r["scenario"] == name]
+        _same_json([{k: v for k, v in r.items() if k not in WALL_CLOCK} for r in ours[key]], want)
 
 
 @pytest.mark.parametrize("file", LIMITS_SCENARIOS)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from experiments.limits import (
+from torqueshape.experiments.limits import (
     check_tip_in,
     fastest_traversal,
     limits_figure,
@@ -16,8 +16,8 @@ from experiments.limits import (
     shuffle_floor,
     tip_in_limits,
 )
-from experiments.metrics import oscillation
-from experiments.scenario import scenario_by_name
+from torqueshape.experiments.metrics import oscillation
+from torqueshape.experiments.scenario import scenario_by_name
 
 
 @pytest.fixture(scope="module")
@@ -25,6 +25,7 @@ def seed_500():
     return tip_in_limits(scenario_by_name("tip-in-traversal-500"))
 
 
+@pytest.mark.slow
 def test_the_fastest_traversal_holds_when_replayed_by_an_independent_integrator(seed_500):
     """The optimum's commands, held per interval and integrated by SciPy's RK45 on the same
     four affine modes, end each phase on its flank and land both lashes within their bounds;
@@ -65,6 +66,7 @@ def test_the_fastest_traversal_holds_when_replayed_by_an_independent_integrator(
     assert z[0] - z[1] <= b.landing_speed_final_drive * L.total_ratio * (1 + 1e-4)
 
 
+@pytest.mark.slow
 def test_a_looser_clunk_bound_crosses_sooner_and_no_controller_beats_the_floor(seed_500):
     """Landing faster shortens the fastest traversal; the controllers that land within a bound
     close their last lash no sooner than its floor (20 ms allowed for the reduced model)."""
@@ -120,7 +122,7 @@ def test_the_shuffle_floor_bounds_every_rise_that_meets_the_response_from_below(
 
 
 def test_limits_cli_refuses_a_tip_out_and_writes_nothing(tmp_path, capsys):
-    from experiments.cli import main
+    from torqueshape.experiments.cli import main
 
     out = tmp_path / "lim"
     code = main(["limits", "experiments/scenarios/seed-3.1.2.1-tip-out-traversal-150.toml",
@@ -130,7 +132,7 @@ def test_limits_cli_refuses_a_tip_out_and_writes_nothing(tmp_path, capsys):
 
 
 def test_a_landing_speed_out_of_range_is_refused():
-    from plant.errors import ParameterError
+    from torqueshape.core.errors import ParameterError
 
     with pytest.raises(ParameterError, match=r"limits\.landing_speed_final_drive"):
         fastest_traversal(scenario_by_name("tip-in-traversal-500"), 0.5, -1.0)

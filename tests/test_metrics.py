@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from experiments.metrics import (
+from torqueshape.experiments.metrics import (
     dominant_frequency,
     drivability_metrics,
     oscillation,
@@ -15,7 +15,7 @@ from experiments.metrics import (
     settling_time,
     vdv,
 )
-from plant.trace import BacklashEvent, Trace
+from torqueshape.plant.trace import BacklashEvent, Trace
 
 T = np.arange(0.0, 4.0 + 1e-12, 1e-3)
 

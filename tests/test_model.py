@@ -7,28 +7,28 @@ import itertools
 import numpy as np
 import pytest
 
-from plant.model import OUTPUTS, STATES, build_model
-from plant.modes import shuffle_mode
-from plant.simulate import SimulationSettings, Simulator
-from plant.steady_state import solve_operating_point
-
-from conftest import RPM
+from torqueshape.core.units import REFERENCE_ENGINE_SPEED, rpm_to_rad_s
+from torqueshape.plant.model import OUTPUTS, STATES, build_model
+from torqueshape.plant.modes import shuffle_mode
+from torqueshape.plant.simulate import SimulationSettings, Simulator
+from torqueshape.plant.steady_state import solve_operating_point
 
 
 def test_shuffle_mode_at_fifth_gear_is_seven_to_eight_hz(params):
-    mode = shuffle_mode(params, 5, 2090 * RPM)
+    mode = shuffle_mode(params, 5, REFERENCE_ENGINE_SPEED)
     assert 7.0 <= mode.frequency_hz <= 8.0
     assert 0.0 < mode.damping_ratio < 0.2  # lightly damped, as a shuffle is
 
 
 def test_shuffle_frequency_rises_with_gear_number(params):
-    f = [shuffle_mode(params, g, 2090 * RPM).frequency_hz for g in range(1, 11)]
+    f = [shuffle_mode(params, g, REFERENCE_ENGINE_SPEED).frequency_hz for g in range(1, 11)]
     assert all(b > a for a, b in itertools.pairwise(f)), f
 
 
 def test_shuffle_mode_is_the_same_on_either_flank(params):
-    pos = shuffle_mode(params, 5, 2090 * RPM, contact="positive", delivered_torque=80.0)
-    neg = shuffle_mode(params, 5, 2090 * RPM, contact="negative", delivered_torque=-10.0)
+    pos = shuffle_mode(params, 5, REFERENCE_ENGINE_SPEED, contact="positive", delivered_torque=80.0)
+    neg = shuffle_mode(params, 5, REFERENCE_ENGINE_SPEED, contact="negative",
+                       delivered_torque=-10.0)
     assert pos.frequency_hz == pytest.approx(neg.frequency_hz, rel=0.02)
 
 
@@ -57,7 +57,7 @@ def _ratio_errors(tr, params, gear) -> float:
 def test_locked_chain_reproduces_the_gear_ratios_exactly(params, gear):
     # At the cruise point every speed must hold its exact kinematic ratio for good: if torque
     # reflection and kinematics disagreed anywhere, the chain would wind up.
-    op = solve_operating_point(params, gear, 1500 * RPM, None, contact="positive")
+    op = solve_operating_point(params, gear, rpm_to_rad_s(1500), None, contact="positive")
     tr = Simulator(params, gear).run(op.x, 2.0, op.delivered_torque)
     assert _ratio_errors(tr, params, gear) < 1e-10
     assert abs(tr["vehicle_acceleration"]).max() < 1e-8
@@ -73,7 +73,7 @@ def test_stiffer_chain_approaches_the_rigid_ratios_under_acceleration(params):
                  "propshaft.stiffness", "final_drive.stiffness", "driveshaft.stiffness_left",
                  "driveshaft.stiffness_right", "tire.stiffness"]
         p = params.with_overrides({n: _get(params, n) * scale for n in names})
-        op = solve_operating_point(p, 3, 1500 * RPM, 250.0, contact="positive")
+        op = solve_operating_point(p, 3, rpm_to_rad_s(1500), 250.0, contact="positive")
         sim = Simulator(p, 3, SimulationSettings(step=1e-4))
         return _ratio_errors(sim.run(op.x, 1.0, 250.0), p, 3)
 

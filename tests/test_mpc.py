@@ -5,22 +5,23 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers.mpc import LinearMpc, MpcSettings, reduced_state
-from experiments.closed_loop import run_closed_loop
-from experiments.scenario import scenario_by_name
-from plant.errors import ParameterError
-from plant.model import build_model
-from plant.steady_state import solve_operating_point
-from reduced.validate import build_reduced
+from torqueshape.controllers.mpc import LinearMpc, MpcSettings, reduced_state
+from torqueshape.core.errors import ParameterError
+from torqueshape.core.units import REFERENCE_ENGINE_SPEED
+from torqueshape.experiments.closed_loop import run_closed_loop
+from torqueshape.experiments.scenario import scenario_by_name
+from torqueshape.plant.model import build_model
+from torqueshape.plant.steady_state import solve_operating_point
+from torqueshape.reduced.validate import build_reduced
 
-from conftest import RPM, perturbed_plant
+from conftest import perturbed_plant
 
 
 def test_full_state_maps_onto_the_reduced_state(params):
-    op = solve_operating_point(params, 5, 2090 * RPM, 120.0, contact="positive")
+    op = solve_operating_point(params, 5, REFERENCE_ENGINE_SPEED, 120.0, contact="positive")
     z = reduced_state(build_model(7).state_names, op.x, params, 5)
     red = build_reduced(params, 5)
-    want = red.steady_state(2090 * RPM, 120.0, "positive")
+    want = red.steady_state(REFERENCE_ENGINE_SPEED, 120.0, "positive")
     assert z[0] == pytest.approx(want[0]) and z[1] == pytest.approx(want[1], rel=1e-9)
     a = red.lumped.half_gap
     # the twist beyond the lumped flank: the same series compliance, within the Dahl share
@@ -61,9 +62,9 @@ def _robustness_run(params, backlash, stiffness, mass):
     model (its context carries the nominal parameters)."""
     from dataclasses import replace
 
-    from controllers.baselines import PassThrough
-    from experiments.compare import reference_acceleration
-    from experiments.metrics import drivability_metrics, oscillation
+    from torqueshape.controllers.baselines import PassThrough
+    from torqueshape.experiments.compare import reference_acceleration
+    from torqueshape.experiments.metrics import drivability_metrics, oscillation
 
     plant = perturbed_plant(params, backlash, stiffness, mass)
     s = scenario_by_name("tip-in-traversal-500").with_parameters(plant)
@@ -131,8 +132,8 @@ def _pwa_rollout(pr, z0, plan, direction):
 def test_condensed_prediction_equals_rolling_the_pwa_model(params):
     """The QP's condensed model, applied to the plan itself, reproduces a NumPy roll-out of the
     same four modes under it (schedule, Δω, φ, T), through both sub-gaps and the contact."""
-    from controllers.mpc import build_problem
-    from controllers.mpc_qp import prediction_function, qp_data_function
+    from torqueshape.controllers.mpc import build_problem
+    from torqueshape.controllers.mpc_qp import prediction_function, qp_data_function
 
     pr = build_problem(MpcSettings(), params, 5, 0.01)
     N = pr.shape.horizon
@@ -158,8 +159,8 @@ def test_speed_bounds_sit_where_the_schedule_closes_a_lash(params):
     drive); none inside the delay."""
     import casadi as ca
 
-    from controllers.mpc import build_problem
-    from controllers.mpc_qp import PARAMETERS, prediction_function, qp_data_function
+    from torqueshape.controllers.mpc import build_problem
+    from torqueshape.controllers.mpc_qp import PARAMETERS, prediction_function, qp_data_function
 
     st = MpcSettings()
     pr = build_problem(st, params, 5, 0.01)
@@ -191,7 +192,7 @@ def test_four_mode_prediction_follows_the_full_plant_through_both_sub_gaps(param
     """From the state at the start of the seed tip-in, the MPC's model rolled forward 300 ms
     under the commands then applied follows the full plant's Δω through both sub-gaps and the
     transmission's impact; the lumped gap mode does not."""
-    from controllers.mpc_qp import prediction_function
+    from torqueshape.controllers.mpc_qp import prediction_function
 
     # the commands of the settings this bound was measured on (no rise shaping, final drive
     # landing at 0.6): on the defaults' commands the step after the impact is 0.48 rad/s (13%
@@ -220,8 +221,8 @@ def test_re_solving_on_the_solutions_schedule_stops_when_it_holds(params):
     """With ``max_solves`` > 1 the step poses the QP again on its solution's own schedule: a
     step that took k < max QPs returned commands whose roll-out follows the schedule they were
     solved on; with one QP the step never re-solves."""
-    from controllers.mpc import step_function
-    from controllers.mpc_qp import schedule_function
+    from torqueshape.controllers.mpc import step_function
+    from torqueshape.controllers.mpc_qp import schedule_function
 
     ctrl = LinearMpc(record=True)
     run_closed_loop(scenario_by_name("tip-in-traversal-500"), ctrl)
@@ -244,7 +245,7 @@ def test_a_tip_in_starts_on_the_schedule_of_the_request_when_it_leaves_sooner(pa
     """On the flank the driver asks to leave, a contact-only previous plan would hide the gap
     from the first QPs; the step poses them on the request's own schedule instead, and the
     1000 N·m/s tip-in's transmission then closes softer."""
-    from controllers.mpc import step_function
+    from torqueshape.controllers.mpc import step_function
 
     s = scenario_by_name("tip-in-traversal-1000")
     ctrl = LinearMpc(record=True)
@@ -259,7 +260,7 @@ def test_a_tip_in_starts_on_the_schedule_of_the_request_when_it_leaves_sooner(pa
     assert -1.0 in m_seeded.tolist()  # the request's does: the gap is in the first QP
     clunk = {}
     for seed in (True, False):
-        from experiments.compare import _row, reference_acceleration
+        from torqueshape.experiments.compare import _row, reference_acceleration
 
         res = run_closed_loop(s, LinearMpc(MpcSettings(seed_departure=seed)))
         clunk[seed] = _row(res, reference_acceleration(s)).metrics["clunk_transmission_rad_s"]
@@ -272,8 +273,8 @@ def test_one_compiled_step_serves_the_extreme_gears(gear):
     gear's model, lands the seed tip-in softer than `none`, without a fallback."""
     import dataclasses
 
-    from controllers.baselines import PassThrough
-    from experiments.compare import _row, reference_acceleration
+    from torqueshape.controllers.baselines import PassThrough
+    from torqueshape.experiments.compare import _row, reference_acceleration
 
     s = dataclasses.replace(scenario_by_name("tip-in-traversal-500"), gear=gear)
     ref = reference_acceleration(s)
@@ -291,8 +292,8 @@ def test_the_qp_is_feasible_from_any_state_and_keeps_its_hard_bounds(params):
     from hypothesis import given, settings
     from hypothesis import strategies as st
 
-    from controllers.mpc import build_problem, compiled_step
-    from plant.jit import Buffered
+    from torqueshape.controllers.mpc import build_problem, compiled_step
+    from torqueshape.core.jit import Buffered
 
     mpc = MpcSettings()
     pr = build_problem(mpc, params, 5, 0.01)
@@ -323,7 +324,7 @@ def test_rise_shaping_ramps_from_the_closure_and_keeps_the_push_before_it():
     """rise_shaped: the stages before the predicted closure keep the request (it pushes the
     driveline across); from it the tracked request ramps from zero at the rise rate, never past
     the request, for either sign; once the contact has begun the ramp goes on from its age."""
-    from controllers.mpc import rise_shaped
+    from torqueshape.controllers.mpc import rise_shaped
 
     ref = np.full(8, 200.0)
     ahead = np.array([0, 0, 0, 1, 1, 1, 1, 1], bool)  # closure predicted at stage 4
@@ -344,8 +345,8 @@ def test_rise_shaping_ramps_from_the_closure_and_keeps_the_push_before_it():
 
 
 def _seed_metrics(name: str, settings: MpcSettings | None = None):
-    from controllers.baselines import PassThrough
-    from experiments.compare import _row, reference_acceleration
+    from torqueshape.controllers.baselines import PassThrough
+    from torqueshape.experiments.compare import _row, reference_acceleration
 
     s = scenario_by_name(name)
     ref = reference_acceleration(s)
@@ -383,8 +384,8 @@ def test_the_mpc_lands_the_500_nm_s_tip_in_softly_and_without_shuffle():
 def test_the_rise_follows_the_pedals_pace_within_its_bounds(params):
     """current_rise_rate(): the factor times the fastest request rate of the last second, no faster
     than rise_rate (a pedal step) and no slower than the floor (a creeping pedal)."""
-    from controllers.base import ControllerContext
-    from controllers.mpc import RISE_RATE_FLOOR
+    from torqueshape.controllers.base import ControllerContext
+    from torqueshape.controllers.mpc import RISE_RATE_FLOOR
 
     ctrl = LinearMpc()
     ctrl.reset(ControllerContext(5, 0.01, params, 0.0, build_model(5).state_names))

@@ -9,11 +9,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from controllers.mpc import LinearMpc
-from controllers.mpc_codegen import FUNCTION_NAME, compile_shared, generate
-from experiments.cli import main
-from experiments.closed_loop import run_closed_loop
-from experiments.scenario import scenario_by_name
+from torqueshape.controllers.mpc import LinearMpc
+from torqueshape.controllers.mpc_codegen import FUNCTION_NAME, compile_shared, generate
+from torqueshape.experiments.cli import main
+from torqueshape.experiments.closed_loop import run_closed_loop
+from torqueshape.experiments.scenario import scenario_by_name
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None,
                                 reason="no C compiler")
@@ -64,7 +64,7 @@ def test_compiled_daqp_step_returns_the_python_command_on_every_recorded_state(
 
 
 def test_codegen_rejects_a_bad_solver_and_writes_nothing(tmp_path):
-    from plant.errors import ParameterError
+    from torqueshape.core.errors import ParameterError
 
     with pytest.raises(ParameterError, match="solver"):
         generate(tmp_path / "x", 5, solver="qrqp")

@@ -9,15 +9,16 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from plant.errors import ParameterError
-from plant.parameters import DrivelineParams, validate_gear
+from torqueshape.core.errors import ParameterError
+from torqueshape.plant.parameters import DrivelineParams, validate_gear
 
 # (dotted name, allowed-range text) for every field that must be positive or non-negative
 _RANGED = [
-    (f"{g.name}.{f.name}", f.metadata["range"])
+    (f"{g.name}.{f.name}", f.metadata["spec"].interval())
     for g in dataclasses.fields(DrivelineParams)
     for f in dataclasses.fields(g.default_factory())
-    if f.metadata.get("range") in ("(0, inf)", "[0, inf)")
+    if f.metadata["spec"].kind == "number"
+    and f.metadata["spec"].interval() in ("(0, inf)", "[0, inf)")
 ]
 
 

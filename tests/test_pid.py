@@ -10,16 +10,16 @@ import control
 import numpy as np
 import pytest
 
-from controllers.base import ControllerContext, Measurement
-from controllers.baselines import PassThrough
-from controllers.pid import ActiveDampingPid, PidSettings
-from controllers.pid_design import design_gains, design_model, loop_response, margins
-from experiments.closed_loop import run_closed_loop
-from experiments.compare import reference_acceleration
-from experiments.metrics import drivability_metrics
-from experiments.scenario import scenario_by_name
-from plant.errors import ParameterError
-from plant.parameters import DrivelineParams
+from torqueshape.controllers.base import ControllerContext, Measurement
+from torqueshape.controllers.baselines import PassThrough
+from torqueshape.controllers.pid import ActiveDampingPid, PidSettings
+from torqueshape.controllers.pid_design import design_gains, design_model, loop_response, margins
+from torqueshape.core.errors import ParameterError
+from torqueshape.experiments.closed_loop import run_closed_loop
+from torqueshape.experiments.compare import reference_acceleration
+from torqueshape.experiments.metrics import drivability_metrics
+from torqueshape.experiments.scenario import scenario_by_name
+from torqueshape.plant.parameters import DrivelineParams
 
 from conftest import perturbed_plant
 
@@ -107,7 +107,7 @@ def test_robust_to_plant_changes_with_nominal_tuning(params, backlash, stiffness
     parameters (its context), the plant changes."""
     from dataclasses import replace
 
-    from experiments.metrics import oscillation
+    from torqueshape.experiments.metrics import oscillation
 
     plant = perturbed_plant(params, backlash, stiffness, mass)
     s = scenario_by_name("tip-in-traversal-500").with_parameters(plant)
@@ -267,7 +267,7 @@ def test_damping_keeps_authority_when_the_request_is_beyond_full_load():
         c.step(0.0, Measurement(w, w, w / 1.52, w / n, w / n, 470.0), 470.0)
         out[y] = c.step(0.01, Measurement(w, w, w / 1.52, (w - y) / n, (w - y) / n, 473.0), 600.0)
         assert c.mode == "damping"
-    hi = c._hi
+    hi = c.model.full_load
     assert out[2.0] == pytest.approx(hi)
     assert out[-2.0] < hi - 10.0
 

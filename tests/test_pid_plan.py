@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 from scipy.optimize import curve_fit
 
-from controllers.base import ControllerContext
-from controllers.baselines import PassThrough
-from controllers.pid import ActiveDampingPid, PidSettings
-from controllers.pid_plan import pedal_landing, predict_landing
-from experiments.closed_loop import run_closed_loop
-from experiments.scenario import scenario_by_name
-from plant.errors import ParameterError
-from plant.modes import transmission_open_ring
-from plant.parameters import DrivelineParams
+from torqueshape.controllers.base import ControllerContext
+from torqueshape.controllers.baselines import PassThrough
+from torqueshape.controllers.pid import ActiveDampingPid, PidSettings
+from torqueshape.controllers.pid_plan import pedal_landing, predict_landing
+from torqueshape.core.errors import ParameterError
+from torqueshape.experiments.closed_loop import run_closed_loop
+from torqueshape.experiments.scenario import scenario_by_name
+from torqueshape.plant.modes import transmission_open_ring
+from torqueshape.plant.parameters import DrivelineParams
 
 SCENARIOS = ["tip-in-gear3-500", "tip-in-traversal-500", "tip-in-gear8-500"]
 
@@ -42,7 +42,8 @@ def test_crossing_model_predicts_the_plants_transmission_landing(name, guard):
     def logged(t, m, r):
         if abs(t - 1.0) < 1e-9:
             snap.update(delivered=m.delivered_torque_estimate, wheel=m.wheel_speed,
-                        y=m.engine_speed - c._n * m.wheel_speed, pipeline=list(c._pipeline))
+                        y=m.engine_speed - c.model.total_ratio * m.wheel_speed,
+                        pipeline=list(c.pipeline))
         u = step(t, m, r)
         if t >= 1.0 - 1e-9:
             commands.append(u)
@@ -52,7 +53,7 @@ def test_crossing_model_predicts_the_plants_transmission_landing(name, guard):
     res = run_closed_loop(scenario_by_name(name), c)
     model = _model_for(c)
     crossing = model.crossing
-    road = float(model._road(model._n * snap["wheel"]))
+    road = float(model.model.road(model.model.total_ratio * snap["wheel"]))
     theta = crossing.contact_twist(snap["delivered"], road)
     landing, t_close = predict_landing(crossing, snap["pipeline"] + commands, snap["delivered"],
                                        theta, snap["y"], road)
@@ -78,9 +79,9 @@ def test_pedal_landing_predicts_what_none_lands_at(name):
     none = Recorded()
     res = run_closed_loop(scenario_by_name(name), none)
     probe.reset(none.context)
-    road = float(probe._road(probe._n * snap["wheel"]))
+    road = float(probe.model.road(probe.model.total_ratio * snap["wheel"]))
     theta = probe.crossing.contact_twist(snap["delivered"], road)
-    y = snap["engine"] - probe._n * snap["wheel"]
+    y = snap["engine"] - probe.model.total_ratio * snap["wheel"]
     landing = pedal_landing(probe.crossing, snap["request"], 500.0, snap["delivered"], theta, y,
                             road)
     assert landing == pytest.approx(res.trace.closures("transmission")[0].rel_speed, rel=0.02)

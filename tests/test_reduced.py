@@ -12,21 +12,20 @@ import numpy as np
 import pytest
 import scipy.io
 
-from plant.errors import OperatingPointError, ParameterError
-from reduced.balanced import balanced_truncation
-from reduced.discretize import discretize
-from reduced.export import export_all
-from reduced.linearize import LinearModel, linearize_plant, shuffle_frequency_hz
-from reduced.validate import (
+from torqueshape.core.errors import OperatingPointError, ParameterError
+from torqueshape.core.units import REFERENCE_ENGINE_SPEED
+from torqueshape.reduced.balanced import balanced_truncation
+from torqueshape.reduced.discretize import discretize
+from torqueshape.reduced.export import export_all
+from torqueshape.reduced.linearize import LinearModel, linearize_plant, shuffle_frequency_hz
+from torqueshape.reduced.validate import (
     build_reduced,
     frequency_table,
     simulate_reduced,
     tip_in_comparison,
 )
 
-from conftest import RPM
-
-SPEED = 2090 * RPM
+SPEED = REFERENCE_ENGINE_SPEED
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +40,7 @@ def reduced5(params):
 
 def test_linearization_is_the_exact_jacobian(params, full5):
     # independent check: central finite differences of the CasADi f at the same point
-    from plant.model import model_for
+    from torqueshape.plant.model import model_for
 
     m = model_for(params)
     p = m.parameters(params, 5)
@@ -230,7 +229,7 @@ def test_fmu_simulated_by_fmpy_matches_our_simulation(exported, reduced5):
 
 
 def test_reduce_cli_writes_everything_and_refuses_bad_input(tmp_path, capsys):
-    from experiments.cli import main
+    from torqueshape.experiments.cli import main
 
     out = tmp_path / "red"
     assert main(["reduce", "--gear", "3", "--out", str(out), "--no-fmu"]) == 0
@@ -248,9 +247,9 @@ def test_transmission_sub_gap_mode_is_the_engine_group_moving_alone(params):
     plant d(J_e ω_e + J_t ω_t)/dt = T (the converter locked, no loss on that side), and the
     reduced ``gap_transmission`` mode predicts that acceleration; the lumped gap mode, which
     puts the gear set's inertia and spin loss on the engine side, misses it by a quarter."""
-    from controllers.baselines import PassThrough
-    from experiments.closed_loop import run_closed_loop
-    from experiments.scenario import scenario_by_name
+    from torqueshape.controllers.baselines import PassThrough
+    from torqueshape.experiments.closed_loop import run_closed_loop
+    from torqueshape.experiments.scenario import scenario_by_name
 
     tr = run_closed_loop(scenario_by_name("tip-in-traversal-500"), PassThrough()).trace
     tx = [e for e in tr.events if e.element == "transmission"]

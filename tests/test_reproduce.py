@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from experiments.open_loop import simulate_scenario
-from experiments.reproduce import SETTINGS, Run, evaluate_claims, nodip_500, seed_events
-from experiments.scenario import seed_scenarios
+from torqueshape.experiments.open_loop import simulate_scenario
+from torqueshape.experiments.reproduce import SETTINGS, Run, evaluate_claims, nodip_500, seed_events
+from torqueshape.experiments.scenario import seed_scenarios
 
 
 @pytest.fixture(scope="module")
@@ -45,10 +45,11 @@ def test_event_order_matches_the_seed(claims_and_runs):
     assert ours == sorted(ours) and seed == sorted(seed)  # torque > 0, then tx, then fd
 
 
+@pytest.mark.slow
 def test_reproduce_cli_writes_the_report_and_exit_code_follows_the_claims(tmp_path):
     import json
 
-    from experiments.cli import main
+    from torqueshape.experiments.cli import main
 
     out = tmp_path / "rep"
     code = main(["reproduce", "--out", str(out)])

@@ -7,19 +7,19 @@ import math
 import numpy as np
 import pytest
 
-from controllers import registry
-from experiments.closed_loop import run_closed_loop
-from experiments.compare import _row, reference_acceleration
-from experiments.rise_limits import (
+from torqueshape.controllers import registry
+from torqueshape.core.errors import ParameterError
+from torqueshape.experiments.closed_loop import run_closed_loop
+from torqueshape.experiments.compare import _row, reference_acceleration
+from torqueshape.experiments.rise_limits import (
     CommandReplay,
     rise_floor,
     rise_problem,
     run_commands,
     solve_rise,
 )
-from experiments.scenario import load_scenario, scenario_by_name
-from plant.errors import ParameterError
-from reduced.validate import build_reduced
+from torqueshape.experiments.scenario import load_scenario, scenario_by_name
+from torqueshape.reduced.validate import build_reduced
 
 
 @pytest.fixture(scope="module")
@@ -31,6 +31,7 @@ def gear8():
     return s, none, pid, rise_problem(s, pid)
 
 
+@pytest.mark.slow
 def test_a_replay_of_a_runs_commands_is_the_run(gear8):
     """The floor starts from the run's own state: sending its commands back reproduces it."""
     s, _, pid, _ = gear8
@@ -41,6 +42,7 @@ def test_a_replay_of_a_runs_commands_is_the_run(gear8):
                                   pid.trace["vehicle_acceleration"])
 
 
+@pytest.mark.slow
 def test_the_rise_model_follows_the_full_plant_from_the_closure(gear8):
     """Under the run's own commands the reduced model's acceleration stays within 0.08 m/s² of
     the full plant's for 0.4 s after the closure (measured 0.056, of a 0.73 m/s² change)."""
@@ -51,6 +53,7 @@ def test_the_rise_model_follows_the_full_plant_from_the_closure(gear8):
     assert own[-1] == pytest.approx(P.a_final, abs=0.02 * (P.a_final - P.a_start))
 
 
+@pytest.mark.slow
 def test_the_runs_own_rise_is_a_candidate_and_more_time_never_costs(gear8):
     """The constraints are never tighter than the run's own: with the response limit at the
     model's own 90% crossing the floor is at most the own rise's shuffle on the model, and is
@@ -77,6 +80,7 @@ def test_the_runs_own_rise_is_a_candidate_and_more_time_never_costs(gear8):
     assert math.isnan(early) and none_ == ()
 
 
+@pytest.mark.slow
 def test_the_best_rise_keeps_the_limits_and_the_lash_closed_on_the_plant(gear8):
     """At `none` + 150 ms in 8th gear: the optimum's commands keep the torque range and the
     rate limit from the run's last command; replayed on the full plant the lash stays closed
@@ -99,6 +103,7 @@ def test_the_best_rise_keeps_the_limits_and_the_lash_closed_on_the_plant(gear8):
     assert rf.contact_margin == pytest.approx(20.0) and 0.02 <= rf.overshoot < 0.5
 
 
+@pytest.mark.slow
 def test_bad_settings_and_runs_are_refused(gear8):
     s, _, pid, _ = gear8
     with pytest.raises(ParameterError, match=r"limits\.contact_margin"):

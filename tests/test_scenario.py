@@ -10,8 +10,13 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from experiments.cli import main
-from experiments.scenario import ScenarioError, load_scenario, scenario_from_dict, seed_scenarios
+from torqueshape.experiments.cli import main
+from torqueshape.experiments.scenario import (
+    ScenarioError,
+    load_scenario,
+    scenario_from_dict,
+    seed_scenarios,
+)
 
 GOOD = {
     "name": "t", "gear": 5, "duration_s": 2.0,

@@ -8,11 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from plant.errors import ParameterError
-from plant.model import build_model
-from plant.simulate import PiecewiseLinear, SimulationSettings, Simulator
-
-from conftest import RPM
+from torqueshape.core.errors import ParameterError
+from torqueshape.core.units import REFERENCE_ENGINE_SPEED
+from torqueshape.plant.model import build_model
+from torqueshape.plant.simulate import PiecewiseLinear, SimulationSettings, Simulator
 
 TIP_IN = PiecewiseLinear([[0, -30], [1.0, -30], [1.5, 220], [3, 220]])  # seed 3.1.2.2
 
@@ -99,9 +98,9 @@ def test_energy_decays_with_the_default_damping(params):
 
 
 def test_delivered_torque_lags_the_request_by_the_delay_and_time_constant(params):
-    from plant.steady_state import solve_operating_point
+    from torqueshape.plant.steady_state import solve_operating_point
 
-    op = solve_operating_point(params, 5, 2090 * RPM, 50.0, contact="positive")
+    op = solve_operating_point(params, 5, REFERENCE_ENGINE_SPEED, 50.0, contact="positive")
     sim = Simulator(params, 5, SimulationSettings(step=2.5e-4, output_interval=2.5e-4))
     step = PiecewiseLinear([[0, 50], [1.0, 50], [1.0, 150], [2, 150]])
     tr = sim.run(op.x, 1.5, step)
@@ -120,13 +119,13 @@ def test_delivered_torque_never_goes_below_motoring(tip_in_pair, params):
 
 
 def test_speed_dependent_delay_adds_crank_angle_over_engine_speed(params):
-    from plant.steady_state import solve_operating_point
+    from torqueshape.plant.steady_state import solve_operating_point
 
     p2 = params.with_overrides({"engine.delay_crank_angle_deg": 360.0})
-    op = solve_operating_point(p2, 5, 2090 * RPM, 50.0, contact="positive")
+    op = solve_operating_point(p2, 5, REFERENCE_ENGINE_SPEED, 50.0, contact="positive")
     sim = Simulator(p2, 5)
-    expected = 0.05 + 2 * math.pi / (2090 * RPM)  # one revolution at 2090 rpm: +28.7 ms
-    assert sim.delay_at(2090 * RPM) == pytest.approx(expected)
+    expected = 0.05 + 2 * math.pi / REFERENCE_ENGINE_SPEED  # one revolution at 2090 rpm
+    assert sim.delay_at(REFERENCE_ENGINE_SPEED) == pytest.approx(expected)
     tr = sim.run(op.x, 1.5, PiecewiseLinear([[0, 50], [1.0, 50], [1.0, 150], [2, 150]]))
     moved = tr.time[np.flatnonzero(tr["delivered_torque"] > 50.01)[0]]
     assert moved == pytest.approx(1.0 + expected, abs=2e-3)

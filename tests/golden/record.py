@@ -2,8 +2,9 @@
 
 Each file here is what one command wrote (or printed), on every shipped scenario:
 
-- ``metrics.csv``, ``tuning.csv``: ``torqueshape compare experiments/scenarios/*.toml --tuning``
-  (every registered controller, and the tuning levels of every tunable one);
+- ``metrics.csv``, ``metrics.json``, ``tuning.csv``:
+  ``torqueshape compare experiments/scenarios/*.toml --tuning`` (every registered controller,
+  and the tuning levels of every tunable one);
 - ``limits.json``: ``torqueshape limits`` on the seed tip-ins and the 8th-gear tip-in;
 - ``claims.json``: ``torqueshape reproduce``;
 - ``pid-design.txt``: ``torqueshape pid-design --gear all``.
@@ -40,7 +41,8 @@ def main() -> int:
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf):
             assert cli(["pid-design", "--gear", "all"]) == 0
-        for src in ("compare/metrics.csv", "compare/tuning.csv", "limits/limits.json",
+        for src in ("compare/metrics.csv", "compare/metrics.json", "compare/tuning.csv",
+                    "limits/limits.json",
                     "reproduce/claims.json"):
             shutil.copyfile(out / src, HERE / Path(src).name)
         (HERE / "pid-design.txt").write_text(buf.getvalue())

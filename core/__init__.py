@@ -1,0 +1,1 @@
+"""Infrastructure every layer shares: errors, atomic output, compiled Functions, units, settings."""
