@@ -23,10 +23,10 @@ def main() -> int:
     scenarios = default_scenarios()
     for label in ("first (with JIT compilation)", "second"):
         t0 = time.perf_counter()
-        results, rows, sweep = run_comparison(scenarios, names, progress=lambda _: None)
+        results, rows, tuning = run_comparison(scenarios, names, progress=lambda _: None)
         t_runs = time.perf_counter() - t0
         with tempfile.TemporaryDirectory() as tmp:
-            write_outputs(Path(tmp), results, rows, sweep)
+            write_outputs(Path(tmp), results, rows, tuning)
         total = time.perf_counter() - t0
         print(f"{label}: {len(scenarios)} scenarios × {len(names)} controllers = {len(rows)} "
               f"closed loops in {t_runs:.2f} s, with outputs {total:.2f} s "

@@ -1,7 +1,8 @@
 """Baseline torque shapers: what production and the seed do without feedback design.
 
 Each tunable baseline has an ``aggressiveness`` knob in (0, 1] (1 = the most aggressive
-setting), mapped onto its own parameter, so a sweep traces its clunk/response trade-off.
+setting), mapped onto its own parameter, so its tuning levels trace its clunk/response
+trade-off.
 """
 
 from __future__ import annotations

@@ -1,46 +1,99 @@
-"""Controllers by name, as the command line and the harness know them."""
+"""Controllers by name, as the command line and the harness know them, and their settings file.
+
+A controller-settings file (``--controller-settings FILE.toml``) has one table per controller,
+named as here, holding fields of that controller's settings class; a controller without a table
+keeps its defaults::
+
+    [pid]
+    landing_clunk = 0.6
+
+    [lashzone]
+    slow_rate = 200.0
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 
 from torqueshape.controllers.base import Controller
-from torqueshape.controllers.baselines import LashZone, LowPass, PassThrough, RateLimit, TorqueDip
-from torqueshape.controllers.mpc import LinearMpc
-from torqueshape.controllers.pid import ActiveDampingPid
+from torqueshape.controllers.baselines import (
+    LashZone,
+    LashZoneSettings,
+    LowPass,
+    LowPassSettings,
+    PassThrough,
+    RateLimit,
+    RateLimitSettings,
+    TorqueDip,
+    TorqueDipSettings,
+)
+from torqueshape.controllers.mpc import LinearMpc, MpcSettings
+from torqueshape.controllers.pid import ActiveDampingPid, PidSettings
 from torqueshape.core.errors import ParameterError
+from torqueshape.core.settings import Settings, read_toml
 
-# name → (default factory, aggressiveness factory or None)
-REGISTRY: dict[str, tuple[Callable[[], Controller], Callable[[float], Controller] | None]] = {
-    "none": (PassThrough, None),
-    "ratelimit": (RateLimit, RateLimit.with_aggressiveness),
-    "lashzone": (LashZone, LashZone.with_aggressiveness),
-    "filter": (LowPass, LowPass.with_aggressiveness),
-    "dip": (TorqueDip, TorqueDip.with_aggressiveness),
-    "pid": (ActiveDampingPid, ActiveDampingPid.with_aggressiveness),
-    "mpc": (LinearMpc, LinearMpc.with_aggressiveness),
+__all__ = ["REGISTRY", "Entry", "load_settings", "make", "make_tuned", "names", "register"]
+
+
+@dataclass(frozen=True)
+class Entry:
+    """How to build one controller: from its settings (None: the defaults), and at an
+    aggressiveness in (0, 1] (None: it has no such knob)."""
+
+    build: Callable[[Settings | None], Controller]
+    settings_class: type[Settings] | None = None
+    tuned: Callable[[float], Controller] | None = None
+
+
+REGISTRY: dict[str, Entry] = {
+    "none": Entry(lambda _settings: PassThrough()),
+    "ratelimit": Entry(RateLimit, RateLimitSettings, RateLimit.with_aggressiveness),
+    "lashzone": Entry(LashZone, LashZoneSettings, LashZone.with_aggressiveness),
+    "filter": Entry(LowPass, LowPassSettings, LowPass.with_aggressiveness),
+    "dip": Entry(TorqueDip, TorqueDipSettings, TorqueDip.with_aggressiveness),
+    "pid": Entry(ActiveDampingPid, PidSettings, ActiveDampingPid.with_aggressiveness),
+    "mpc": Entry(LinearMpc, MpcSettings, LinearMpc.with_aggressiveness),
 }
 
 
-def register(name: str, factory: Callable[[], Controller],
-             tuned: Callable[[float], Controller] | None = None) -> None:
-    REGISTRY[name] = (factory, tuned)
+def register(name: str, entry: Entry) -> None:
+    REGISTRY[name] = entry
 
 
-def make(name: str) -> Controller:
+def _entry(name: str) -> Entry:
     try:
-        return REGISTRY[name][0]()
+        return REGISTRY[name]
     except KeyError:
         raise ParameterError("controllers", name, f"one of {', '.join(REGISTRY)}") from None
 
 
+def make(name: str, settings: Mapping[str, Settings] | None = None) -> Controller:
+    """The controller ``name``, with its settings from ``settings`` (by name) or its defaults."""
+    entry = _entry(name)
+    return entry.build((settings or {}).get(name))
+
+
 def make_tuned(name: str, aggressiveness: float) -> Controller | None:
     """The controller at an aggressiveness in (0, 1], or None if it has no knob."""
-    if name not in REGISTRY:
-        raise ParameterError("controllers", name, f"one of {', '.join(REGISTRY)}")
-    tuned = REGISTRY[name][1]
+    tuned = _entry(name).tuned
     return None if tuned is None else tuned(aggressiveness)
 
 
 def names() -> list[str]:
     return list(REGISTRY)
+
+
+def load_settings(path: str | os.PathLike[str]) -> dict[str, Settings]:
+    """Read a controller-settings file: ``{name: settings}`` for every table in it."""
+    data = read_toml(path)
+    out: dict[str, Settings] = {}
+    for name, table in data.items():
+        entry = REGISTRY.get(name)
+        if entry is None or entry.settings_class is None:
+            tunable = [n for n, e in REGISTRY.items() if e.settings_class is not None]
+            raise ParameterError(f"{path}: [{name}]", table,
+                                 f"a table named for one of {', '.join(tunable)}")
+        out[name] = entry.settings_class.from_dict(table)
+    return out

@@ -46,6 +46,14 @@ def _load_params(args: argparse.Namespace) -> DrivelineParams:
     return params.with_overrides(_parse_overrides(getattr(args, "set", None) or []))
 
 
+def _controller_settings(args: argparse.Namespace) -> dict:
+    """The ``--controller-settings`` file's tables, by controller name (empty: defaults)."""
+    from torqueshape.controllers import registry
+
+    path = getattr(args, "controller_settings", None)
+    return registry.load_settings(path) if path else {}
+
+
 def cmd_params(args: argparse.Namespace) -> int:
     params = _load_params(args)
     if args.save:
@@ -76,7 +84,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         from torqueshape.controllers import registry
         from torqueshape.experiments.closed_loop import HarnessSettings, run_closed_loop
 
-        ctrl = registry.make(args.controller)
+        ctrl = registry.make(args.controller, _controller_settings(args))
         scenario = scenario.with_parameters(base)
         trace = run_closed_loop(scenario, ctrl, HarnessSettings(
             simulation=settings or SimulationSettings())).trace
@@ -159,15 +167,17 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     names = [c.strip() for c in args.controllers.split(",")] if args.controllers else (
         registry.names())
+    controller_settings = _controller_settings(args)
     for n in names:
-        registry.make(n)  # unknown names fail here, before anything runs
+        registry.make(n, controller_settings)  # unknown names fail here, before anything runs
     scenarios = [load_scenario(p) for p in args.scenarios] if args.scenarios else (
         default_scenarios())
     settings = HarnessSettings(period=args.period)
-    results, rows, sweep_rows = run_comparison(scenarios, names, sweep=args.sweep,
-                                               settings=settings)
+    results, rows, tuning_rows = run_comparison(scenarios, names, tuning=args.tuning,
+                                                settings=settings,
+                                                controller_settings=controller_settings)
     out = Path(args.out)
-    write_outputs(out, results, rows, sweep_rows)
+    write_outputs(out, results, rows, tuning_rows)
     for r in rows:
         m = r.metrics
         print(f"{r.scenario:24s} {r.controller:10s} clunk {m['clunk_rad_s']:6.2f} rad/s  "
@@ -231,6 +241,11 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--set", action="append", metavar="GROUP.FIELD=VALUE",
                         help="override one parameter (repeatable)")
 
+    def controller_settings(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--controller-settings", metavar="FILE.toml",
+                        help="controller settings, one table per controller ([pid], [mpc], "
+                             "...); the rest keep their defaults")
+
     sp = sub.add_parser("params", help="print the plant parameter table")
     common(sp)
     sp.add_argument("--save", metavar="FILE.toml", help="write the parameters to TOML instead")
@@ -241,6 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
     sp.add_argument("--step", type=float, help="RK4 sub-step [s] (default 5e-4)")
     sp.add_argument("--controller", help="run closed loop with this controller")
+    controller_settings(sp)
     common(sp)
     sp.set_defaults(func=cmd_simulate)
 
@@ -248,9 +264,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("scenarios", nargs="*", help="scenario TOML files (default: seed traversals)")
     sp.add_argument("--controllers", help="comma-separated names (default: all registered)")
     sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    sp.add_argument("--sweep", action="store_true",
-                    help="sweep each tunable controller's aggressiveness (pareto.png)")
+    sp.add_argument("--tuning", action="store_true",
+                    help="also run each tunable controller at its tuning levels (tuning.csv, "
+                         "pareto.png)")
     sp.add_argument("--period", type=float, default=0.01, help="controller period [s]")
+    controller_settings(sp)
     sp.set_defaults(func=cmd_compare)
 
     sp = sub.add_parser("limits", help="fastest traversal and shuffle floor of tip-ins")

@@ -7,19 +7,20 @@ import io
 import json
 import math
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 from torqueshape.controllers import registry
 from torqueshape.core.atomic import atomic_write_text
+from torqueshape.core.settings import Settings
 from torqueshape.experiments.closed_loop import ClosedLoopResult, HarnessSettings, run_closed_loop
 from torqueshape.experiments.metrics import METRIC_NAMES, drivability_metrics
 from torqueshape.experiments.scenario import Scenario, scenario_by_name
 from torqueshape.plant.steady_state import solve_operating_point
 
 DEFAULT_SCENARIOS = ("tip-in-traversal-500", "tip-in-traversal-1000", "tip-out-traversal-150")
-SWEEP_LEVELS = (0.05, 0.15, 0.3, 0.45, 0.6, 0.75, 0.9, 1.0)
+TUNING_LEVELS = (0.05, 0.15, 0.3, 0.45, 0.6, 0.75, 0.9, 1.0)
 HEADLINE = ("clunk_rad_s", "impact_torque_rate_nm_s", "jerk_peak_m_s3", "shuffle_p2p_m_s2",
             "shuffle_residual_p2p_m_s2", "vdv_m_s175", "response_time_s", "traversal_time_s",
             "fallbacks")
@@ -84,30 +85,32 @@ class Progress:
         self.stream.flush()
 
 
-def run_comparison(scenarios: list[Scenario], controllers: list[str], *, sweep: bool = False,
+def run_comparison(scenarios: list[Scenario], controllers: list[str], *, tuning: bool = False,
                    settings: HarnessSettings | None = None,
-                   progress: Callable[[str], None] | None = None):
-    """Runs, metric rows and sweep rows (the latter only with ``sweep``)."""
+                   progress: Callable[[str], None] | None = None,
+                   controller_settings: Mapping[str, Settings] | None = None):
+    """Runs, metric rows and tuning rows: every tunable controller at each of
+    :data:`TUNING_LEVELS` of its aggressiveness (only with ``tuning``)."""
     tunable = [c for c in controllers if registry.make_tuned(c, 1.0) is not None]
-    total = len(scenarios) * (len(controllers) + (len(tunable) * len(SWEEP_LEVELS) if sweep
+    total = len(scenarios) * (len(controllers) + (len(tunable) * len(TUNING_LEVELS) if tuning
                                                   else 0))
     progress = progress or Progress(total)
     results: dict[tuple[str, str], ClosedLoopResult] = {}
-    rows, sweep_rows = [], []
+    rows, tuning_rows = [], []
     for scn in scenarios:
         ref = reference_acceleration(scn)
         for name in controllers:
-            res = run_closed_loop(scn, registry.make(name), settings)
+            res = run_closed_loop(scn, registry.make(name, controller_settings), settings)
             results[(scn.name, name)] = res
             rows.append(_row(res, ref))
             progress(f"{scn.name} × {name}")
-        if sweep:
+        if tuning:
             for name in tunable:
-                for a in SWEEP_LEVELS:
+                for a in TUNING_LEVELS:
                     res = run_closed_loop(scn, registry.make_tuned(name, a), settings)
-                    sweep_rows.append(_row(res, ref, a))
+                    tuning_rows.append(_row(res, ref, a))
                     progress(f"{scn.name} × {name} @ {a:.2f}")
-    return results, rows, sweep_rows
+    return results, rows, tuning_rows
 
 
 def _fmt(v: float) -> str:
@@ -183,7 +186,7 @@ def overlay_figure(scn: str, results: dict[tuple[str, str], ClosedLoopResult]):
     return fig
 
 
-def pareto_figure(rows: list[Row], sweep_rows: list[Row]):
+def pareto_figure(rows: list[Row], tuning_rows: list[Row]):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -192,10 +195,10 @@ def pareto_figure(rows: list[Row], sweep_rows: list[Row]):
     scns = list(dict.fromkeys(r.scenario for r in rows))
     fig, axes = plt.subplots(1, len(scns), figsize=(6 * len(scns), 5), squeeze=False)
     for ax, scn in zip(axes[0], scns, strict=True):
-        for name in dict.fromkeys(r.controller for r in sweep_rows if r.scenario == scn):
+        for name in dict.fromkeys(r.controller for r in tuning_rows if r.scenario == scn):
             pts = sorted((r.metrics["response_time_s"], r.metrics["clunk_rad_s"])
-                         for r in sweep_rows if r.scenario == scn and r.controller == name)
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=4, label=f"{name} sweep")
+                         for r in tuning_rows if r.scenario == scn and r.controller == name)
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=4, label=f"{name} tuning")
         for r in rows:
             if r.scenario == scn:
                 ax.plot(r.metrics["response_time_s"], r.metrics["clunk_rad_s"], "k*", ms=10)
@@ -211,23 +214,23 @@ def pareto_figure(rows: list[Row], sweep_rows: list[Row]):
     return fig
 
 
-def write_outputs(out: Path, results, rows: list[Row], sweep_rows: list[Row]) -> None:
+def write_outputs(out: Path, results, rows: list[Row], tuning_rows: list[Row]) -> None:
     """Render everything first, then write each file atomically."""
     from torqueshape.experiments.plots import save_figure
 
     summary = summary_markdown(rows)
     metrics_json = json.dumps({"runs": [r.flat() for r in rows],
-                               "sweep": [r.flat() for r in sweep_rows]}, indent=2,
+                               "tuning": [r.flat() for r in tuning_rows]}, indent=2,
                               default=lambda v: None if isinstance(v, float) and math.isnan(v)
                               else float(v))
     metrics_csv = rows_csv(rows)
     figures = {f"overlay_{s}.png": overlay_figure(s, results)
                for s in dict.fromkeys(r.scenario for r in rows)}
-    figures["pareto.png"] = pareto_figure(rows, sweep_rows)
+    figures["pareto.png"] = pareto_figure(rows, tuning_rows)
     atomic_write_text(out / "metrics.csv", metrics_csv)
     atomic_write_text(out / "metrics.json", metrics_json)
-    if sweep_rows:
-        atomic_write_text(out / "sweep.csv", rows_csv(sweep_rows))
+    if tuning_rows:
+        atomic_write_text(out / "tuning.csv", rows_csv(tuning_rows))
     atomic_write_text(out / "summary.md", summary)
     for name, fig in figures.items():
         save_figure(fig, out / name)

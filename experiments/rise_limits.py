@@ -27,11 +27,10 @@ The constraints are never tighter than the run itself: T_min is at most the run'
 twist torque on the model, o at least the run's own overshoot (and 2% of |Δa|, the model's
 steady-state offset), so the run's own commands are a candidate and the floor compares rises
 no more surging, no closer to the flank than the run's. Unlike
-:func:`torqueshape.experiments.limits.shuffle_floor` the acceleration may fall back: the landing's
-ring is
-already in the state. At T_min = 0 the optimum holds the lumped shaft at the edge of contact
-and the full plant's final drive opens again (8th gear: a rattle, shuffle −12% replayed as it
-is, −37% after three corrections, against −60% at 20 N·m), hence the margin.
+:func:`torqueshape.experiments.limits.shuffle_floor` the acceleration may fall back: the
+landing's ring is already in the state. At T_min = 0 the optimum holds the lumped shaft at the
+edge of contact and the full plant's final drive opens again (a rattle, which costs far more
+shuffle than the margin does), hence the margin.
 
 The optimum is replayed on the full plant (the run's commands up to t_s, the optimum's after)
 and its harness metrics are reported next to the model's floor; :func:`rise_floor` can feed

@@ -10,8 +10,9 @@ lumped value is computed from the full parameter set:
   s_i of the whole (compliance up to it / total), so its inertia enters the 2×2 mass matrix
   with weights [(1−s)², s(1−s); s(1−s), s²]. The equivalent two-inertia pair keeps the total
   inertia and that Ritz model's frequency: J₁ + J₂ = ΣJ and 1/J₁ + 1/J₂ = ω²/k.
-  (Lumping each inertia wholly to one side misses the 5th-gear shuffle by 5%-13%, the 10th
-  by 24%-42%; Ritz stays within 2% at every gear.)
+  (Lumping each inertia wholly to one side misses the shuffle frequency, the more so in the
+  high gears; the Ritz pair follows the full linearization at every gear, as
+  ``torqueshape reduce --report`` tabulates.)
 - **Damping** c: Ritz modal damping of the relative dampers, Σ c_j·(Δs_j)²/ratio_j², with the
   converter's slip slope 2κω in parallel to the damper; c = 2·k·ζ/ω of the equivalent pair.
   Absolute viscous losses (spin drag, bearing) go to J₁, road-load slope to J₂. The

@@ -67,3 +67,30 @@ def test_simulate_one_closed_loop_and_refuse_an_unknown_controller(tmp_path, cap
     bad = tmp_path / "bad"
     assert main(["simulate", "--controller", "nope", "--out", str(bad)]) == 2
     assert "nope" in capsys.readouterr().err and not bad.exists()
+
+
+def test_controller_settings_file_sets_each_controllers_own_table(tmp_path):
+    from torqueshape.controllers import registry
+
+    path = tmp_path / "controllers.toml"
+    path.write_text("[pid]\nlanding_clunk = 0.6\n\n[lashzone]\nslow_rate = 300.0\n")
+    settings = registry.load_settings(path)
+    assert registry.make("pid", settings).settings.landing_clunk == 0.6
+    assert registry.make("lashzone", settings).settings.slow_rate == 300.0
+    assert registry.make("mpc", settings).settings == registry.make("mpc").settings
+
+
+@pytest.mark.parametrize("text,needle", [
+    ("[pid]\nlanding_clunk = -1\n", "pid.landing_clunk"),
+    ("[pid]\nlanding = 1.0\n", "pid.landing"),
+    ("[none]\nx = 1\n", "[none]"),
+    ("[pid\n", "valid TOML"),
+])
+def test_bad_controller_settings_exit_2_before_anything_runs(tmp_path, capsys, text, needle):
+    path = tmp_path / "controllers.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    assert main(["compare", "--controller-settings", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and needle in err and "Traceback" not in err
+    assert not out.exists()

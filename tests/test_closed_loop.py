@@ -145,12 +145,12 @@ def test_bad_controller_options_fail_at_construction():
         registry.make("pidd")
 
 
-def test_comparison_with_sweep_produces_rows(tip_in):
-    _, rows, sweep = run_comparison([tip_in], ["none", "lashzone"], sweep=True,
+def test_comparison_with_tuning_produces_rows(tip_in):
+    _, rows, tuning = run_comparison([tip_in], ["none", "lashzone"], tuning=True,
                                     progress=lambda _: None)
     assert [r.controller for r in rows] == ["none", "lashzone"]
     lz = sorted((r.aggressiveness, r.metrics["response_time_s"], r.metrics["clunk_rad_s"])
-                for r in sweep if r.controller == "lashzone")
+                for r in tuning if r.controller == "lashzone")
     assert len(lz) >= 5
     # the gentlest setting responds slowest (NaN: not within the run at all)
     assert math.isnan(lz[0][1]) or lz[0][1] > lz[-1][1]

@@ -61,16 +61,16 @@ def _same_json(a, b, where: str = "") -> None:
 @pytest.mark.parametrize("file", SCENARIO_FILES)
 def test_compare_matches_the_golden_rows(file, tmp_path):
     out = tmp_path / "compare"
-    assert main(["compare", str(SCENARIOS / file), "--sweep", "--out", str(out)]) == 0
+    assert main(["compare", str(SCENARIOS / file), "--tuning", "--out", str(out)]) == 0
     name = _scenario_name(file)
-    for ours, golden in (("metrics.csv", "metrics.csv"), ("sweep.csv", "tuning.csv")):
+    for ours, golden in (("metrics.csv", "metrics.csv"), ("tuning.csv", "tuning.csv")):
         want = [r for r in _rows(GOLDEN / golden) if r["scenario"] == name]
         assert want, f"no golden rows for {name}"
         assert _rows(out / ours) == want
     # and at full precision
     ours = json.loads((out / "metrics.json").read_text())
     golden = json.loads((GOLDEN / "metrics.json").read_text())
-    for key, golden_key in (("runs", "runs"), ("sweep", "sweep")):
+    for key, golden_key in (("runs", "runs"), ("tuning", "tuning")):
         want = [{k: v for k, v in r.items() if k not in WALL_CLOCK}
                 for r in golden[golden_key] if r["scenario"] == name]
         _same_json([{k: v for k, v in r.items() if k not in WALL_CLOCK} for r in ours[key]], want)

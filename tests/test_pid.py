@@ -199,7 +199,7 @@ def test_eighth_gear_meets_clunk_shuffle_and_jerk():
                    "closure at +303 ms (about 5 ms to spare), and its rise follows the "
                    "request: 202 ms; the best rise from that closure (rise_limits) is 1% "
                    "inside the bound, as an offline plant-corrected bang-bang sequence "
-                   "(docs/pid.md)")
+                   "(CHANGELOG.md, 0.1.0: PID)")
 def test_eighth_gear_response_target():
     _, m, base = _targets("tip-in-gear8-500")
     assert _unmet(m, base, "response_time_s") == []
