@@ -19,6 +19,13 @@ import numpy as np
 
 from torqueshape.plant.parameters import DrivelineParams
 
+__all__ = [
+    "Controller",
+    "ControllerContext",
+    "Measurement",
+    "rate_limit",
+]
+
 
 @dataclass(frozen=True)
 class ControllerContext:

@@ -13,6 +13,18 @@ from dataclasses import dataclass
 from torqueshape.controllers.base import Controller, ControllerContext, Measurement, rate_limit
 from torqueshape.core.settings import Settings, number, positive
 
+__all__ = [
+    "LashZone",
+    "LashZoneSettings",
+    "LowPass",
+    "LowPassSettings",
+    "PassThrough",
+    "RateLimit",
+    "RateLimitSettings",
+    "TorqueDip",
+    "TorqueDipSettings",
+]
+
 
 class PassThrough(Controller):
     """``none``: the request goes straight to the engine."""

@@ -61,6 +61,24 @@ from torqueshape.reduced.discretize import DiscretePWA, discretize
 from torqueshape.reduced.two_inertia import TwoInertiaParams
 from torqueshape.reduced.validate import build_reduced
 
+__all__ = [
+    "PREVIEWS",
+    "RISE_RATE_FLOOR",
+    "SOLVERS",
+    "LinearMpc",
+    "MpcProblem",
+    "MpcSettings",
+    "build_problem",
+    "compiled_step",
+    "daqp_build_flags",
+    "daqp_files",
+    "parameter_vector",
+    "reduced_state",
+    "rise_shaped",
+    "solver_options",
+    "step_function",
+]
+
 SOLVERS = ("daqp", "qpoases", "osqp", "qrqp")
 RISE_RATE_FLOOR = 300.0  # N·m/s: the slowest post-closure rise, whatever the pedal's pace
 PREVIEWS = ("hold", "ramp")

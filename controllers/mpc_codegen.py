@@ -46,6 +46,15 @@ from torqueshape.controllers.mpc import (
 from torqueshape.core.errors import ParameterError
 from torqueshape.plant.parameters import DrivelineParams, validate_gear
 
+__all__ = [
+    "CODEGEN_SOLVERS",
+    "FUNCTION_NAME",
+    "build_command",
+    "compile_shared",
+    "generate",
+    "step_for_gear",
+]
+
 CODEGEN_SOLVERS = ("daqp",)
 FUNCTION_NAME = "torqueshape_mpc_step"
 

@@ -46,6 +46,22 @@ import numpy as np
 from torqueshape.core.jit import compile_function
 from torqueshape.reduced.discretize import DiscretePWA
 
+__all__ = [
+    "MODE_CODES",
+    "MODE_ORDER",
+    "PARAMETERS",
+    "QP_INPUTS",
+    "QP_OUTPUTS",
+    "QpShape",
+    "driver_direction",
+    "mode_code",
+    "model_arguments",
+    "prediction_function",
+    "qp_data_function",
+    "schedule_function",
+    "shape_of",
+]
+
 MODE_ORDER = ("positive", "gap_final_drive", "gap_transmission", "negative")
 MODE_CODES = (2.0, 1.0, -1.0, -2.0)  # how a schedule reports each mode
 PARAMETERS = ("half_gap", "flank", "impact_ratio", "w_request", "w_delivered", "w_rate",
@@ -253,6 +269,38 @@ def prediction_function(shape: QpShape) -> ca.Function:
     return _build(shape, False)[1]
 
 
+def _qp_matrices(N: int, P: dict, r, last, R, Phi, Trow, off_dw, off_T, rows):
+    """H, g, A and the bounds of the condensed QP over (U, slacks), from the condensed
+    prediction (R, Φ, T rows and their offsets) and the per-stage flags of the bound rows."""
+    contact, on, coef, slack_sign, arr_up, arr_down, hi, lo, arr_lo, arr_hi = rows
+    D = ca.sparsify(ca.DM(np.eye(N) - np.eye(N, k=-1)))
+    e0 = ca.DM.zeros(N)
+    e0[0] = 1.0
+    Wc = P["w_twist_rate"] * contact
+    H_uu = (2 * P["w_request"] * ca.DM.eye(N) + 2 * P["w_rate"] * ca.mtimes(D.T, D)
+            + 2 * ca.mtimes(R.T, R * ca.repmat(Wc, 1, N))
+            + 2 * P["w_delivered"] * ca.mtimes(Trow.T, Trow))
+    g_u = (-2 * P["w_request"] * r - 2 * P["w_rate"] * last * e0
+           + 2 * ca.mtimes(R.T, Wc * off_dw.T)
+           + 2 * P["w_delivered"] * ca.mtimes(Trow.T, off_T.T - r))
+    # one slack per stage, shared by its landing and arrival bounds (an ℓ₁ exact penalty)
+    H = ca.blockcat([[H_uu, ca.MX(N, N)], [ca.MX(N, N), 2 * ca.DM.eye(N)]])
+    g = ca.vertcat(g_u, P["slack_penalty"] * ca.DM.ones(N))
+    speed_rows = R * ca.repmat(on, 1, N) + Phi * ca.repmat(coef, 1, N)
+    A = ca.vertcat(
+        ca.horzcat(D, ca.MX(N, N)),
+        ca.horzcat(speed_rows, ca.diag(slack_sign)),
+        ca.horzcat(Phi * ca.repmat(arr_up + arr_down, 1, N), ca.diag(arr_up - arr_down)),
+    )
+    step = P["rate_step"]
+    ones = ca.DM.ones(N)
+    lba = ca.vertcat(-step * ones + last * e0, lo, arr_lo)
+    uba = ca.vertcat(step * ones + last * e0, hi, arr_hi)
+    lbx = ca.vertcat(P["torque_min"] * ones, ca.DM.zeros(N))
+    ubx = ca.vertcat(P["torque_max"] * ones, ca.inf * ones)
+    return H, g, A, lba, uba, lbx, ubx
+
+
 @functools.cache
 def _build(shape: QpShape, jit: bool) -> tuple[ca.Function, ca.Function]:
     """The QP data and the condensed prediction from one graph (:func:`qp_data_function`).
@@ -293,31 +341,9 @@ def _build(shape: QpShape, jit: bool) -> tuple[ca.Function, ca.Function]:
     Phi = ca.project(Phit.T, tri)
     Trow = ca.project(Tt.T, tri)
 
-    D = ca.sparsify(ca.DM(np.eye(N) - np.eye(N, k=-1)))
-    e0 = ca.DM.zeros(N)
-    e0[0] = 1.0
-    Wc = P["w_twist_rate"] * contact
-    H_uu = (2 * P["w_request"] * ca.DM.eye(N) + 2 * P["w_rate"] * ca.mtimes(D.T, D)
-            + 2 * ca.mtimes(R.T, R * ca.repmat(Wc, 1, N))
-            + 2 * P["w_delivered"] * ca.mtimes(Trow.T, Trow))
-    g_u = (-2 * P["w_request"] * r - 2 * P["w_rate"] * last * e0
-           + 2 * ca.mtimes(R.T, Wc * off_dw.T)
-           + 2 * P["w_delivered"] * ca.mtimes(Trow.T, off_T.T - r))
-    # one slack per stage, shared by its landing and arrival bounds (an ℓ₁ exact penalty)
-    H = ca.blockcat([[H_uu, ca.MX(N, N)], [ca.MX(N, N), 2 * ca.DM.eye(N)]])
-    g = ca.vertcat(g_u, P["slack_penalty"] * ca.DM.ones(N))
-    speed_rows = R * ca.repmat(on, 1, N) + Phi * ca.repmat(coef, 1, N)
-    A = ca.vertcat(
-        ca.horzcat(D, ca.MX(N, N)),
-        ca.horzcat(speed_rows, ca.diag(slack_sign)),
-        ca.horzcat(Phi * ca.repmat(arr_up + arr_down, 1, N), ca.diag(arr_up - arr_down)),
-    )
-    step = P["rate_step"]
-    ones = ca.DM.ones(N)
-    lba = ca.vertcat(-step * ones + last * e0, lo, arr_lo)
-    uba = ca.vertcat(step * ones + last * e0, hi, arr_hi)
-    lbx = ca.vertcat(P["torque_min"] * ones, ca.DM.zeros(N))
-    ubx = ca.vertcat(P["torque_max"] * ones, ca.inf * ones)
+    H, g, A, lba, uba, lbx, ubx = _qp_matrices(
+        N, P, r, last, R, Phi, Trow, off_dw, off_T,
+        (contact, on, coef, slack_sign, arr_up, arr_down, hi, lo, arr_lo, arr_hi))
     modes = ca.mtimes(ca.DM(MODE_CODES).T, ca.horzcat(w_k, w_next[:, N - 1])).T
     ins = [z0, plan, r, last, *A_in, *B_m, *f_m, p]
     data = ca.Function("mpc_qp_data", ins, [H, g, A, lba, uba, lbx, ubx, modes],

@@ -74,6 +74,14 @@ from torqueshape.plant.modes import transmission_open_ring
 from torqueshape.reduced.two_inertia import TwoInertiaParams
 from torqueshape.reduced.validate import build_reduced
 
+__all__ = [
+    "SHAPERS",
+    "ActiveDampingPid",
+    "Mode",
+    "PidModel",
+    "PidSettings",
+]
+
 SHAPERS = ("rate", "ramp", "zv")
 
 

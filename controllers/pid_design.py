@@ -28,6 +28,18 @@ from torqueshape.plant.parameters import DrivelineParams, validate_gear
 from torqueshape.reduced.discretize import discretize
 from torqueshape.reduced.validate import build_reduced
 
+__all__ = [
+    "DERIVATIVE_FILTER_S",
+    "MIN_GAIN_MARGIN_DB",
+    "MIN_PHASE_MARGIN_DEG",
+    "PidDesign",
+    "closed_loop_matrix",
+    "design_gains",
+    "design_model",
+    "loop_response",
+    "margins",
+]
+
 MIN_GAIN_MARGIN_DB = 6.0
 MIN_PHASE_MARGIN_DEG = 45.0
 DERIVATIVE_FILTER_S = 0.01

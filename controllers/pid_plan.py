@@ -31,6 +31,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+__all__ = [
+    "CrossingModel",
+    "Plan",
+    "pedal_landing",
+    "plan_push",
+    "predict_landing",
+]
+
 
 @dataclass(frozen=True)
 class CrossingModel:

@@ -4,6 +4,11 @@ from __future__ import annotations
 
 from typing import Any
 
+__all__ = [
+    "OperatingPointError",
+    "ParameterError",
+]
+
 
 class ParameterError(ValueError):
     """A parameter (or operating-point) value outside its allowed range.

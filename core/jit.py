@@ -17,6 +17,12 @@ import warnings
 import casadi as ca
 import numpy as np
 
+__all__ = [
+    "Buffered",
+    "compile_external",
+    "compile_function",
+]
+
 # Generated C goes to the temp folder (never the user's working folder), with a unique suffix.
 _JIT_OPTS = {
     "cse": True,  # shared subexpressions (unrolled RK4 sub-steps: ~11% fewer operations)

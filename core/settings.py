@@ -42,11 +42,14 @@ from torqueshape.core.errors import ParameterError
 
 __all__ = [
     "Settings",
+    "Spec",
     "choice",
     "flag",
     "integer",
+    "nonnegative",
     "number",
     "numbers",
+    "positive",
     "read_toml",
 ]
 

@@ -3,6 +3,9 @@
 Bad input (unknown option, invalid parameter or scenario, an operating point the plant cannot
 hold) prints one ``error: ...`` line naming the field and exits with code 2, without a
 traceback and without writing anything. Outputs are written atomically.
+
+Each command imports what it runs when it runs, so ``--help`` and a bad option answer before
+CasADi and matplotlib load.
 """
 
 from __future__ import annotations
@@ -16,6 +19,20 @@ from pathlib import Path
 from torqueshape.core.errors import OperatingPointError, ParameterError
 from torqueshape.core.units import REFERENCE_ENGINE_SPEED_RPM, rad_to_deg, rpm_to_rad_s
 from torqueshape.plant.parameters import DrivelineParams
+
+__all__ = [
+    "EXIT_BAD_INPUT",
+    "build_parser",
+    "cmd_compare",
+    "cmd_limits",
+    "cmd_mpc_codegen",
+    "cmd_params",
+    "cmd_pid_design",
+    "cmd_reduce",
+    "cmd_reproduce",
+    "cmd_simulate",
+    "main",
+]
 
 EXIT_BAD_INPUT = 2
 
@@ -232,55 +249,66 @@ def cmd_pid_design(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="torqueshape", description="Model-predictive torque shaping of drivelines.")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+def _common(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument("--params", metavar="FILE.toml", help="parameter file (default: F-150)")
+    sp.add_argument("--set", action="append", metavar="GROUP.FIELD=VALUE",
+                    help="override one parameter (repeatable)")
 
-    def common(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("--params", metavar="FILE.toml", help="parameter file (default: F-150)")
-        sp.add_argument("--set", action="append", metavar="GROUP.FIELD=VALUE",
-                        help="override one parameter (repeatable)")
 
-    def controller_settings(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("--controller-settings", metavar="FILE.toml",
-                        help="controller settings, one table per controller ([pid], [mpc], "
-                             "...); the rest keep their defaults")
+def _controller_settings_option(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument("--controller-settings", metavar="FILE.toml",
+                    help="controller settings, one table per controller ([pid], [mpc], "
+                         "...); the rest keep their defaults")
 
+
+def _out(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+
+
+def _add_run_commands(sub) -> None:
+    """params, simulate, compare, reproduce."""
     sp = sub.add_parser("params", help="print the plant parameter table")
-    common(sp)
+    _common(sp)
     sp.add_argument("--save", metavar="FILE.toml", help="write the parameters to TOML instead")
     sp.set_defaults(func=cmd_params)
 
     sp = sub.add_parser("simulate", help="simulate a scenario open loop")
     sp.add_argument("scenario", nargs="?", help="scenario TOML (default: seed 3.1.2.2 tip-in)")
-    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    _out(sp)
     sp.add_argument("--step", type=float, help="RK4 sub-step [s] (default 5e-4)")
     sp.add_argument("--controller", help="run closed loop with this controller")
-    controller_settings(sp)
-    common(sp)
+    _controller_settings_option(sp)
+    _common(sp)
     sp.set_defaults(func=cmd_simulate)
 
     sp = sub.add_parser("compare", help="every controller on every scenario, closed loop")
     sp.add_argument("scenarios", nargs="*", help="scenario TOML files (default: seed traversals)")
     sp.add_argument("--controllers", help="comma-separated names (default: all registered)")
-    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    _out(sp)
     sp.add_argument("--tuning", action="store_true",
                     help="also run each tunable controller at its tuning levels (tuning.csv, "
                          "pareto.png)")
     sp.add_argument("--period", type=float, default=0.01, help="controller period [s]")
-    controller_settings(sp)
+    _controller_settings_option(sp)
     sp.set_defaults(func=cmd_compare)
 
+    sp = sub.add_parser("reproduce", help="run the seed's seven scenarios and check its claims")
+    _out(sp)
+    sp.set_defaults(func=cmd_reproduce)
+
+
+def _add_design_commands(sub) -> None:
+    """limits, pid-design, reduce, mpc-codegen."""
     sp = sub.add_parser("limits", help="fastest traversal and shuffle floor of tip-ins")
     sp.add_argument("scenarios", nargs="*",
                     help="tip-in scenario TOML files (default: the seed traversal tip-ins)")
-    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    _out(sp)
     sp.set_defaults(func=cmd_limits)
 
     sp = sub.add_parser("pid-design", help="active-damping gains and margins per gear")
     sp.add_argument("--gear", default="all", help="gear 1..10, R, or all (default)")
     sp.add_argument("--sample-time", type=float, default=0.01, help="controller period [s]")
-    common(sp)
+    _common(sp)
     sp.set_defaults(func=cmd_pid_design)
 
     sp = sub.add_parser("reduce", help="derive, validate and export the reduced model")
@@ -292,24 +320,27 @@ def build_parser() -> argparse.ArgumentParser:
                     help="delivered torque at the point [N·m] (default: cruise)")
     sp.add_argument("--contact", default="positive", help="positive or negative")
     sp.add_argument("--sample-time", type=float, default=0.01, help="ZOH sample time [s]")
-    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    _out(sp)
     sp.add_argument("--report", action="store_true", help="also write the validation report")
     sp.add_argument("--no-fmu", action="store_true", help="skip the FMU")
-    common(sp)
+    _common(sp)
     sp.set_defaults(func=cmd_reduce)
 
     sp = sub.add_parser("mpc-codegen", help="C code for one MPC step of one gear")
     sp.add_argument("--gear", default="5", help="gear 1..10 or R (default 5)")
-    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    _out(sp)
     sp.add_argument("--solver", default="daqp", help="QP solver in the C code: daqp")
     sp.add_argument("--horizon", type=int, default=30, help="horizon [steps] (default 30)")
     sp.add_argument("--sample-time", type=float, default=0.01, help="controller period [s]")
-    common(sp)
+    _common(sp)
     sp.set_defaults(func=cmd_mpc_codegen)
 
-    sp = sub.add_parser("reproduce", help="run the seed's seven scenarios and check its claims")
-    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    sp.set_defaults(func=cmd_reproduce)
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="torqueshape", description="Model-predictive torque shaping of drivelines.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_run_commands(sub)
+    _add_design_commands(sub)
     return p
 
 

@@ -27,6 +27,13 @@ from torqueshape.experiments.scenario import Scenario
 from torqueshape.plant.simulate import SimulationSettings, Simulator
 from torqueshape.plant.trace import Trace
 
+__all__ = [
+    "ClosedLoopResult",
+    "HarnessSettings",
+    "measure",
+    "run_closed_loop",
+]
+
 
 @dataclass(frozen=True)
 class HarnessSettings(Settings):

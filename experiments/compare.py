@@ -16,8 +16,26 @@ from torqueshape.core.atomic import atomic_write_text
 from torqueshape.core.settings import Settings
 from torqueshape.experiments.closed_loop import ClosedLoopResult, HarnessSettings, run_closed_loop
 from torqueshape.experiments.metrics import METRIC_NAMES, drivability_metrics
+from torqueshape.experiments.plots import save_figure
 from torqueshape.experiments.scenario import Scenario, scenario_by_name
 from torqueshape.plant.steady_state import solve_operating_point
+
+__all__ = [
+    "DEFAULT_SCENARIOS",
+    "HEADLINE",
+    "TUNING_LEVELS",
+    "Progress",
+    "Row",
+    "default_scenarios",
+    "metrics_row",
+    "overlay_figure",
+    "pareto_figure",
+    "reference_acceleration",
+    "rows_csv",
+    "run_comparison",
+    "summary_markdown",
+    "write_outputs",
+]
 
 DEFAULT_SCENARIOS = ("tip-in-traversal-500", "tip-in-traversal-1000", "tip-out-traversal-150")
 TUNING_LEVELS = (0.05, 0.15, 0.3, 0.45, 0.6, 0.75, 0.9, 1.0)
@@ -58,7 +76,10 @@ class Row:
                 "aggressiveness": self.aggressiveness, **self.metrics}
 
 
-def _row(res: ClosedLoopResult, ref: tuple[float, float], aggressiveness=None) -> Row:
+def metrics_row(res: ClosedLoopResult, ref: tuple[float, float],
+                aggressiveness: float | None = None) -> Row:
+    """The metrics of one closed-loop run against ``ref`` = (t_change, a_final), the
+    reference of :func:`reference_acceleration`, as one row of the comparison."""
     s = res.scenario
     m = drivability_metrics(res.trace, t_change=ref[0], a_final=ref[1],
                             gear_ratio=s.params().gear_ratio(s.gear), window=s.metrics_window,
@@ -102,13 +123,13 @@ def run_comparison(scenarios: list[Scenario], controllers: list[str], *, tuning:
         for name in controllers:
             res = run_closed_loop(scn, registry.make(name, controller_settings), settings)
             results[(scn.name, name)] = res
-            rows.append(_row(res, ref))
+            rows.append(metrics_row(res, ref))
             progress(f"{scn.name} × {name}")
         if tuning:
             for name in tunable:
                 for a in TUNING_LEVELS:
                     res = run_closed_loop(scn, registry.make_tuned(name, a), settings)
-                    tuning_rows.append(_row(res, ref, a))
+                    tuning_rows.append(metrics_row(res, ref, a))
                     progress(f"{scn.name} × {name} @ {a:.2f}")
     return results, rows, tuning_rows
 
@@ -216,8 +237,6 @@ def pareto_figure(rows: list[Row], tuning_rows: list[Row]):
 
 def write_outputs(out: Path, results, rows: list[Row], tuning_rows: list[Row]) -> None:
     """Render everything first, then write each file atomically."""
-    from torqueshape.experiments.plots import save_figure
-
     summary = summary_markdown(rows)
     metrics_json = json.dumps({"runs": [r.flat() for r in rows],
                                "tuning": [r.flat() for r in tuning_rows]}, indent=2,

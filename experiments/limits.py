@@ -24,15 +24,39 @@ from dataclasses import asdict, dataclass, field
 import casadi as ca
 import numpy as np
 
+from torqueshape.controllers import registry
+from torqueshape.controllers.mpc import reduced_state
 from torqueshape.core.errors import ParameterError
+from torqueshape.experiments.closed_loop import run_closed_loop
+from torqueshape.experiments.compare import metrics_row, reference_acceleration
 from torqueshape.experiments.metrics import (
     DEFAULT_CUTOFF_HZ,
     RESPONSE_FRACTION,
     SHUFFLE_WINDOW_S,
     oscillation,
 )
+from torqueshape.experiments.open_loop import initial_point
 from torqueshape.experiments.rise_limits import RiseFloor, rise_floor
 from torqueshape.experiments.scenario import Scenario
+from torqueshape.plant.model import DrivelineModel
+from torqueshape.reduced.two_inertia import ENGINE_SPEED, LASH_ANGLE, WHEEL_SPEED
+from torqueshape.reduced.validate import build_reduced
+
+__all__ = [
+    "CLUNK_CUTS",
+    "RESPONSE_ALLOWANCES_S",
+    "RISE_ALLOWANCE_S",
+    "TipInLimits",
+    "TraversalBound",
+    "check_tip_in",
+    "fastest_traversal",
+    "floor_curve",
+    "limits_figure",
+    "limits_markdown",
+    "shuffle_floor",
+    "start_acceleration",
+    "tip_in_limits",
+]
 
 
 @dataclass(frozen=True)
@@ -58,23 +82,15 @@ class TraversalBound:
 
 def _start(scenario: Scenario):
     """(params, reduced model, z0): z0 the settled state at the request change, reduced."""
-    from torqueshape.controllers.mpc import reduced_state
-    from torqueshape.experiments.open_loop import initial_point
-    from torqueshape.plant.simulate import Simulator
-    from torqueshape.reduced.validate import build_reduced
-
     params = scenario.params()
     op = initial_point(scenario, params)
-    names = Simulator(params, scenario.gear).model.state_names
-    z0 = reduced_state(names, op.x, params, scenario.gear)
+    z0 = reduced_state(DrivelineModel.state_names, op.x, params, scenario.gear)
     red = build_reduced(params, scenario.gear)
     return params, red, z0
 
 
 def start_acceleration(scenario: Scenario) -> float:
     """The settled vehicle acceleration the scenario starts from [m/s²]."""
-    from torqueshape.experiments.open_loop import initial_point
-
     return float(initial_point(scenario, scenario.params()).acceleration)
 
 
@@ -83,10 +99,87 @@ def check_tip_in(scenario: Scenario):
     ends asking for positive torque; anything else fails with a ParameterError."""
     params, red, z0 = _start(scenario)
     final = float(scenario.request()(scenario.duration))
-    if not (z0[2] < -red.lumped.half_gap and final > 0):
+    if not (z0[LASH_ANGLE] < -red.lumped.half_gap and final > 0):
         raise ParameterError("limits.scenario", scenario.name,
                              "a tip-in that starts on the negative flank and ends above 0 N·m")
     return params, red, z0
+
+
+def _rk4(modes, mode: str, x, u, h, n: int = 4):
+    """n RK4 steps of ż = A_m z + B_m u + f_m over h, u held (symbolic or numeric)."""
+    A, B, f = (ca.DM(getattr(modes[mode], k)) for k in "ABf")
+
+    def rhs(y):
+        return ca.mtimes(A, y) + B * u + f
+
+    hh = h / n
+    for _ in range(n):
+        k1 = rhs(x)
+        k2 = rhs(x + hh / 2 * k1)
+        k3 = rhs(x + hh / 2 * k2)
+        k4 = rhs(x + hh * k3)
+        x = x + hh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def _traversal_problem(modes, x, L, intervals: int, u_old: float, rate: float, v_tx: float,
+                       v_fd: float):
+    """The NLP of :func:`fastest_traversal` from the state ``x`` one delay after the change:
+    (w, total time, g, lbg, ubg)."""
+    a, flank = L.half_gap, L.sub_gap_flank
+    ratio = L.inertia_upstream_transmission / L.inertia_upstream_final_drive
+    w1, w2, phi = ENGINE_SPEED, WHEEL_SPEED, LASH_ANGLE
+    # SX, not Opti's MX: 120 RK4 steps evaluate ~50× faster
+    H = ca.SX.sym("h", 3)
+    U = [ca.SX.sym(f"u{p}", intervals) for p in range(3)]
+    g, lbg, ubg = [], [], []
+
+    def bound(expr, lo, hi):
+        g.append(expr)
+        lbg.append(lo)
+        ubg.append(hi)
+
+    last = u_old
+    plan = (("negative", -a), ("gap_transmission", flank), ("gap_final_drive", a))
+    for p, (mode, end) in enumerate(plan):
+        for k in range(intervals):
+            u = U[p][k]
+            bound(u - last - rate * H[p], -ca.inf, 0.0)
+            bound(u - last + rate * H[p], 0.0, ca.inf)
+            x = _rk4(modes, mode, x, u, H[p])
+            last = u
+            if k < intervals - 1:
+                bound(x[phi] - end, -ca.inf, 0.0)  # the phase's flank is not passed early
+        bound(x[phi] - end, 0.0, 0.0)
+        if mode == "gap_transmission":
+            bound(x[w1] - x[w2], -ca.inf, v_tx)
+            # the impact on the gear set: Δω⁺ = ratio·Δω (the states are ω₁, ω₂, φ, T)
+            x = ca.vertcat(x[w2] + ratio * (x[w1] - x[w2]), x[w2:])
+        elif mode == "gap_final_drive":
+            bound(x[w1] - x[w2], -ca.inf, v_fd)
+    return ca.vertcat(H, *U), intervals * ca.sum1(H), g, lbg, ubg
+
+
+def _solve_from_starts(problem, L, intervals: int, name: str):
+    """IPOPT from three starting guesses: (time, solution) of the best local optimum."""
+    w, total, g, lbg, ubg = problem
+    solver = ca.nlpsol("fastest_traversal", "ipopt", {"x": w, "f": total, "g": ca.vertcat(*g)},
+                       {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes",
+                                                       "max_iter": 3000}})
+    lbw = [1e-4] * 3 + [L.motoring_torque] * (3 * intervals)
+    ubw = [0.02] * 3 + [L.max_torque] * (3 * intervals)
+    best = None
+    for guess in ((150, -10, 100), (300, 0, 200), (470, -10, -10)):
+        w0 = [0.002] * 3 + [v for gp in guess for v in [gp] * intervals]
+        sol = solver(x0=w0, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
+        if not solver.stats()["success"]:  # a start that does not converge; others may
+            continue
+        t = float(sol["f"])
+        if best is None or t < best[0]:
+            best = (t, np.array(sol["x"]).ravel())
+    if best is None:
+        raise RuntimeError(f"no traversal found for {name}: IPOPT failed from every start")
+    return best
 
 
 def fastest_traversal(scenario: Scenario, landing_speed_transmission: float,
@@ -111,77 +204,14 @@ def fastest_traversal(scenario: Scenario, landing_speed_transmission: float,
             raise ParameterError(f"limits.{name}", v, "a speed in (0, 50] rad/s")
     params, red, z0 = check_tip_in(scenario)
     L = red.lumped
-    a, flank = L.half_gap, L.sub_gap_flank
     modes = red.modes | red.sub_gap_modes()
     i_t = abs(params.gear_ratio(scenario.gear))
     v_tx, v_fd = landing_speed_transmission * i_t, landing_speed_final_drive * L.total_ratio
-    ratio = L.inertia_upstream_transmission / L.inertia_upstream_final_drive
     u_old = max(float(scenario.request()(0.0)), L.motoring_torque)
     delay = params.engine.delay
-    rate = torque_rate_limit
-
-    def rk4(mode, x, u, h, n=4):
-        A, B, f = (ca.DM(getattr(modes[mode], k)) for k in "ABf")
-
-        def rhs(y):
-            return ca.mtimes(A, y) + B * u + f
-
-        hh = h / n
-        for _ in range(n):
-            k1 = rhs(x)
-            k2 = rhs(x + hh / 2 * k1)
-            k3 = rhs(x + hh / 2 * k2)
-            k4 = rhs(x + hh * k3)
-            x = x + hh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return x
-
-    x = rk4("negative", ca.DM(z0), u_old, delay, 50)
-    # SX, not Opti's MX: 120 RK4 steps evaluate ~50× faster, the whole solve takes ~1 s
-    H = ca.SX.sym("h", 3)
-    U = [ca.SX.sym(f"u{p}", intervals) for p in range(3)]
-    g, lbg, ubg = [], [], []
-
-    def bound(expr, lo, hi):
-        g.append(expr)
-        lbg.append(lo)
-        ubg.append(hi)
-
-    last = u_old
-    plan = (("negative", -a), ("gap_transmission", flank), ("gap_final_drive", a))
-    for p, (mode, end) in enumerate(plan):
-        for k in range(intervals):
-            u = U[p][k]
-            bound(u - last - rate * H[p], -ca.inf, 0.0)
-            bound(u - last + rate * H[p], 0.0, ca.inf)
-            x = rk4(mode, x, u, H[p])
-            last = u
-            if k < intervals - 1:
-                bound(x[2] - end, -ca.inf, 0.0)  # the phase's flank is not passed early
-        bound(x[2] - end, 0.0, 0.0)
-        if mode == "gap_transmission":
-            bound(x[0] - x[1], -ca.inf, v_tx)
-            x = ca.vertcat(x[1] + ratio * (x[0] - x[1]), x[1:])
-        elif mode == "gap_final_drive":
-            bound(x[0] - x[1], -ca.inf, v_fd)
-    w = ca.vertcat(H, *U)
-    total = intervals * ca.sum1(H)
-    solver = ca.nlpsol("fastest_traversal", "ipopt", {"x": w, "f": total, "g": ca.vertcat(*g)},
-                       {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes",
-                                                       "max_iter": 3000}})
-    lbw = [1e-4] * 3 + [L.motoring_torque] * (3 * intervals)
-    ubw = [0.02] * 3 + [L.max_torque] * (3 * intervals)
-    best = None
-    for guess in ((150, -10, 100), (300, 0, 200), (470, -10, -10)):
-        w0 = [0.002] * 3 + [v for gp in guess for v in [gp] * intervals]
-        sol = solver(x0=w0, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
-        if not solver.stats()["success"]:  # a start that does not converge; others may
-            continue
-        t = float(sol["f"])
-        if best is None or t < best[0]:
-            best = (t, np.array(sol["x"]).ravel())
-    if best is None:
-        raise RuntimeError(f"no traversal found for {scenario.name}: IPOPT failed from every "
-                           "start")
+    x = _rk4(modes, "negative", ca.DM(z0), u_old, delay, 50)
+    problem = _traversal_problem(modes, x, L, intervals, u_old, torque_rate_limit, v_tx, v_fd)
+    best = _solve_from_starts(problem, L, intervals, scenario.name)
     wopt = best[1]
     h, u_opt = wopt[:3], wopt[3:].reshape(3, intervals)
     return TraversalBound(scenario.name, float(landing_speed_transmission),
@@ -190,34 +220,14 @@ def fastest_traversal(scenario: Scenario, landing_speed_transmission: float,
                           tuple(tuple(float(c) for c in row) for row in u_opt))
 
 
-def shuffle_floor(a_start: float, a_final: float, t_closure: float, response_limit_s: float,
-                  t_change: float = 0.0, sample_time: float = 0.005,
-                  cutoff_hz: float = DEFAULT_CUTOFF_HZ) -> float:
-    """min ptp(osc(a)) over [t_c, t_c + 1 s] [m/s²] over every acceleration a(t) that
-
-    - stays at ``a_start`` until the last closure t_c = ``t_closure`` (the gap carries none),
-    - then moves towards ``a_final`` without falling back and without passing it, and has
-      settled there 2 s after t_c,
-    - has covered 90% of the change by ``t_change + response_limit_s`` (the response time).
-
-    osc is :func:`torqueshape.experiments.metrics.oscillation` on a ``sample_time`` grid, the
-    window that of
-    ``shuffle_p2p_m_s2``. A floor, not a design: an acceleration that may fall back (a slow
-    surge under the 2 Hz cutoff) is not bounded by it.
-    """
-    from scipy.optimize import linprog
-
-    if not t_closure > t_change:
-        raise ParameterError("limits.t_closure", t_closure, f"after t_change = {t_change:g} s")
-    t_hit = t_change + response_limit_s
-    if not t_hit > t_closure:
-        return math.nan  # 90% before the closure: no acceleration does it
+def _rise_basis(a_start, a_final, t_closure, t_change, sample_time, cutoff_hz):
+    """The shuffle floor's grid and the oscillation filter as an affine map of the free
+    samples: (index of the closure, free sample indices, osc of the base, ∂osc/∂a)."""
     # on the grid by index, the closure instant a sample: it carries a_start and opens the
     # window, as the trace's first sample after a closure does (float comparisons of times
     # would drop it from the window now and then, and the floor with it)
     start = round((t_closure - t_change + 2.0) / sample_time)
     t = t_closure + sample_time * (np.arange(start + round(3.0 / sample_time) + 1) - start)
-    sign = 1.0 if a_final >= a_start else -1.0
     idx = np.arange(t.size)
     free = np.flatnonzero((idx > start) & (idx <= start + round(2.0 / sample_time)))
     base = np.where(idx <= start, a_start, a_final)
@@ -228,6 +238,15 @@ def shuffle_floor(a_start: float, a_final: float, t_closure: float, response_lim
         e = np.zeros(t.size)
         e[i] = 1.0
         M[:, j] = oscillation(t, base + e, cutoff_hz) - osc0
+    return start, free, osc0, M
+
+
+def _floor_lp(a_start, a_final, t_closure, t_hit, sample_time, start, free, osc0, M):
+    """The shuffle floor's LP: (c, A_ub rows, b_ub, bounds) over y = sign·(a − a_final) on the
+    free samples, then the window's hi and lo."""
+    sign = 1.0 if a_final >= a_start else -1.0
+    idx = np.arange(osc0.size)
+    n = free.size
     win = np.flatnonzero((idx >= start) & (idx <= start + round(SHUFFLE_WINDOW_S / sample_time)))
     # variables: y = sign·(a − a_final) on the free samples (≤ 0, rising), then hi, lo
     Mw = M[win] * sign  # osc = osc0 + M a_dev, a_dev = sign·y
@@ -256,6 +275,35 @@ def shuffle_floor(a_start: float, a_final: float, t_closure: float, response_lim
     c = np.zeros(n + 2)
     c[-2], c[-1] = 1.0, -1.0
     bounds = [(gap, 0.0)] * n + [(None, None)] * 2
+    return c, rows, rhs, bounds
+
+
+def shuffle_floor(a_start: float, a_final: float, t_closure: float, response_limit_s: float,
+                  t_change: float = 0.0, sample_time: float = 0.005,
+                  cutoff_hz: float = DEFAULT_CUTOFF_HZ) -> float:
+    """min ptp(osc(a)) over [t_c, t_c + 1 s] [m/s²] over every acceleration a(t) that
+
+    - stays at ``a_start`` until the last closure t_c = ``t_closure`` (the gap carries none),
+    - then moves towards ``a_final`` without falling back and without passing it, and has
+      settled there 2 s after t_c,
+    - has covered 90% of the change by ``t_change + response_limit_s`` (the response time).
+
+    osc is :func:`torqueshape.experiments.metrics.oscillation` on a ``sample_time`` grid, the
+    window that of
+    ``shuffle_p2p_m_s2``. A floor, not a design: an acceleration that may fall back (a slow
+    surge under the 2 Hz cutoff) is not bounded by it.
+    """
+    from scipy.optimize import linprog
+
+    if not t_closure > t_change:
+        raise ParameterError("limits.t_closure", t_closure, f"after t_change = {t_change:g} s")
+    t_hit = t_change + response_limit_s
+    if not t_hit > t_closure:
+        return math.nan  # 90% before the closure: no acceleration does it
+    start, free, osc0, M = _rise_basis(a_start, a_final, t_closure, t_change, sample_time,
+                                       cutoff_hz)
+    c, rows, rhs, bounds = _floor_lp(a_start, a_final, t_closure, t_hit, sample_time, start,
+                                     free, osc0, M)
     res = linprog(c, A_ub=np.array(rows), b_ub=np.array(rhs), bounds=bounds, method="highs")
     if res.status != 0:
         raise RuntimeError(f"shuffle floor LP: {res.message}")
@@ -300,17 +348,13 @@ def tip_in_limits(scenario: Scenario, controllers: tuple[str, ...] = ("mpc", "pi
     its last closure for each response allowance. ``rises``: also the best rise from each
     controller's own last closure at its own response bound (:func:`rise_limits.rise_floor`;
     `none` + 150 ms for a controller without one)."""
-    from torqueshape.controllers import registry
-    from torqueshape.experiments.closed_loop import run_closed_loop
-    from torqueshape.experiments.compare import _row, reference_acceleration
-
     progress = progress or (lambda _msg: None)
     t_change, a_final = reference_acceleration(scenario)
     runs = {}
     for name in ("none", *controllers):
         res = run_closed_loop(scenario, registry.make(name))
         closures = res.trace.closures()
-        m = _row(res, (t_change, a_final)).metrics
+        m = metrics_row(res, (t_change, a_final)).metrics
         runs[name] = (res, m, closures[-1].time - t_change if closures else math.nan)
         progress(f"{scenario.name}: ran {name}")
     m = runs["none"][1]

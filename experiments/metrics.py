@@ -13,6 +13,26 @@ from scipy.signal import butter, filtfilt
 
 from torqueshape.plant.trace import Trace
 
+__all__ = [
+    "DEFAULT_CUTOFF_HZ",
+    "IMPACT_WINDOW_S",
+    "METRIC_NAMES",
+    "RESIDUAL_DELAY_S",
+    "RESPONSE_FRACTION",
+    "SETTLING_FRACTION",
+    "SHUFFLE_WINDOW_S",
+    "after_last_closure",
+    "dominant_frequency",
+    "drivability_metrics",
+    "iso2631_wd_filter",
+    "oscillation",
+    "peak_to_peak",
+    "response_time",
+    "settling_time",
+    "shuffle_p2p",
+    "vdv",
+]
+
 DEFAULT_CUTOFF_HZ = 2.0
 
 

@@ -8,6 +8,11 @@ from torqueshape.plant.simulate import SimulationSettings, Simulator
 from torqueshape.plant.steady_state import OperatingPoint, solve_operating_point
 from torqueshape.plant.trace import Trace
 
+__all__ = [
+    "initial_point",
+    "simulate_scenario",
+]
+
 
 def initial_point(scenario: Scenario, params: DrivelineParams) -> OperatingPoint:
     """The settled, pre-loaded state at t = 0: delivered torque = the initial request,

@@ -12,6 +12,11 @@ import matplotlib.pyplot as plt
 from torqueshape.core.atomic import atomic_write
 from torqueshape.plant.trace import Trace
 
+__all__ = [
+    "save_figure",
+    "three_panel",
+]
+
 
 def three_panel(trace: Trace, title: str = ""):
     """(a) requested and delivered torque; (b) engine, transmission input and reflected wheel

@@ -38,6 +38,22 @@ from torqueshape.experiments.scenario import Scenario, seed_scenarios
 from torqueshape.plant.simulate import SimulationSettings
 from torqueshape.plant.trace import Trace
 
+__all__ = [
+    "AMPLITUDE_WINDOW_S",
+    "FREQUENCY_WINDOW_S",
+    "SEED_RAMP",
+    "SETTINGS",
+    "Claim",
+    "Run",
+    "dip_sweep",
+    "evaluate_claims",
+    "nodip_500",
+    "render_report",
+    "run_all",
+    "seed_events",
+    "write_outputs",
+]
+
 SETTINGS = SimulationSettings(output_interval=5e-4)  # every sub-step: 0.5 ms event resolution
 
 # Seed ramp start [s] on its own axis, and the event times it reports.
@@ -165,8 +181,13 @@ def _delay_and_lag(run: Run, delay0: float, tau0: float, lo: float, hi: float):
 
 
 def evaluate_claims(runs: dict[str, Run]) -> list[Claim]:
-    claims: list[Claim] = []
-    # 1. positive contact throughout, speeds together
+    """The seed's six Chapter 3 claims, each checked on its own runs."""
+    return [claim(runs) for claim in (_claim_1, _claim_2, _claim_3, _claim_4, _claim_5,
+                                      _claim_6)]
+
+
+def _claim_1(runs: dict[str, Run]) -> Claim:
+    """Claim 1: positive contact throughout, speeds together."""
     parts, ok, vals = [], True, {}
     for name in ("tip-out-positive-150", "tip-in-positive-500"):
         tr = runs[name].trace
@@ -181,49 +202,63 @@ def evaluate_claims(runs: dict[str, Run]) -> list[Claim]:
         parts.append(f"{name}: {len(tr.events)} backlash events, min positions "
                      f"{tx_min:+.2f}° / {fd_min:+.2f}°, engine vs reflected wheel ≤ {gap:.1f} rpm "
                      f"({100 * rel:.2f}% ≤ 1%)")
-    claims.append(Claim(1, "Positive-contact tip-out (150 N·m/s) and tip-in (500 N·m/s): both "
-                           "backlashes stay in positive contact (+5°, +2°) throughout; engine "
-                           "and reflected wheel speed stay together.", "; ".join(parts), ok, vals))
-    # 2. tip-out through backlash
+    return Claim(1, "Positive-contact tip-out (150 N·m/s) and tip-in (500 N·m/s): both "
+                    "backlashes stay in positive contact (+5°, +2°) throughout; engine "
+                    "and reflected wheel speed stay together.", "; ".join(parts), ok, vals)
+
+
+def _claim_2(runs: dict[str, Run]) -> Claim:
+    """Claim 2: tip-out through backlash."""
     r = runs["tip-out-traversal-150"]
     ev = r.trace.events
     fd = _first(ev, "final_drive", "opening", "positive")
     tx = _first(ev, "transmission", "opening", "positive")
     re = _gap_reopens(r)
     ok = fd is not None and tx is not None and fd.time < tx.time and re is not None
-    claims.append(Claim(
+    return Claim(
         2, "Tip-out through backlash: the final-drive backlash leaves positive contact before "
            "the transmission backlash does; the oscillation reopens a gap after the first "
            "negative contact.",
         (f"final drive leaves at {fd.time:.4f} s, transmission at {tx.time:.4f} s; "
          f"{re.element} reopens at {re.time:.4f} s" if ok else "ordering not observed"), ok,
-        {"fd_open_s": fd.time if fd else math.nan, "tx_open_s": tx.time if tx else math.nan}))
-    # 3. tip-in through backlash
+        {"fd_open_s": fd.time if fd else math.nan, "tx_open_s": tx.time if tx else math.nan})
+
+
+def _claim_3(runs: dict[str, Run]) -> Claim:
+    """Claim 3: tip-in through backlash."""
     r = runs["tip-in-traversal-500"]
     ev = r.trace.events
     tx = _first(ev, "transmission", "closing", "positive")
     fd = _first(ev, "final_drive", "closing", "positive")
     f500 = r.shuffle_frequency()
     ok = (tx is not None and fd is not None and tx.time < fd.time and 7.0 <= f500 <= 8.0)
-    claims.append(Claim(
+    return Claim(
         3, "Tip-in through backlash: the transmission backlash reaches positive contact before "
            "the final drive; after the final drive closes, the engine speed oscillates at "
            "7-8 Hz.",
         (f"transmission closes at {tx.time:.4f} s, final drive at {fd.time:.4f} s; engine-speed "
          f"oscillation {f500:.2f} Hz (zero crossings, 1.5 s after the last final-drive closure)"
-         if tx and fd else "closures not observed"), ok, {"frequency_hz": f500}))
-    # 4. rate effect
+         if tx and fd else "closures not observed"), ok, {"frequency_hz": f500})
+
+
+def _claim_4(runs: dict[str, Run]) -> Claim:
+    """Claim 4: rate effect."""
+    r = runs["tip-in-traversal-500"]
+    f500 = r.shuffle_frequency()
     r1 = runs["tip-in-traversal-1000"]
     f1000 = r1.shuffle_frequency()
     a500, a1000 = r.amplitude("turbine_speed"), r1.amplitude("turbine_speed")
     ok = abs(f1000 - f500) <= 0.5 and a1000 > a500
-    claims.append(Claim(
+    return Claim(
         4, "Tip-in at 1000 N·m/s versus 500 N·m/s: the same oscillation frequency (within "
            "0.5 Hz), a larger amplitude.",
         f"{f1000:.2f} Hz vs {f500:.2f} Hz (Δ {abs(f1000 - f500):.2f} Hz); transmission-input "
         f"speed oscillation {a1000:.1f} rpm p-p vs {a500:.1f} rpm p-p", ok,
-        {"f1000_hz": f1000, "f500_hz": f500, "a1000_rpm": a1000, "a500_rpm": a500}))
-    # 5. torque dip
+        {"f1000_hz": f1000, "f500_hz": f500, "a1000_rpm": a1000, "a500_rpm": a500})
+
+
+def _claim_5(runs: dict[str, Run]) -> Claim:
+    """Claim 5: torque dip."""
     parts, ok, vals = [], True, {}
     for name, ref in (("tip-in-dip-500", "tip-in-nodip-500"), ("tip-in-dip-1000",
                                                                "tip-in-traversal-1000")):
@@ -234,23 +269,25 @@ def evaluate_claims(runs: dict[str, Run]) -> list[Claim]:
             vals[f"{name}.{sig}_rpm"], vals[f"{ref}.{sig}_rpm"] = ad, an
             parts.append(f"{name} {sig.replace('_', ' ')}: {ad:.1f} rpm p-p with the dip vs "
                          f"{an:.1f} without ({100 * (ad / an - 1):+.0f}%)")
-    claims.append(Claim(
+    return Claim(
         5, "The torque dip during traversal lowers the oscillation amplitude compared with the "
-           "same tip-in without it, at both rates.", "; ".join(parts), ok, vals))
-    # 6. engine actuator
+           "same tip-in without it, at both rates.", "; ".join(parts), ok, vals)
+
+
+def _claim_6(runs: dict[str, Run]) -> Claim:
+    """Claim 6: engine actuator."""
     r = runs["tip-in-positive-500"]
     e = r.scenario.params().engine
     full = max(e.full_load_torque)
     delay, tau = _delay_and_lag(r, e.delay, e.time_constant, e.motoring_torque, full)
     ok = abs(delay - e.delay) <= 1e-3 and abs(tau / e.time_constant - 1) <= 0.05
-    claims.append(Claim(
+    return Claim(
         6, "Engine delivered torque lags the request by the engine delay (50 ms) and time "
            "constant.",
         f"fit of delay + first-order lag to the delivered torque: delay {1e3 * delay:.2f} ms "
         f"(seed 50 ms), time constant {1e3 * tau:.2f} ms (parameter "
         f"{1e3 * e.time_constant:.0f} ms); pass within 1 ms and 5%", ok,
-        {"delay_s": delay, "time_constant_s": tau}))
-    return claims
+        {"delay_s": delay, "time_constant_s": tau})
 
 
 def nodip_500(scenarios: dict[str, Scenario]) -> Scenario:
@@ -333,19 +370,15 @@ def render_report(runs: dict[str, Run], claims: list[Claim], extra: dict) -> str
         "vehicle acceleration over 1 s after the last closure."),
         "",
     ]
-    rows = []
-    for name, run in runs.items():
-        cl = run.trace.closures()
-        shuffle = shuffle_p2p(run.trace)
-        if not cl:
-            rows.append([name, "—", "—", "—", "—", f"{shuffle:.3f}"])
-        for k, e in enumerate(cl):
-            rows.append([name if k == 0 else "", f"{e.time + run.offset():.4f}",
-                         e.element.replace("_", " "), e.flank, f"{e.rel_speed:+.3f}",
-                         f"{shuffle:.3f}" if k == 0 else ""])
-    lines += [_md_table(["scenario", "closure at [s, seed axis]", "element", "flank",
-                         "rel. speed [rad/s]", "shuffle p-p [m/s²]"], rows), ""]
-    lines += [
+    lines += [_clunk_table(runs), ""]
+    lines += _discussion(runs, extra)
+    lines += ["## Figures", ""]
+    return _figures(runs, lines)
+
+
+def _discussion(runs: dict[str, Run], extra: dict) -> list[str]:
+    """The dip-timing table and what the seed's model may do differently."""
+    return [
         "## Dip timing (diagnostic for claim 5)",
         "",
         ("The seed's dip (-20 N·m for 0.1 s, then back on the ramp) started at other times into "
@@ -380,13 +413,32 @@ def render_report(runs: dict[str, Run], claims: list[Claim], extra: dict) -> str
         ("- The seed does not publish its stiffness, damping and inertia values; ours are "
         "documented in `docs/parameters.md` and calibrated only to the 7-8 Hz shuffle."),
         "",
-        "## Figures",
-        "",
     ]
+
+
+def _clunk_table(runs: dict[str, Run]) -> str:
+    """Every closure of every run: its time on the seed's axis, relative speed, shuffle."""
+    rows = []
+    for name, run in runs.items():
+        cl = run.trace.closures()
+        shuffle = shuffle_p2p(run.trace)
+        if not cl:
+            rows.append([name, "—", "—", "—", "—", f"{shuffle:.3f}"])
+        for k, e in enumerate(cl):
+            rows.append([name if k == 0 else "", f"{e.time + run.offset():.4f}",
+                         e.element.replace("_", " "), e.flank, f"{e.rel_speed:+.3f}",
+                         f"{shuffle:.3f}" if k == 0 else ""])
+    return _md_table(["scenario", "closure at [s, seed axis]", "element", "flank",
+                      "rel. speed [rad/s]", "shuffle p-p [m/s²]"], rows)
+
+
+def _figures(runs: dict[str, Run], lines: list[str]) -> str:
     for name, run in runs.items():
         lines += [f"### {name}", "", run.scenario.description, "",
                   f"![{name}]({name}.png)", ""]
     return "\n".join(lines)
+
+
 
 
 def _sweep_summary(runs: dict[str, Run], sweep: list[dict]) -> str:

@@ -46,8 +46,27 @@ from typing import NamedTuple
 import numpy as np
 
 from torqueshape.controllers.base import Controller
+from torqueshape.controllers.mpc import reduced_state
 from torqueshape.core.errors import ParameterError
+from torqueshape.experiments.closed_loop import run_closed_loop
+from torqueshape.experiments.compare import metrics_row, reference_acceleration
 from torqueshape.experiments.metrics import RESPONSE_FRACTION, SHUFFLE_WINDOW_S, oscillation
+from torqueshape.reduced.discretize import discretize
+from torqueshape.reduced.two_inertia import LASH_ANGLE
+from torqueshape.reduced.validate import build_reduced
+
+__all__ = [
+    "MODEL_CHECK_S",
+    "MODEL_OFFSET",
+    "CommandReplay",
+    "RiseFloor",
+    "RiseProblem",
+    "RiseSolution",
+    "rise_floor",
+    "rise_problem",
+    "run_commands",
+    "solve_rise",
+]
 
 MODEL_OFFSET = 0.02  # of |Δa|: the reduced model settles ≈0.3% off the plant's a_final
 MODEL_CHECK_S = 0.4  # the model against the plant under the run's commands, from t_s [s]
@@ -136,12 +155,6 @@ def rise_problem(scenario, result, sample_time: float = 0.005,
                  horizon_s: float = 1.5) -> RiseProblem:
     """Build the affine maps of the module docstring for ``result`` (a
     :class:`torqueshape.experiments.closed_loop.ClosedLoopResult` of ``scenario``)."""
-    from torqueshape.controllers.mpc import reduced_state
-    from torqueshape.experiments.closed_loop import run_closed_loop
-    from torqueshape.experiments.compare import reference_acceleration
-    from torqueshape.reduced.discretize import discretize
-    from torqueshape.reduced.validate import build_reduced
-
     closures = result.trace.closures()
     if not closures:
         raise ParameterError("limits.result", result.controller, "a run with a lash closure")
@@ -152,44 +165,22 @@ def rise_problem(scenario, result, sample_time: float = 0.005,
     cmds = run_commands(result)
     ks = math.ceil(t_c / period - 1e-9)
     t_s = ks * period
-    replay = CommandReplay(cmds, record_at=ks)
-    run_closed_loop(scenario, replay)
-    params, gear = scenario.params(), scenario.gear
-    red = build_reduced(params, gear)
+    red = build_reduced(scenario.params(), scenario.gear)
     L = red.lumped
     d = discretize(red, sample_time)
-    pos = d.modes["positive"]
-    z = np.zeros(len(d.state_names))
-    z[:4] = reduced_state(replay.context.state_names, replay.recorded, params, gear)
-    for j in range(d.delay_steps):  # demand_delayed_{j+1}: the command (j + 1) samples ago
-        z[4 + j] = cmds[ks - 1 - j // sub]
+    z = _replayed_state(scenario, cmds, ks, sub, len(d.state_names), d.delay_steps)
     hold = float(scenario.request()(scenario.duration))
     n = round(horizon_s / period)
     steps = n * sub + round(1.5 / sample_time)
-    Z0, S = np.empty((steps + 1, z.size)), np.zeros((steps + 1, z.size, n))
-    Z0[0], b = z, pos.B.ravel()
-    for k in range(steps):
-        j = k // sub
-        Z0[k + 1] = pos.A @ Z0[k] + pos.f + (b * hold if j >= n else 0.0)
-        S[k + 1] = pos.A @ S[k]
-        if j < n:
-            S[k + 1][:, j] += b
+    Z0, S = _propagate(d.modes["positive"], z, hold, n, sub, steps)
     cont = red.modes["positive"]
     scale = L.rolling_radius / L.total_ratio
     acc0 = Z0[:, :4] @ (scale * cont.A[1]) + scale * cont.f[1]
     acc_gain = np.einsum("i,kij->kj", scale * cont.A[1], S[:, :4, :])
     t_model = t_s + sample_time * np.arange(steps + 1)
     tr = result.trace
-    t_pre = np.arange(float(tr.time[0]), t_s - 1e-9, sample_time)
-    tt = np.concatenate([t_pre, t_model])
-    base = np.concatenate([np.interp(t_pre, tr.time, tr["vehicle_acceleration"]), acc0])
-    osc_base = oscillation(tt, base)
-    win = np.flatnonzero((tt >= t_c - 1e-9) & (tt <= t_c + SHUFFLE_WINDOW_S))
-    osc_gain = np.empty((win.size, n))
-    pad = np.zeros(t_pre.size)
-    for j in range(n):
-        osc_gain[:, j] = (oscillation(tt, base + np.concatenate([pad, acc_gain[:, j]]))
-                          - osc_base)[win]
+    tt, base, win, osc_base, osc_gain = _oscillation_maps(tr, t_s, t_c, t_model, acc0, acc_gain,
+                                                          sample_time)
     own = np.array((cmds[ks:] + [hold] * n)[:n])
     check = t_model <= t_s + MODEL_CHECK_S
     error = float(np.max(np.abs((acc0 + acc_gain @ own)[check]
@@ -201,11 +192,56 @@ def rise_problem(scenario, result, sample_time: float = 0.005,
         a_start=float(np.interp(t_change, tr.time, tr["vehicle_acceleration"])),
         a_final=a_final, period=period, before=tuple(cmds[:ks]), own=own, hold=hold,
         torque_limits=(L.motoring_torque, L.max_torque), time=t_model, acc0=acc0,
-        acc_gain=acc_gain, twist0=L.stiffness * (Z0[:, 2] - L.half_gap),
-        twist_gain=L.stiffness * S[:, 2, :], osc0=osc_base[win], osc_gain=osc_gain,
+        acc_gain=acc_gain, twist0=L.stiffness * (Z0[:, LASH_ANGLE] - L.half_gap),
+        twist_gain=L.stiffness * S[:, LASH_ANGLE, :], osc0=osc_base[win], osc_gain=osc_gain,
         acting=on_grid[t_model[on_grid] >= t_s + L.delay - 1e-9],
         late=on_grid[t_model[on_grid] >= t_s + L.delay + L.time_constant - 1e-9],
         model_error=error, series_time=tt, series=base, window=win)
+
+
+def _replayed_state(scenario, cmds: list[float], ks: int, sub: int, nz: int,
+                    delay_steps: int) -> np.ndarray:
+    """The reduced state at period ``ks`` of the run's own commands replayed on the full
+    plant, with the delay line holding the commands already issued."""
+    replay = CommandReplay(cmds, record_at=ks)
+    run_closed_loop(scenario, replay)
+    z = np.zeros(nz)
+    z[:4] = reduced_state(replay.context.state_names, replay.recorded, scenario.params(),
+                          scenario.gear)
+    for j in range(delay_steps):  # demand_delayed_{j+1}: the command (j + 1) samples ago
+        z[4 + j] = cmds[ks - 1 - j // sub]
+    return z
+
+
+def _propagate(pos, z: np.ndarray, hold: float, n: int, sub: int, steps: int):
+    """Z0 (free response, the commands after the horizon at ``hold``) and S (∂z/∂u_j) of the
+    positive mode over ``steps`` samples, command j held over samples j·sub … (j + 1)·sub."""
+    Z0, S = np.empty((steps + 1, z.size)), np.zeros((steps + 1, z.size, n))
+    Z0[0], b = z, pos.B.ravel()
+    for k in range(steps):
+        j = k // sub
+        Z0[k + 1] = pos.A @ Z0[k] + pos.f + (b * hold if j >= n else 0.0)
+        S[k + 1] = pos.A @ S[k]
+        if j < n:
+            S[k + 1][:, j] += b
+    return Z0, S
+
+
+def _oscillation_maps(tr, t_s, t_c, t_model, acc0, acc_gain, sample_time):
+    """The run's own acceleration before t_s followed by the model's, and the shuffle filter's
+    output over the window as an affine map of the commands: (time, base series, window
+    indices, osc of the base, ∂osc/∂u)."""
+    t_pre = np.arange(float(tr.time[0]), t_s - 1e-9, sample_time)
+    tt = np.concatenate([t_pre, t_model])
+    base = np.concatenate([np.interp(t_pre, tr.time, tr["vehicle_acceleration"]), acc0])
+    osc_base = oscillation(tt, base)
+    win = np.flatnonzero((tt >= t_c - 1e-9) & (tt <= t_c + SHUFFLE_WINDOW_S))
+    osc_gain = np.empty((win.size, acc_gain.shape[1]))
+    pad = np.zeros(t_pre.size)
+    for j in range(acc_gain.shape[1]):
+        osc_gain[:, j] = (oscillation(tt, base + np.concatenate([pad, acc_gain[:, j]]))
+                          - osc_base)[win]
+    return tt, base, win, osc_base, osc_gain
 
 
 @dataclass(frozen=True)
@@ -297,9 +333,6 @@ def rise_floor(scenario, result, response_limit_s: float, *, contact_margin: flo
     learning control would; ``replayed`` is the best replay that meets the response limit (the
     lowest shuffle), else the last one. 0: the model's optimum replayed once.
     """
-    from torqueshape.experiments.closed_loop import run_closed_loop
-    from torqueshape.experiments.compare import _row
-
     if not (isinstance(contact_margin, (int, float)) and not isinstance(contact_margin, bool)
             and 0 <= contact_margin < 1e4):
         raise ParameterError("limits.contact_margin", contact_margin, "a torque in [0, 1e4) N·m")
@@ -314,7 +347,7 @@ def rise_floor(scenario, result, response_limit_s: float, *, contact_margin: flo
         if not u:
             break
         rerun = run_closed_loop(scenario, CommandReplay([*P.before, *u, P.hold]))
-        m = _row(rerun, (P.t_change, P.a_final)).metrics
+        m = metrics_row(rerun, (P.t_change, P.a_final)).metrics
         rep = {k: m[k] for k in ("clunk_rad_s", "shuffle_p2p_m_s2", "jerk_peak_m_s3",
                                  "response_time_s")}
         rep["last_closure_s"] = rerun.trace.closures()[-1].time - P.t_change

@@ -42,6 +42,16 @@ from torqueshape.core.units import rpm_to_rad_s
 from torqueshape.plant.parameters import DrivelineParams, validate_gear
 from torqueshape.plant.simulate import PiecewiseLinear
 
+__all__ = [
+    "SCENARIO_DIR",
+    "Scenario",
+    "ScenarioError",
+    "load_scenario",
+    "scenario_by_name",
+    "scenario_from_dict",
+    "seed_scenarios",
+]
+
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 
 _ALLOWED = {

@@ -13,6 +13,21 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+__all__ = [
+    "backlash_position",
+    "converter_torques",
+    "dahl_hysteresis_rate",
+    "dead_zone",
+    "elastic_backlash",
+    "elastic_backlash_energy",
+    "engine_torque_rate",
+    "full_load_torque",
+    "lockup_clutch",
+    "road_load_force",
+    "smooth_sign",
+    "spring_damper",
+]
+
 _CASADI_TYPES = (ca.SX, ca.MX, ca.DM)
 
 

@@ -33,6 +33,16 @@ import numpy as np
 from torqueshape.plant import components as cp
 from torqueshape.plant.parameters import DrivelineParams, validate_gear
 
+__all__ = [
+    "INPUTS",
+    "OUTPUTS",
+    "STATES",
+    "DrivelineModel",
+    "build_model",
+    "model_for",
+    "parameter_values",
+]
+
 # (name, SI unit) in state-vector order.
 STATES: tuple[tuple[str, str], ...] = (
     ("engine_speed", "rad/s"),

@@ -16,6 +16,14 @@ from torqueshape.plant.model import DrivelineModel, model_for
 from torqueshape.plant.parameters import DrivelineParams
 from torqueshape.plant.steady_state import Contact, solve_operating_point
 
+__all__ = [
+    "Mode",
+    "linearize",
+    "modes",
+    "shuffle_mode",
+    "transmission_open_ring",
+]
+
 
 @dataclass(frozen=True)
 class Mode:

@@ -33,6 +33,23 @@ from torqueshape.core.settings import (
 )
 from torqueshape.core.units import RPM_PER_RAD_S, deg_to_rad
 
+__all__ = [
+    "FORWARD_GEARS",
+    "REVERSE",
+    "DrivelineParams",
+    "DriveshaftParams",
+    "EngineParams",
+    "FinalDriveParams",
+    "PropshaftParams",
+    "SIView",
+    "TireParams",
+    "TorqueConverterParams",
+    "TransmissionParams",
+    "VehicleParams",
+    "is_reverse",
+    "validate_gear",
+]
+
 # Gears are numbered 1..10 forward; reverse is named "R" (also accepted: "reverse", -1).
 FORWARD_GEARS = tuple(range(1, 11))
 REVERSE = "R"

@@ -44,6 +44,18 @@ from torqueshape.plant.modes import linearize
 from torqueshape.plant.parameters import DrivelineParams, validate_gear
 from torqueshape.plant.trace import BacklashEvent, Trace, detect_backlash_events
 
+__all__ = [
+    "RK4_BLOCK",
+    "RK4_STABLE_PRODUCT",
+    "PiecewiseLinear",
+    "PlantSession",
+    "SimulationSettings",
+    "Simulator",
+    "evaluate_outputs",
+    "rk4_chunk",
+    "stiffest_mode",
+]
+
 Signal = Callable[[np.ndarray], np.ndarray] | float
 
 

@@ -23,6 +23,11 @@ from torqueshape.core.errors import OperatingPointError, ParameterError
 from torqueshape.plant.model import DrivelineModel, model_for
 from torqueshape.plant.parameters import DrivelineParams, validate_gear
 
+__all__ = [
+    "OperatingPoint",
+    "solve_operating_point",
+]
+
 Contact = Literal["positive", "negative"]
 
 _TWISTS = (
@@ -163,19 +168,8 @@ def solve_operating_point(
     the engine's range) and :class:`ParameterError` on bad arguments.
     """
     gear = validate_gear(gear)
-    if contact not in ("positive", "negative"):
-        raise ParameterError("contact", contact, "'positive' or 'negative'")
-    for name, val in (("engine_speed", engine_speed), ("tcc_capacity", tcc_capacity),
-                      ("grade_percent", grade_percent), ("wind_speed", wind_speed)):
-        if not np.isfinite(val):
-            raise ParameterError(name, val, "a finite number")
-    if not engine_speed > 0:
-        raise ParameterError("engine_speed", engine_speed, "(0, inf) rad/s")
-    if tcc_capacity < 0:
-        raise ParameterError("tcc_capacity", tcc_capacity, "[0, inf) N·m")
-    if delivered_torque is not None and not np.isfinite(delivered_torque):
-        raise ParameterError("delivered_torque", delivered_torque, "a finite number")
-
+    _check_arguments(engine_speed, delivered_torque, contact, tcc_capacity, grade_percent,
+                     wind_speed)
     if delivered_torque is not None:
         _check_engine_range(params, engine_speed, float(delivered_torque))
     model = model_for(params)
@@ -189,39 +183,66 @@ def solve_operating_point(
     sign_fd = sign * np.sign(i_t)
     b_tx = params.si.transmission_half_gap
     b_fd = params.si.final_drive_half_gap
-    z0 = np.zeros(len(_TWISTS) + 1)
-    z0[_TWISTS.index("transmission_rel_angle")] = sign * (b_tx + 1e-3)
-    z0[_TWISTS.index("final_drive_rel_angle")] = sign_fd * (b_fd + 1e-4)
+    z0 = _initial_guess(sign * (b_tx + 1e-3), sign_fd * (b_fd + 1e-4))
     solve_torque = delivered_torque is None
-    z0[-1] = 0.0
     given = 0.0 if solve_torque else float(delivered_torque)
     u_rest = [tcc_capacity, grade_percent, wind_speed]
     fn, args = _residual(model, solve_torque), np.concatenate([[w_hub, given], p, u_rest])
+
+    def fail() -> None:
+        _explain_failure(fn, z0, args, len(p), solve_torque, given, contact, tcc_capacity, gear,
+                         engine_speed)
+
     z = _newton(fn, z0, args)
     if z is None:
-        _explain_failure(fn, z0, args, len(p), solve_torque, given, contact, tcc_capacity, gear,
-                         engine_speed)
-
-    x = np.zeros(model.nx)
+        fail()
     fac = _factors(i_t, i_fd, r)
-    for i, n in enumerate(_TWISTS):
-        x[model.state_index(n)] = z[i]
-    for n in _SPEEDS:
-        x[model.state_index(n)] = fac[n] * w_hub
     torque = z[-1] if solve_torque else given
     accel = given if solve_torque else z[-1]
-    x[model.state_index("delivered_torque")] = torque
+    x = _state(model, z, fac, w_hub, torque)
     u = np.array([torque, *u_rest])
-
     xdot = np.array(model.f(x, u, p)).ravel()
-    scale = 1.0 + abs(torque)
     resid = [xdot[model.state_index(n)] - fac[n] * accel / r for n in _SPEEDS]
-    if max(abs(v) for v in resid) > 1e-6 * scale:
-        _explain_failure(fn, z0, args, len(p), solve_torque, given, contact, tcc_capacity, gear,
-                         engine_speed)
-    if sign * (x[model.state_index("transmission_rel_angle")]) <= b_tx or sign_fd * (
-        x[model.state_index("final_drive_rel_angle")]
-    ) <= b_fd:
+    if max(abs(v) for v in resid) > 1e-6 * (1.0 + abs(torque)):
+        fail()
+    _check_contact_and_clutch(model, x, xdot, ((sign, b_tx), (sign_fd, b_fd)), torque,
+                              contact, tcc_capacity)
+    _check_engine_range(params, engine_speed, torque)
+    return OperatingPoint(x=x, u=u, acceleration=float(accel), delivered_torque=float(torque))
+
+
+def _initial_guess(transmission_angle: float, final_drive_angle: float) -> np.ndarray:
+    """Newton's start: every twist 0 but the two lashes just past their flanks."""
+    z0 = np.zeros(len(_TWISTS) + 1)
+    z0[_TWISTS.index("transmission_rel_angle")] = transmission_angle
+    z0[_TWISTS.index("final_drive_rel_angle")] = final_drive_angle
+    return z0
+
+
+def _check_arguments(engine_speed: float, delivered_torque: float | None, contact: str,
+                     tcc_capacity: float, grade_percent: float, wind_speed: float) -> None:
+    """Each argument finite and in range, or a ParameterError naming it."""
+    if contact not in ("positive", "negative"):
+        raise ParameterError("contact", contact, "'positive' or 'negative'")
+    for name, val in (("engine_speed", engine_speed), ("tcc_capacity", tcc_capacity),
+                      ("grade_percent", grade_percent), ("wind_speed", wind_speed)):
+        if not np.isfinite(val):
+            raise ParameterError(name, val, "a finite number")
+    if not engine_speed > 0:
+        raise ParameterError("engine_speed", engine_speed, "(0, inf) rad/s")
+    if tcc_capacity < 0:
+        raise ParameterError("tcc_capacity", tcc_capacity, "[0, inf) N·m")
+    if delivered_torque is not None and not np.isfinite(delivered_torque):
+        raise ParameterError("delivered_torque", delivered_torque, "a finite number")
+
+
+def _check_contact_and_clutch(model, x: np.ndarray, xdot: np.ndarray, flanks, torque: float,
+                              contact: str, tcc_capacity: float) -> None:
+    """Both lashes on the requested flanks (``flanks``: (side, half gap) of the transmission
+    and of the final drive), and the lock-up clutch not slipping; else OperatingPointError."""
+    (sign, b_tx), (sign_fd, b_fd) = flanks
+    if (sign * x[model.state_index("transmission_rel_angle")] <= b_tx
+            or sign_fd * x[model.state_index("final_drive_rel_angle")] <= b_fd):
         raise OperatingPointError(
             f"the steady torque at {torque:.2f} N·m delivered loads the driveline against the "
             f"requested '{contact}' contact: choose the other contact side or another torque"
@@ -230,8 +251,18 @@ def solve_operating_point(
         raise OperatingPointError(
             f"the lock-up clutch slips at this point (capacity {tcc_capacity} N·m is too low)"
         )
-    _check_engine_range(params, engine_speed, torque)
-    return OperatingPoint(x=x, u=u, acceleration=float(accel), delivered_torque=float(torque))
+
+
+def _state(model, z: np.ndarray, fac: dict[str, float], w_hub: float,
+           torque: float) -> np.ndarray:
+    """The full state from Newton's twists, every speed a fixed ratio of the hub's."""
+    x = np.zeros(model.nx)
+    for i, n in enumerate(_TWISTS):
+        x[model.state_index(n)] = z[i]
+    for n in _SPEEDS:
+        x[model.state_index(n)] = fac[n] * w_hub
+    x[model.state_index("delivered_torque")] = torque
+    return x
 
 
 def _explain_failure(fn, z0, args, n_p, solve_torque, given, contact, tcc_capacity, gear,

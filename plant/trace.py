@@ -18,6 +18,13 @@ import numpy as np
 from torqueshape.core.atomic import atomic_write_text
 from torqueshape.core.units import rad_s_to_rpm
 
+__all__ = [
+    "BacklashEvent",
+    "Trace",
+    "detect_backlash_events",
+    "edge_column",
+]
+
 # SI unit → (edge unit suffix, factor from SI to the edge unit)
 _EDGE = {
     "rad/s": ("rpm", 30.0 / math.pi),

@@ -13,6 +13,11 @@ import numpy as np
 
 from torqueshape.reduced.linearize import LinearModel
 
+__all__ = [
+    "balanced_truncation",
+    "hankel_singular_values",
+]
+
 
 def balanced_truncation(full: LinearModel, order: int, inputs: list[str],
                         outputs: list[str]) -> control.StateSpace:

@@ -23,6 +23,13 @@ from scipy.linalg import expm
 from torqueshape.core.errors import ParameterError
 from torqueshape.reduced.two_inertia import MODES, TwoInertiaModel
 
+__all__ = [
+    "DiscreteMode",
+    "DiscretePWA",
+    "discretize",
+    "max_sample_time",
+]
+
 
 @dataclass(frozen=True)
 class DiscreteMode:

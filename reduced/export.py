@@ -34,6 +34,14 @@ from torqueshape.plant import components as cp
 from torqueshape.reduced.discretize import DiscretePWA
 from torqueshape.reduced.two_inertia import TwoInertiaModel
 
+__all__ = [
+    "MODE_EQUATIONS",
+    "build_fmu",
+    "discrete_step_function",
+    "export_all",
+    "model_dict",
+]
+
 MODE_EQUATIONS = {
     "positive": "T_s = k*(lash_angle - alpha) + c*(w1 - w2)",
     "gap": "T_s = 0",

@@ -18,6 +18,14 @@ from torqueshape.plant.model import DrivelineModel, model_for
 from torqueshape.plant.parameters import DrivelineParams, validate_gear
 from torqueshape.plant.steady_state import Contact, OperatingPoint, solve_operating_point
 
+__all__ = [
+    "LinearModel",
+    "OperatingPointInfo",
+    "linearize_at",
+    "linearize_plant",
+    "shuffle_frequency_hz",
+]
+
 
 @dataclass(frozen=True)
 class OperatingPointInfo:

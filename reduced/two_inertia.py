@@ -53,8 +53,25 @@ from torqueshape.core.units import REFERENCE_ENGINE_SPEED
 from torqueshape.plant import components as cp
 from torqueshape.plant.parameters import DrivelineParams, validate_gear
 
+__all__ = [
+    "DELIVERED_TORQUE",
+    "ENGINE_SPEED",
+    "INPUTS",
+    "LASH_ANGLE",
+    "MODES",
+    "OUTPUTS",
+    "STATES",
+    "WHEEL_SPEED",
+    "AffineMode",
+    "TwoInertiaModel",
+    "TwoInertiaParams",
+    "lumped_parameters",
+]
+
 STATES = (("engine_speed", "rad/s"), ("wheel_speed_reflected", "rad/s"),
           ("lash_angle", "rad"), ("delivered_torque", "N·m"))
+#: Where each state sits in the state vector (the order of STATES).
+ENGINE_SPEED, WHEEL_SPEED, LASH_ANGLE, DELIVERED_TORQUE = range(len(STATES))
 INPUTS = (("engine_torque_demand", "N·m"),)
 OUTPUTS = (("engine_speed", "rad/s"), ("wheel_speed_reflected", "rad/s"),
            ("vehicle_speed", "m/s"), ("vehicle_acceleration", "m/s²"), ("shaft_torque", "N·m"),

@@ -27,6 +27,19 @@ from torqueshape.reduced.balanced import balanced_truncation
 from torqueshape.reduced.linearize import linearize_plant, shuffle_frequency_hz
 from torqueshape.reduced.two_inertia import TwoInertiaModel, lumped_parameters
 
+__all__ = [
+    "REFERENCE_SPEED",
+    "TIP_IN_POINTS",
+    "TipInComparison",
+    "ValidationReport",
+    "bode_data",
+    "build_reduced",
+    "frequency_table",
+    "nrmse_fit",
+    "simulate_reduced",
+    "tip_in_comparison",
+]
+
 REFERENCE_SPEED = REFERENCE_ENGINE_SPEED  # rad/s, the linearization point of the reduced model
 
 

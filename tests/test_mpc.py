@@ -260,10 +260,11 @@ def test_a_tip_in_starts_on_the_schedule_of_the_request_when_it_leaves_sooner(pa
     assert -1.0 in m_seeded.tolist()  # the request's does: the gap is in the first QP
     clunk = {}
     for seed in (True, False):
-        from torqueshape.experiments.compare import _row, reference_acceleration
+        from torqueshape.experiments.compare import metrics_row, reference_acceleration
 
         res = run_closed_loop(s, LinearMpc(MpcSettings(seed_departure=seed)))
-        clunk[seed] = _row(res, reference_acceleration(s)).metrics["clunk_transmission_rad_s"]
+        row = metrics_row(res, reference_acceleration(s))
+        clunk[seed] = row.metrics["clunk_transmission_rad_s"]
     assert clunk[True] < 0.85 * clunk[False]
 
 
@@ -274,13 +275,13 @@ def test_one_compiled_step_serves_the_extreme_gears(gear):
     import dataclasses
 
     from torqueshape.controllers.baselines import PassThrough
-    from torqueshape.experiments.compare import _row, reference_acceleration
+    from torqueshape.experiments.compare import metrics_row, reference_acceleration
 
     s = dataclasses.replace(scenario_by_name("tip-in-traversal-500"), gear=gear)
     ref = reference_acceleration(s)
-    base = _row(run_closed_loop(s, PassThrough()), ref).metrics
+    base = metrics_row(run_closed_loop(s, PassThrough()), ref).metrics
     res = run_closed_loop(s, LinearMpc())
-    m = _row(res, ref).metrics
+    m = metrics_row(res, ref).metrics
     assert res.fallbacks == 0
     assert m["clunk_rad_s"] < 0.5 * base["clunk_rad_s"]
 
@@ -346,12 +347,12 @@ def test_rise_shaping_ramps_from_the_closure_and_keeps_the_push_before_it():
 
 def _seed_metrics(name: str, settings: MpcSettings | None = None):
     from torqueshape.controllers.baselines import PassThrough
-    from torqueshape.experiments.compare import _row, reference_acceleration
+    from torqueshape.experiments.compare import metrics_row, reference_acceleration
 
     s = scenario_by_name(name)
     ref = reference_acceleration(s)
-    base = _row(run_closed_loop(s, PassThrough()), ref).metrics
-    return base, _row(run_closed_loop(s, LinearMpc(settings)), ref).metrics
+    base = metrics_row(run_closed_loop(s, PassThrough()), ref).metrics
+    return base, metrics_row(run_closed_loop(s, LinearMpc(settings)), ref).metrics
 
 
 def test_the_mpc_meets_every_target_on_the_1000_nm_s_tip_in():

@@ -10,7 +10,7 @@ import pytest
 from torqueshape.controllers import registry
 from torqueshape.core.errors import ParameterError
 from torqueshape.experiments.closed_loop import run_closed_loop
-from torqueshape.experiments.compare import _row, reference_acceleration
+from torqueshape.experiments.compare import metrics_row, reference_acceleration
 from torqueshape.experiments.rise_limits import (
     CommandReplay,
     rise_floor,
@@ -26,7 +26,7 @@ from torqueshape.reduced.validate import build_reduced
 def gear8():
     s = load_scenario("experiments/scenarios/tip-in-gear8-500.toml")
     ref = reference_acceleration(s)
-    none = _row(run_closed_loop(s, registry.make("none")), ref).metrics
+    none = metrics_row(run_closed_loop(s, registry.make("none")), ref).metrics
     pid = run_closed_loop(s, registry.make("pid"))
     return s, none, pid, rise_problem(s, pid)
 
@@ -94,7 +94,7 @@ def test_the_best_rise_keeps_the_limits_and_the_lash_closed_on_the_plant(gear8):
     cmds = run_commands(pid)
     ks = round((rf.start_s + reference_acceleration(s)[0]) / 0.01)
     assert np.abs(np.diff(np.r_[cmds[ks - 1], u])).max() <= 50.0 + 1e-6
-    own = _row(pid, reference_acceleration(s)).metrics
+    own = metrics_row(pid, reference_acceleration(s)).metrics
     rep = rf.replayed
     assert rep["clunk_rad_s"] == pytest.approx(own["clunk_rad_s"])
     assert rep["last_closure_s"] == pytest.approx(pid.trace.closures()[-1].time

@@ -5,7 +5,7 @@ Each file here is what one command wrote (or printed), on every shipped scenario
 - ``metrics.csv``, ``metrics.json``, ``tuning.csv``:
   ``torqueshape compare experiments/scenarios/*.toml --tuning`` (every registered controller,
   and the tuning levels of every tunable one);
-- ``limits.json``: ``torqueshape limits`` on the seed tip-ins and the 8th-gear tip-in;
+- ``limits.json``: ``torqueshape limits`` on the 1000 N·m/s seed tip-in;
 - ``claims.json``: ``torqueshape reproduce``;
 - ``pid-design.txt``: ``torqueshape pid-design --gear all``.
 
@@ -24,8 +24,9 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 SCENARIOS = HERE.parents[1] / "experiments" / "scenarios"
-LIMITS_SCENARIOS = ("seed-3.1.2.2-tip-in-traversal-500.toml",
-                    "seed-3.1.3.1-tip-in-traversal-1000.toml", "tip-in-gear8-500.toml")
+# the 1000 N·m/s seed tip-in: every part of the report (traversals, floors, both controllers'
+# best rises) in one run; each limits run takes minutes, and test_limits covers the 500 N·m/s
+LIMITS_SCENARIOS = ("seed-3.1.3.1-tip-in-traversal-1000.toml",)
 
 
 def main() -> int:
