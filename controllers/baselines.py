@@ -49,11 +49,11 @@ class _Tuned(Controller):
 @dataclass(frozen=True)
 class RateLimitSettings(Settings):
     group = "ratelimit"
-    rate: float = positive(400.0, "|dT/dt| bound on the request, both directions [N·m/s]")
+    rate: float = positive(400.0, "abs(dT/dt) bound on the request, both directions [N·m/s]")
 
 
 class RateLimit(_Tuned):
-    """``ratelimit``: |dT/dt| ≤ rate on the request, both directions [N·m/s]."""
+    """``ratelimit``: abs(dT/dt) ≤ rate on the request, both directions [N·m/s]."""
 
     name = "ratelimit"
     settings_class = RateLimitSettings

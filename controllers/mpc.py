@@ -271,7 +271,7 @@ def parameter_vector(settings: MpcSettings, lumped: TwoInertiaParams, params,
 
 def rise_shaped(ref: np.ndarray, contact_ahead: np.ndarray, elapsed: int, sample_time: float,
                 rate: float) -> np.ndarray:
-    """r̃_k = sign(r_k)·min(|r_k|, R·n_k·T) [N·m], k = 0 … N−1, where n_k > 0 stages up to
+    """r̃_k = sign(r_k)·min(abs(r_k), R·n_k·T) [N·m], k = 0 … N−1, where n_k > 0 stages up to
     k+1 lie in the contact since the closure: n_k = elapsed + k once it has begun (``elapsed``
     ≥ 1 periods, the current one included), else the count of ``contact_ahead`` (stage j+1
     predicted in that contact) for j ≤ k. R = ``rate`` [N·m/s]. Stages before the closure keep

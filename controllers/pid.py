@@ -54,7 +54,7 @@ back to zero as a ramp over ``lead_release`` shuffle periods, not in one step. I
 the feed-forward is held within the limits before the feedback is added: a request beyond full
 load would otherwise saturate the sum and leave the feedback no authority at all.
 The feedback never takes the command across to the other flank's side (it stops at
-side·min(contact_preload, |feed-forward|)): near zero load it would open the lash and rattle.
+side·min(contact_preload, abs(feed-forward))): near zero load it would open the lash and rattle.
 """
 
 from __future__ import annotations

@@ -110,7 +110,7 @@ def _shuffle_damping(eig_z, T, band_hz=(1.0, 40.0)):
 def margins(L: np.ndarray, omega: np.ndarray | None = None) -> tuple[float, float]:
     """(gain margin [dB], phase margin [deg]) of sampled loop responses, along the last axis.
 
-    Phase margin: 180° − |∠L| at every gain crossover |L| = 1, the smallest. Gain margin:
+    Phase margin: 180° − abs(∠L) at every gain crossover abs(L) = 1, the smallest. Gain margin:
     −1/Re L at every phase crossover (Im L changes sign with Re L < 0), the smallest, in dB.
     No crossover: inf. Cross-checked against ``control.stability_margins`` in the tests.
     """

@@ -70,7 +70,18 @@ def _entry(name: str) -> Entry:
 
 
 def make(name: str, settings: Mapping[str, Settings] | None = None) -> Controller:
-    """The controller ``name``, with its settings from ``settings`` (by name) or its defaults."""
+    """The controller ``name``, with its settings from ``settings`` (by name) or its defaults.
+
+    Examples
+    --------
+    >>> from torqueshape.controllers.pid import PidSettings
+    >>> make("pid", {"pid": PidSettings(landing_clunk=0.6)}).settings.landing_clunk
+    0.6
+    >>> make("pidd")
+    Traceback (most recent call last):
+    ...
+    torqueshape.core.errors.ParameterError: controllers = 'pidd' is invalid: expected one of ...
+    """
     entry = _entry(name)
     return entry.build((settings or {}).get(name))
 

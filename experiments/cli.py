@@ -11,6 +11,7 @@ CasADi and matplotlib load.
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 import tomllib
 from collections.abc import Callable, Sequence
@@ -124,7 +125,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     runs, claims, extra = run_all(progress=lambda msg: print(msg, flush=True))
     out = Path(args.out)
-    write_outputs(out, runs, claims, extra)
+    write_outputs(out, runs, claims, extra, args.command_line)
     for c in claims:
         print(f"claim {c.number}: {'PASS' if c.passed else 'FAIL'} — {c.measured}")
     n_pass = sum(c.passed for c in claims)
@@ -149,7 +150,7 @@ def cmd_reduce(args: argparse.Namespace) -> int:
     out = Path(args.out)
     ok = True
     if args.report:
-        ok = write_report(params, args.gear, out)
+        ok = write_report(params, args.gear, out, args.command_line)
     written = export_all(model, dpwa, out, full.operating_point.as_dict(), fmu=not args.no_fmu)
     L = model.lumped
     print(f"gear {args.gear}: J1 = {L.inertia_engine:.4f} kg·m², J2 = {L.inertia_wheel:.3f} "
@@ -194,7 +195,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
                                                 settings=settings,
                                                 controller_settings=controller_settings)
     out = Path(args.out)
-    write_outputs(out, results, rows, tuning_rows)
+    write_outputs(out, results, rows, tuning_rows, args.command_line)
     for r in rows:
         m = r.metrics
         print(f"{r.scenario:24s} {r.controller:10s} clunk {m['clunk_rad_s']:6.2f} rad/s  "
@@ -222,7 +223,7 @@ def cmd_limits(args: argparse.Namespace) -> int:
     for s in scenarios:
         check_tip_in(s)  # before anything runs
     items = [tip_in_limits(s, progress=lambda msg: print(msg, flush=True)) for s in scenarios]
-    text = limits_markdown(items)
+    text = limits_markdown(items, args.command_line)
     data = json.dumps([i.as_dict() for i in items], indent=2)
     fig = limits_figure(items)
     out = Path(args.out)
@@ -349,6 +350,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.command_line = "torqueshape " + shlex.join(sys.argv[1:] if argv is None else argv)
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         return func(args)

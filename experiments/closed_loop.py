@@ -85,7 +85,35 @@ def measure(sim: Simulator, x: np.ndarray, with_state: bool) -> Measurement:
 
 def run_closed_loop(scenario: Scenario, controller: Controller,
                     settings: HarnessSettings | None = None) -> ClosedLoopResult:
-    """Run ``controller`` on ``scenario`` from its settled initial state."""
+    """Run ``controller`` on ``scenario`` from its settled initial state.
+
+    Each period T: measure, call ``controller.step``, hold its command (ZOH) through the
+    engine's delay and lag while the plant advances T/h RK4 sub-steps (module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The truck, gear, initial state and request.
+    controller : Controller
+        Reset here with the run's :class:`ControllerContext`.
+    settings : HarnessSettings, optional
+        Period, fallback and simulation settings.
+
+    Returns
+    -------
+    ClosedLoopResult
+        The trace (with ``driver_request`` added), the fallbacks and their reasons, the
+        controller's modes and solve times.
+
+    Examples
+    --------
+    >>> from torqueshape.controllers.baselines import PassThrough
+    >>> from torqueshape.experiments.scenario import scenario_by_name
+    >>> res = run_closed_loop(scenario_by_name("tip-in-traversal-500"), PassThrough())
+    >>> closures = res.trace.closures()
+    >>> res.fallbacks, closures[0].element, closures[-1].element
+    (0, 'transmission', 'final_drive')
+    """
     settings = settings or HarnessSettings()
     params = scenario.params()
     sim = Simulator(params, scenario.gear, settings.simulation)

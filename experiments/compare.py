@@ -13,6 +13,7 @@ from pathlib import Path
 
 from torqueshape.controllers import registry
 from torqueshape.core.atomic import atomic_write_text
+from torqueshape.core.provenance import provenance
 from torqueshape.core.settings import Settings
 from torqueshape.experiments.closed_loop import ClosedLoopResult, HarnessSettings, run_closed_loop
 from torqueshape.experiments.metrics import METRIC_NAMES, drivability_metrics
@@ -140,12 +141,12 @@ def _fmt(v: float) -> str:
     return f"{v:.3g}"
 
 
-def summary_markdown(rows: list[Row]) -> str:
+def summary_markdown(rows: list[Row], command: str = "torqueshape compare") -> str:
     intro = ("Ranked per scenario by clunk (the largest relative speed at a backlash closure, "
              "at the element's output shaft); each metric with its change against `none`. "
              "Response time '—': the acceleration never reached 90% of its change in the run. "
              "Formulas: `experiments/metrics.py`.")
-    out = ["# Closed-loop comparison", "", intro, ""]
+    out = ["# Closed-loop comparison", "", provenance(command), "", intro, ""]
     for scn in dict.fromkeys(r.scenario for r in rows):
         rs = [r for r in rows if r.scenario == scn]
         base = next((r for r in rs if r.controller == "none"), None)
@@ -235,9 +236,10 @@ def pareto_figure(rows: list[Row], tuning_rows: list[Row]):
     return fig
 
 
-def write_outputs(out: Path, results, rows: list[Row], tuning_rows: list[Row]) -> None:
+def write_outputs(out: Path, results, rows: list[Row], tuning_rows: list[Row],
+                  command: str = "torqueshape compare") -> None:
     """Render everything first, then write each file atomically."""
-    summary = summary_markdown(rows)
+    summary = summary_markdown(rows, command)
     metrics_json = json.dumps({"runs": [r.flat() for r in rows],
                                "tuning": [r.flat() for r in tuning_rows]}, indent=2,
                               default=lambda v: None if isinstance(v, float) and math.isnan(v)

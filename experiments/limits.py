@@ -27,6 +27,7 @@ import numpy as np
 from torqueshape.controllers import registry
 from torqueshape.controllers.mpc import reduced_state
 from torqueshape.core.errors import ParameterError
+from torqueshape.core.provenance import provenance
 from torqueshape.experiments.closed_loop import run_closed_loop
 from torqueshape.experiments.compare import metrics_row, reference_acceleration
 from torqueshape.experiments.metrics import (
@@ -38,6 +39,7 @@ from torqueshape.experiments.metrics import (
 from torqueshape.experiments.open_loop import initial_point
 from torqueshape.experiments.rise_limits import RiseFloor, rise_floor
 from torqueshape.experiments.scenario import Scenario
+from torqueshape.experiments.targets import TARGETS
 from torqueshape.plant.model import DrivelineModel
 from torqueshape.reduced.two_inertia import ENGINE_SPEED, LASH_ANGLE, WHEEL_SPEED
 from torqueshape.reduced.validate import build_reduced
@@ -191,7 +193,7 @@ def fastest_traversal(scenario: Scenario, landing_speed_transmission: float,
     (:meth:`torqueshape.reduced.two_inertia.TwoInertiaModel.sub_gap_modes`),
     u the delivered-torque command after the engine delay d (over [0, d] the old command
     acts). Phase p has ``intervals`` equal steps of free length h_p (RK4, 4 sub-steps); u is
-    held per step, T_motor ≤ u ≤ T_full, |Δu| ≤ R·h_p (R = ``torque_rate_limit`` [N·m/s], the
+    held per step, T_motor ≤ u ≤ T_full, abs(Δu) ≤ R·h_p (R = ``torque_rate_limit`` [N·m/s], the
     controllers' own). Each phase ends on its flank (φ = −α, φ_f, α); the transmission lands
     with Δω ≤ v_t·i_t, then the impact Δω⁺ = (J_e+t/J_up-to-pinion)·Δω; the final drive with
     Δω ≤ v_fd·i_t·i_fd. Landing speeds are at each lash's output shaft [rad/s], as
@@ -312,9 +314,10 @@ def shuffle_floor(a_start: float, a_final: float, t_closure: float, response_lim
 
 # ---- the report: `torqueshape limits` ---------------------------------------------------------
 
-RESPONSE_ALLOWANCES_S = (0.10, 0.15)  # the MPC's and the PID's response bounds against none
-CLUNK_CUTS = (0.8, 0.5)  # the MPC's and the PID's clunk bounds against none
-RISE_ALLOWANCE_S = {"mpc": 0.10, "pid": 0.15}  # each controller's own response bound
+# the MPC's and the PID's targets (experiments.targets): response bounds and clunk cuts
+RESPONSE_ALLOWANCES_S = tuple(t.response_allowance_s for t in TARGETS.values())
+CLUNK_CUTS = tuple(t.clunk_cut for t in TARGETS.values())
+RISE_ALLOWANCE_S = {name: t.response_allowance_s for name, t in TARGETS.items()}
 
 
 @dataclass(frozen=True)
@@ -402,8 +405,8 @@ def _vs(value: float, reference: float) -> str:
     return f"{value:.3f} ({100 * (value / reference - 1):+.0f}%)"
 
 
-def limits_markdown(items: list[TipInLimits]) -> str:
-    lines = ["# What physics allows on the tip-ins", "",
+def limits_markdown(items: list[TipInLimits], command: str = "torqueshape limits") -> str:
+    lines = ["# What physics allows on the tip-ins", "", provenance(command), "",
              ("Fastest traversal: minimum time on the reduced model (delay, lag, torque range "
               "and rate, the transmission's impact) with every lash landing no faster than the "
               "clunk bound. Shuffle floor: the least `shuffle_p2p_m_s2` of any acceleration that "

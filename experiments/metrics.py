@@ -146,7 +146,7 @@ def response_time(time: np.ndarray, acceleration: np.ndarray, t_change: float,
 
 
 def settling_time(time: np.ndarray, osc: np.ndarray, t0: float, t_end: float) -> float:
-    """Time from t0 until |osc| stays below 10% of its peak after t0 [s]."""
+    """Time from t0 until abs(osc) stays below 10% of its peak after t0 [s]."""
     sel = (time >= t0) & (time <= t_end)
     if not np.any(sel):
         return 0.0
@@ -163,9 +163,9 @@ def drivability_metrics(trace: Trace, *, t_change: float, a_final: float, gear_r
                         solve_ms: list[float] | None = None) -> dict[str, float]:
     """Every metric of METRIC_NAMES for one run (formulas in each helper's docstring).
 
-    Window [t0, t1] (default: request change → end). Clunk: the largest |relative speed|
+    Window [t0, t1] (default: request change → end). Clunk: the largest abs(relative speed)
     at a closure inside the window, at the element's output shaft (transmission: its input-side
-    relative speed / i_t; final drive: at its output). Impact torque rate: peak |dT/dt| of the
+    relative speed / i_t; final drive: at its output). Impact torque rate: peak abs(dT/dt) of the
     half-shaft torque within 50 ms after each closure. Jerk peak/RMS: the model's jerk over the
     window. Shuffle: peak-to-peak of the oscillating part of acceleration over 1 s after the
     last closure (residual: the same from 250 ms after it, the ringing without the rise),

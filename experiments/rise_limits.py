@@ -9,9 +9,9 @@ states) is linear and the question is a linear program (SciPy HiGHS)::
 
     min  max_w osc(a)_w − min_w osc(a)_w       w ∈ [t_c, t_c + 1 s]  (shuffle_p2p_m_s2's window)
     over u_0 … u_{N−1}  (one per controller period T from t_s; the final request held after)
-    s.t. T_motor ≤ u_j ≤ T_full,  |u_j − u_{j−1}| ≤ R·T   (u_{−1}: the run's last command)
+    s.t. T_motor ≤ u_j ≤ T_full,  abs(u_j − u_{j−1}) ≤ R·T   (u_{−1}: the run's last command)
          k·(φ_k − α) ≥ T_min                        (the lash stays closed, with a margin)
-         a_k ≤ a_final + o·|Δa|                     (no surge past the final value)
+         a_k ≤ a_final + o·abs(Δa)                  (no surge past the final value)
          a_h ≥ a_start + 90%·Δa  at one sample h ≤ t_change + response limit
 
 the first two rows of constraints from t_s + delay (before that the delay line decides alone),
@@ -24,7 +24,7 @@ followed by
 the model's. The minimum is over every h on the controller grid.
 
 The constraints are never tighter than the run itself: T_min is at most the run's own least
-twist torque on the model, o at least the run's own overshoot (and 2% of |Δa|, the model's
+twist torque on the model, o at least the run's own overshoot (and 2% of abs(Δa), the model's
 steady-state offset), so the run's own commands are a candidate and the floor compares rises
 no more surging, no closer to the flank than the run's. Unlike
 :func:`torqueshape.experiments.limits.shuffle_floor` the acceleration may fall back: the

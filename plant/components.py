@@ -137,10 +137,10 @@ def converter_torques(
 ) -> tuple[Any, Any]:
     """Open-converter torques (impeller T_p, turbine T_t) [N·m] (seed eqs. 3-5).
 
-    T_p = κ·(ω_p·|ω_p| − ω_t·|ω_t|), i.e. (N_p/K)² with K(SR) = K_stall/sqrt(1 − SR²): zero at
+    T_p = κ·(ω_p·abs(ω_p) − ω_t·abs(ω_t)), i.e. (N_p/K)² with K(SR) = K_stall/sqrt(1 − SR²): zero at
     SR = 1, reversing in overrun (SR > 1), defined at standstill. κ = 1/K_stall² in SI.
     TR falls linearly from TR_stall at SR = 0 to 1 at the coupling point, then stays 1:
-    T_t = TR·T_p, with SR = ω_t/ω_p computed on a floored |ω_p| so standstill stays finite.
+    T_t = TR·T_p, with SR = ω_t/ω_p computed on a floored abs(ω_p) so standstill stays finite.
     """
     op = _ops(impeller_speed, turbine_speed, pump_coefficient)
     t_p = pump_coefficient * (
@@ -155,7 +155,7 @@ def converter_torques(
 
 
 def dahl_hysteresis_rate(torque: Any, twist_rate: Any, stiffness: Any, max_torque: Any) -> Any:
-    """Dahl friction hysteresis dH/dt = σ·ω − σ·|ω|·H/H_max [N·m/s] (clutch damper, Fig. 2.9).
+    """Dahl friction hysteresis dH/dt = σ·ω − σ·abs(ω)·H/H_max [N·m/s] (clutch damper, Fig. 2.9).
 
     H stays in [−H_max, H_max] and traces a loop against the twist whose slope at reversal is
     σ: the friction of the damper springs on their seats. σ = 0 switches it off.
@@ -178,7 +178,7 @@ def lockup_clutch(
 
         dφ/dt = ω_slip − (T_lock − T)/c
 
-    Locked (|T_lock| ≤ C): dφ/dt = ω_slip exactly, whatever c. Slipping: T = ±C.
+    Locked (abs(T_lock) ≤ C): dφ/dt = ω_slip exactly, whatever c. Slipping: T = ±C.
     One continuous law for locked, slipping and open (C = 0); c is floored for the slip branch.
     """
     op = _ops(slip_speed, spring_torque, damping, capacity)
@@ -202,7 +202,7 @@ def road_load_force(
     """Road load F = F_RR + F_DR + F_GR [N] (seed eqs. 18-20), positive against forward motion.
 
     F_RR = m·g·cos α·(a + b·v²)·σ(v), σ(v) = v/sqrt(v² + v0²), v0 = 0.1 m/s (smoothed sign:
-    no push at standstill), F_DR = ½·ρ·A·Cd·v_air·|v_air| with v_air = v + v_wind (head wind
+    no push at standstill), F_DR = ½·ρ·A·Cd·v_air·abs(v_air) with v_air = v + v_wind (head wind
     positive), F_GR = m·g·sin α with α = atan(grade/100) (uphill positive). sin α and cos α are
     written algebraically (g/sqrt(1 + g²), 1/sqrt(1 + g²)): exact, and far cheaper to evaluate
     than the trigonometric functions inside an integrator.
@@ -220,6 +220,6 @@ def road_load_force(
 
 
 def smooth_sign(value: Any, scale: Any) -> Any:
-    """σ(x) = x / sqrt(x² + s²): a smooth sign, ±1 for |x| ≫ s, slope 1/s at 0."""
+    """σ(x) = x / sqrt(x² + s²): a smooth sign, ±1 for abs(x) ≫ s, slope 1/s at 0."""
     op = _ops(value, scale)
     return value / op.sqrt(value**2 + scale**2)

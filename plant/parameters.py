@@ -198,6 +198,16 @@ class DrivelineParams(Settings):
 
     ``from_dict``/``load`` take nested ``{group: {field: value}}`` tables (TOML ``[group]``);
     missing fields keep their defaults, unknown names are errors naming them.
+
+    Examples
+    --------
+    >>> p = DrivelineParams().with_overrides({"vehicle.mass": 4800.0})
+    >>> p.vehicle.mass, p.gear_ratio(5), round(p.total_ratio(5), 3)
+    (4800.0, 1.52, 5.396)
+    >>> DrivelineParams.from_dict({"vehicle": {"mass": -1}})
+    Traceback (most recent call last):
+    ...
+    torqueshape.core.errors.ParameterError: vehicle.mass = -1 is invalid: expected ... (0, inf)
     """
 
     engine: EngineParams = field(default_factory=EngineParams)

@@ -7,12 +7,12 @@ the block over a chunk, and CasADi's buffer interface binds the chunk to NumPy a
 whole trajectory is a handful of compiled calls with no conversion in between.
 
 Step size. Default ``h = 0.5 ms``. The stiffest mode of the default truck (the final-drive
-contact against the differential, |λ| ≈ 1.6e3 rad/s, 250 Hz) sits at h·|λ| ≈ 0.8, inside
+contact against the differential, abs(λ) ≈ 1.6e3 rad/s, 250 Hz) sits at h·abs(λ) ≈ 0.8, inside
 RK4's stability limit (2.8 on the imaginary axis); :class:`Simulator` refuses a step with
-h·|λ| > 2. On the seed's tip-in through both backlashes, engine speed stays within 0.02 rpm and
-every closure within 0.1 ms of CVODES (tests/test_simulate.py). RK4's own damping of that
-250 Hz mode, about (h·|λ|)⁶/144 per step, is 1.5% of its physical damping at 0.5 ms, so it is
-invisible with the truck's damping; the undamped energy-conservation check needs h ≤ 0.1 ms.
+h·abs(λ) > 2. ``tests/test_simulate.py`` holds the seed's tip-in through both backlashes to
+CVODES (engine speed and every closure time). RK4's own damping of that mode, about
+(h·abs(λ))⁶/144 per step, is small against the truck's physical damping at 0.5 ms; the
+undamped energy-conservation check needs h ≤ 0.1 ms.
 
 Reference: CVODES (BDF, Newton) with rtol = atol = 1e-10 (settable) on the same model and the
 same piecewise-constant inputs, for checking the fast simulator.
@@ -200,7 +200,7 @@ RK4_STABLE_PRODUCT = 2.0  # h·|λ|max allowed; RK4's limit is 2.8 on the imagin
 
 
 def stiffest_mode(model: DrivelineModel, p: np.ndarray) -> float:
-    """Largest |eigenvalue| [rad/s] of the plant with every contact closed (its stiffest state).
+    """Largest abs(eigenvalue) [rad/s] of the plant with every contact closed (its stiffest state).
 
     Evaluated at a synthetic state (speeds kinematically consistent at 200 rad/s, every flank
     just in contact), where the elastic structure alone sets the fast modes.
@@ -322,7 +322,19 @@ class Simulator:
         t0: float = 0.0,
     ) -> Trace:
         """Open loop from ``x0`` over ``duration`` [s]; ``request`` is the torque request [N·m]
-        before the engine's delay, a function of time (or a constant)."""
+        before the engine's delay, a function of time (or a constant).
+
+        Examples
+        --------
+        >>> from torqueshape.core.units import REFERENCE_ENGINE_SPEED
+        >>> from torqueshape.plant.steady_state import solve_operating_point
+        >>> params = DrivelineParams()
+        >>> op = solve_operating_point(params, 5, REFERENCE_ENGINE_SPEED, 50.0)
+        >>> sim = Simulator(params, 5, SimulationSettings(jit=False))
+        >>> trace = sim.run(op.x, 0.2, 50.0)
+        >>> round(float(trace.time[-1]), 3), trace.closures()
+        (0.2, [])
+        """
         if not (math.isfinite(duration) and duration > 0):
             raise ParameterError("duration", duration, "(0, inf) s")
         x0 = np.asarray(x0, dtype=float).ravel()

@@ -162,10 +162,45 @@ def solve_operating_point(
 ) -> OperatingPoint:
     """Quasi-steady pre-loaded state at ``engine_speed`` [rad/s].
 
-    ``delivered_torque`` [N·m] given: the acceleration follows. ``None``: the torque that holds
-    the truck at constant speed (cruise) is solved for. Raises :class:`OperatingPointError` when
-    the point cannot exist (torque sign against the contact side, TCC slipping, torque outside
-    the engine's range) and :class:`ParameterError` on bad arguments.
+    Every speed is a fixed ratio of the hub's and every twist carries its share of the torque,
+    so ẋ = 0 but for the common acceleration: f(x, u, p) = (ratio_i · a / r) on the speeds.
+
+    Parameters
+    ----------
+    params : DrivelineParams
+        The truck.
+    gear : int or str
+        1..10 or "R".
+    engine_speed : float
+        Engine speed at the point [rad/s].
+    delivered_torque : float, optional
+        Delivered engine torque [N·m]; the acceleration follows. None: the torque that holds
+        the truck at constant speed (cruise) is solved for.
+    contact : {"positive", "negative"}
+        The flanks both lashes rest on.
+    tcc_capacity, grade_percent, wind_speed : float
+        Lock-up clutch capacity [N·m], road grade [%], head wind [m/s].
+
+    Returns
+    -------
+    OperatingPoint
+        The state ``x``, input ``u``, the acceleration [m/s²] and the delivered torque [N·m].
+
+    Raises
+    ------
+    OperatingPointError
+        The point cannot exist: torque against the contact side, the clutch slipping, the
+        torque outside the engine's range.
+    ParameterError
+        A bad argument, named.
+
+    Examples
+    --------
+    >>> from torqueshape.core.units import REFERENCE_ENGINE_SPEED
+    >>> op = solve_operating_point(DrivelineParams(), 5, REFERENCE_ENGINE_SPEED, -10.0,
+    ...                            contact="negative")
+    >>> op.delivered_torque, op.acceleration < 0
+    (-10.0, True)
     """
     gear = validate_gear(gear)
     _check_arguments(engine_speed, delivered_torque, contact, tcc_capacity, grade_percent,

@@ -74,13 +74,34 @@ def _integrals(A: np.ndarray, B: np.ndarray, t: float) -> tuple[np.ndarray, np.n
 
 
 def max_sample_time(model: TwoInertiaModel) -> float:
-    """Nyquist bound π/|λ|max over the contact modes' oscillatory and lag poles [s]."""
+    """Nyquist bound π/abs(λ)max over the contact modes' oscillatory and lag poles [s]."""
     fastest = max(np.max(np.abs(np.linalg.eigvals(model.modes[m].A))) for m in MODES)
     return math.pi / fastest
 
 
 def discretize(model: TwoInertiaModel, sample_time: float) -> DiscretePWA:
-    """ZOH discretization of every mode with the engine delay augmented (module docstring)."""
+    """ZOH discretization of every mode with the engine delay augmented (module docstring).
+
+    Parameters
+    ----------
+    model : TwoInertiaModel
+        The reduced model (:func:`~torqueshape.reduced.validate.build_reduced`).
+    sample_time : float
+        The controller period [s], below the Nyquist limit of the fastest kept mode.
+
+    Returns
+    -------
+    DiscretePWA
+        Per mode z⁺ = A z + B u + f, with d = ⌈τ/T⌉ delay states after the four physical ones.
+
+    Examples
+    --------
+    >>> from torqueshape.plant.parameters import DrivelineParams
+    >>> from torqueshape.reduced.validate import build_reduced
+    >>> d = discretize(build_reduced(DrivelineParams(), 5), 0.01)
+    >>> d.delay_steps, d.state_names[:4]
+    (5, ('engine_speed', 'wheel_speed_reflected', 'lash_angle', 'delivered_torque'))
+    """
     limit = max_sample_time(model)
     if not (isinstance(sample_time, (int, float)) and math.isfinite(sample_time)
             and 0 < sample_time < limit):

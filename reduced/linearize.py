@@ -131,7 +131,7 @@ def linearize_plant(
 
 
 def shuffle_frequency_hz(A: np.ndarray) -> float:
-    """Lowest oscillatory mode of A [Hz] (|λ|/2π of the smallest complex pair)."""
+    """Lowest oscillatory mode of A [Hz] (abs(λ)/2π of the smallest complex pair)."""
     eig = [e for e in np.linalg.eigvals(A) if e.imag > 1e-6]
     if not eig:
         raise ValueError("no oscillatory mode")

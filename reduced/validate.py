@@ -44,6 +44,17 @@ REFERENCE_SPEED = REFERENCE_ENGINE_SPEED  # rad/s, the linearization point of th
 
 
 def build_reduced(params: DrivelineParams, gear, engine_speed: float = REFERENCE_SPEED):
+    """The two-inertia piecewise-affine reduced model of ``params`` in ``gear``, its lumped
+    values (:func:`~torqueshape.reduced.two_inertia.lumped_parameters`) taken at
+    ``engine_speed`` [rad/s].
+
+    Examples
+    --------
+    >>> from torqueshape.plant.parameters import DrivelineParams
+    >>> model = build_reduced(DrivelineParams(), 5)
+    >>> 7.0 < model.lumped.shuffle_frequency_hz < 8.0
+    True
+    """
     return TwoInertiaModel(lumped_parameters(params, gear, engine_speed), engine_speed)
 
 

@@ -25,6 +25,7 @@ def test_params_saves_toml_that_loads_back(tmp_path):
     assert DrivelineParams.load(path).vehicle.mass == 2450.0
 
 
+@pytest.mark.slow
 def test_simulate_writes_trace_events_and_figure(tmp_path):
     out = tmp_path / "run"
     assert main(["simulate", "--out", str(out)]) == 0
@@ -59,6 +60,7 @@ def test_console_script_reports_usage_errors_with_exit_2():
     assert "--out" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow
 def test_simulate_one_closed_loop_and_refuse_an_unknown_controller(tmp_path, capsys):
     out = tmp_path / "cl"
     assert main(["simulate", "--controller", "lashzone", "--out", str(out)]) == 0

@@ -1,5 +1,5 @@
-"""The shape of the code: layers import only downwards, functions stay short, public modules
-declare what they export."""
+"""The shape of the code: layers import only downwards, functions stay short (60 lines, their
+docstrings aside), public modules declare what they export."""
 
 from __future__ import annotations
 
@@ -44,13 +44,23 @@ def test_a_layer_imports_only_itself_and_the_layers_below(layer, path):
             assert parts[1] in below, f"{layer}/{path.name} imports the higher layer {name}"
 
 
+def _length(node: ast.FunctionDef) -> int:
+    """Lines of a function, its docstring left out (numpydoc sections are not logic)."""
+    n = node.end_lineno - node.lineno + 1
+    first = node.body[0]
+    if isinstance(first, ast.Expr) and isinstance(getattr(first, "value", None), ast.Constant) \
+            and isinstance(first.value.value, str):
+        n -= first.end_lineno - first.lineno + 1
+    return n
+
+
 def test_no_function_is_longer_than_the_limit_outside_the_allow_list():
     long = []
     for layer, path in _modules():
         rel = f"{layer}/{path.name}"
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
-                n = node.end_lineno - node.lineno + 1
+                n = _length(node)
                 if n > MAX_LINES and (rel, node.name) not in LONG_ALLOWED:
                     long.append(f"{rel}:{node.lineno} {node.name} ({n} lines)")
     assert not long, "functions over 60 lines: " + ", ".join(long)
@@ -60,7 +70,7 @@ def test_the_allow_list_names_functions_that_exist_and_are_long():
     for (rel, name), why in LONG_ALLOWED.items():
         tree = ast.parse((ROOT / rel).read_text())
         (node,) = [n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef) and n.name == name]
-        assert node.end_lineno - node.lineno + 1 > MAX_LINES, (rel, name, why)
+        assert _length(node) > MAX_LINES, (rel, name, why)
 
 
 @pytest.mark.parametrize(("layer", "path"), [m for m in _modules() if m[1].name != "__init__.py"],

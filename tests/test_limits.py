@@ -96,6 +96,7 @@ def _metric_on_grid(t, a, tc):
     return float(np.ptp(osc[w]))
 
 
+@pytest.mark.slow
 def test_the_shuffle_floor_bounds_every_rise_that_meets_the_response_from_below():
     """Ramps and first-order rises that reach 90% by the response limit, on the floor's own
     grid, all have at least the floor's shuffle; the floor rises with a later closure and a

@@ -53,6 +53,7 @@ def _ratio_errors(tr, params, gear) -> float:
     return float(max(np.max(np.abs(e)) for e in errs))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("gear", [1, 5, 10, "R"])
 def test_locked_chain_reproduces_the_gear_ratios_exactly(params, gear):
     # At the cruise point every speed must hold its exact kinematic ratio for good: if torque
@@ -65,6 +66,7 @@ def test_locked_chain_reproduces_the_gear_ratios_exactly(params, gear):
         assert tr["vehicle_speed"][0] < 0  # reverse drives the truck backwards
 
 
+@pytest.mark.slow
 def test_stiffer_chain_approaches_the_rigid_ratios_under_acceleration(params):
     # Accelerating, the shafts twist a little more as road load grows, so speeds deviate from
     # the rigid ratios by O(1/k): ten times stiffer, about ten times closer.

@@ -10,6 +10,7 @@ from torqueshape.core.errors import ParameterError
 from torqueshape.core.units import REFERENCE_ENGINE_SPEED
 from torqueshape.experiments.closed_loop import run_closed_loop
 from torqueshape.experiments.scenario import scenario_by_name
+from torqueshape.experiments.targets import ALL_METRICS, TARGETS
 from torqueshape.plant.model import build_model
 from torqueshape.plant.steady_state import solve_operating_point
 from torqueshape.reduced.validate import build_reduced
@@ -29,6 +30,7 @@ def test_full_state_maps_onto_the_reduced_state(params):
     assert z[2] > a
 
 
+@pytest.mark.slow
 def test_mpc_closed_loop_respects_its_hard_constraints():
     s = scenario_by_name("tip-in-traversal-500")
     ctrl = LinearMpc()
@@ -83,6 +85,7 @@ def _robustness_run(params, backlash, stiffness, mass):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("backlash", "stiffness", "mass"), [(0.7, 0.8, 0.85), (1.3, 1.2, 1.15)])
 def test_mpc_stays_stable_on_a_changed_plant(params, backlash, stiffness, mass):
     out = _robustness_run(params, backlash, stiffness, mass)
@@ -241,6 +244,7 @@ def test_re_solving_on_the_solutions_schedule_stops_when_it_holds(params):
     assert max(counts) > 1 and min(counts) == 1  # the traversal re-poses some steps, not all
 
 
+@pytest.mark.slow
 def test_a_tip_in_starts_on_the_schedule_of_the_request_when_it_leaves_sooner(params):
     """On the flank the driver asks to leave, a contact-only previous plan would hide the gap
     from the first QPs; the step poses them on the request's own schedule instead, and the
@@ -286,6 +290,7 @@ def test_one_compiled_step_serves_the_extreme_gears(gear):
     assert m["clunk_rad_s"] < 0.5 * base["clunk_rad_s"]
 
 
+@pytest.mark.slow
 def test_the_qp_is_feasible_from_any_state_and_keeps_its_hard_bounds(params):
     """The slacks make every soft bound give way, so the QP solves from any state in (and well
     beyond) a traversal: in contact or in either sub-gap, moving either way, any plan and
@@ -360,23 +365,19 @@ def test_the_mpc_meets_every_target_on_the_1000_nm_s_tip_in():
     shuffle −70%, jerk −60%, response no more than 100 ms later, no fallback; and the shaped
     rise is what takes the shuffle there (without it the shafts ring: measured −51%)."""
     base, m = _seed_metrics("tip-in-traversal-1000")
-    assert m["clunk_rad_s"] <= 0.2 * base["clunk_rad_s"]
-    assert m["shuffle_p2p_m_s2"] <= 0.3 * base["shuffle_p2p_m_s2"]
-    assert m["jerk_peak_m_s3"] <= 0.4 * base["jerk_peak_m_s3"]
-    assert m["response_time_s"] <= base["response_time_s"] + 0.1
+    assert TARGETS["mpc"].unmet(m, base) == []
     assert m["fallbacks"] == 0
     _, unshaped = _seed_metrics("tip-in-traversal-1000", MpcSettings(rise_rate=0.0))
     assert unshaped["shuffle_p2p_m_s2"] > 1.5 * m["shuffle_p2p_m_s2"]
 
 
+@pytest.mark.slow
 def test_the_mpc_lands_the_500_nm_s_tip_in_softly_and_without_shuffle():
     """What the 500 N·m/s seed tip-in meets: clunk −80%, shuffle −70%, jerk −60%, no fallback;
     the rise paced by the pedal is what takes the shuffle there (at the fixed 1850 N·m/s of a
     pedal step: measured −55%)."""
     base, m = _seed_metrics("tip-in-traversal-500")
-    assert m["clunk_rad_s"] <= 0.2 * base["clunk_rad_s"]
-    assert m["shuffle_p2p_m_s2"] <= 0.3 * base["shuffle_p2p_m_s2"]
-    assert m["jerk_peak_m_s3"] <= 0.4 * base["jerk_peak_m_s3"]
+    assert TARGETS["mpc"].unmet(m, base, ALL_METRICS[:3]) == []
     assert m["fallbacks"] == 0
     _, fixed = _seed_metrics("tip-in-traversal-500", MpcSettings(rise_per_request_rate=0.0))
     assert fixed["shuffle_p2p_m_s2"] > 1.5 * m["shuffle_p2p_m_s2"]
@@ -408,4 +409,4 @@ def test_the_rise_follows_the_pedals_pace_within_its_bounds(params):
     "back has −70% shuffle before none + 180 ms (−48% at none + 100 ms)"))
 def test_the_mpc_meets_the_response_target_on_the_500_nm_s_tip_in():
     base, m = _seed_metrics("tip-in-traversal-500")
-    assert m["response_time_s"] <= base["response_time_s"] + 0.1
+    assert TARGETS["mpc"].unmet(m, base, ("response_time_s",)) == []

@@ -53,6 +53,7 @@ def _compare(fn, recorded, lo=-10.0, hi=473.6):
     return np.array(errors), rejected
 
 
+@pytest.mark.slow
 def test_compiled_daqp_step_returns_the_python_command_on_every_recorded_state(
         tmp_path_factory, recorded):
     fn, meta = _build(tmp_path_factory, "daqp")

@@ -19,6 +19,7 @@ from torqueshape.experiments.closed_loop import run_closed_loop
 from torqueshape.experiments.compare import reference_acceleration
 from torqueshape.experiments.metrics import drivability_metrics
 from torqueshape.experiments.scenario import scenario_by_name
+from torqueshape.experiments.targets import ALL_METRICS, TARGETS
 from torqueshape.plant.parameters import DrivelineParams
 
 from conftest import perturbed_plant
@@ -147,20 +148,12 @@ def _targets(name):
 
 
 # the issue's bounds against `none`: a fraction of its figure, or (response) seconds over it
-_BOUNDS = {"clunk_rad_s": 0.5, "shuffle_p2p_m_s2": 0.4, "jerk_peak_m_s3": 0.6}
-_RESPONSE_ALLOWANCE = 0.15
-
-
 def _unmet(m, base, *metrics):
-    """The metrics among ``metrics`` outside the issue's bound against `none`."""
-    out = [k for k in metrics if k in _BOUNDS and m[k] > _BOUNDS[k] * base[k]]
-    if ("response_time_s" in metrics
-            and m["response_time_s"] > base["response_time_s"] + _RESPONSE_ALLOWANCE):
-        out.append("response_time_s")
-    return out
+    """The metrics among ``metrics`` outside the PID's target against `none`."""
+    return TARGETS["pid"].unmet(m, base, metrics)
 
 
-_ALL = ("clunk_rad_s", "shuffle_p2p_m_s2", "jerk_peak_m_s3", "response_time_s")
+_ALL = ALL_METRICS
 
 
 @pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-traversal-1000"])

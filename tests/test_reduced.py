@@ -92,6 +92,7 @@ def test_balanced_truncation_keeps_the_shuffle(full5):
     assert shuffle_frequency_hz(red.A) == pytest.approx(shuffle_frequency_hz(full5.A), rel=0.01)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["positive", "gap", "negative"])
 @pytest.mark.parametrize("ts", [0.01, 0.012])  # 50 ms is 5 steps; at 12 ms a fractional delay
 def test_discrete_modes_match_the_continuous_affine_system(reduced5, mode, ts):

@@ -70,6 +70,7 @@ def _twisted_state(model, params):
     return x
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method,settings,tol", [
     ("cvodes", SimulationSettings(step=2.5e-4, cvodes_tolerance=1e-12), 1e-6),
     # RK4 damps the undamped 250 Hz contact mode by ~(h·|λ|)^6/144 per step: h = 0.1 ms here

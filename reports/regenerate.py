@@ -1,0 +1,54 @@
+"""Regenerate the measured figures kept here: ``python reports/regenerate.py`` from the
+repository's root (several minutes on 2 cores).
+
+Each folder is what one command wrote, and each report in it opens with the command and the
+commit that produced it:
+
+- ``compare/``: the controllers on the seed traversals, the 3rd- and 8th-gear tip-ins, with
+  the tunable controllers' tuning levels (``summary.md``, ``metrics.csv``, ``tuning.csv``,
+  overlays, ``pareto.png``);
+- ``limits/``: what physics allows on the seed tip-ins (``limits.md``, ``limits.png``);
+- ``reproduce/``: the seed's Chapter 3 claims (``report.md``, figures);
+- ``pid-design.md``: the PID's gains and margins in every gear.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import sys
+from pathlib import Path
+
+from torqueshape.core.atomic import atomic_write_text
+from torqueshape.core.provenance import provenance
+from torqueshape.experiments.cli import main as cli
+
+SCENARIOS = [f"experiments/scenarios/{name}.toml" for name in (
+    "seed-3.1.2.2-tip-in-traversal-500", "seed-3.1.3.1-tip-in-traversal-1000",
+    "seed-3.1.2.1-tip-out-traversal-150", "tip-in-gear3-500", "tip-in-gear8-500")]
+RUNS = [
+    ["compare", *SCENARIOS, "--tuning", "--out", "reports/compare"],
+    ["limits", "--out", "reports/limits"],
+    ["reproduce", "--out", "reports/reproduce"],
+]
+
+
+def main() -> int:
+    if not Path("reports/regenerate.py").is_file():
+        print("error: run from the repository's root", file=sys.stderr)
+        return 2
+    for argv in RUNS:
+        print("torqueshape " + " ".join(argv), flush=True)
+        if cli(argv) not in (0, 1):  # reproduce exits 1 while a claim fails
+            return 1
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        cli(["pid-design", "--gear", "all"])
+    origin = provenance("torqueshape pid-design --gear all")
+    atomic_write_text(Path("reports/pid-design.md"),
+                      f"# PID gains and margins\n\n{origin}\n\n```\n{buf.getvalue()}```\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
