@@ -28,6 +28,7 @@ before the whole file has passed.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import tomllib
@@ -105,7 +106,15 @@ class Scenario:
         return PiecewiseLinear(self.tcc_points, "tcc.points")
 
     def params(self, base: DrivelineParams | None = None) -> DrivelineParams:
-        return (base or DrivelineParams()).with_overrides(self.parameter_overrides)
+        """The truck: ``base`` (default: the F-150) with this scenario's ``[parameters]``; the
+        default one is built once per scenario and shared by every layer that asks."""
+        if base is None:
+            return self._default_params
+        return base.with_overrides(self.parameter_overrides)
+
+    @functools.cached_property
+    def _default_params(self) -> DrivelineParams:
+        return DrivelineParams().with_overrides(self.parameter_overrides)
 
     def request_change_time(self) -> float:
         """First time the request leaves its initial value [s]."""
