@@ -58,8 +58,7 @@ from torqueshape.controllers.mpc_qp import (
 from torqueshape.core.jit import Buffered, compile_external
 from torqueshape.core.settings import Settings, choice, flag, integer, number, positive
 from torqueshape.reduced.discretize import DiscretePWA, discretize
-from torqueshape.reduced.two_inertia import TwoInertiaParams
-from torqueshape.reduced.validate import build_reduced
+from torqueshape.reduced.two_inertia import TwoInertiaParams, build_reduced
 
 __all__ = [
     "PREVIEWS",

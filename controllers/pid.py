@@ -71,8 +71,7 @@ from torqueshape.controllers.pid_plan import CrossingModel, Plan, pedal_landing,
 from torqueshape.core.settings import Settings, choice, flag, nonnegative, number, positive
 from torqueshape.core.units import REFERENCE_ENGINE_SPEED
 from torqueshape.plant.modes import transmission_open_ring
-from torqueshape.reduced.two_inertia import TwoInertiaParams
-from torqueshape.reduced.validate import build_reduced
+from torqueshape.reduced.two_inertia import TwoInertiaParams, build_reduced
 
 __all__ = [
     "SHAPERS",
@@ -150,7 +149,7 @@ class Mode(StrEnum):
 @dataclass(frozen=True)
 class PidModel:
     """What the PID knows of the driveline, engine side, from its context's parameters and the
-    reduced model (:func:`torqueshape.reduced.validate.build_reduced`) at its gear.
+    reduced model (:func:`torqueshape.reduced.two_inertia.build_reduced`) at its gear.
 
     Gaps: the transmission's half gap ``transmission_half_gap`` [rad], the final drive's full
     gap seen from the input ``final_drive_gap`` = 2·b_fd·n [rad], the lumped half gap

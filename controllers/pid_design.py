@@ -26,7 +26,7 @@ import numpy as np
 
 from torqueshape.plant.parameters import DrivelineParams, validate_gear
 from torqueshape.reduced.discretize import discretize
-from torqueshape.reduced.validate import build_reduced
+from torqueshape.reduced.two_inertia import build_reduced
 
 __all__ = [
     "DERIVATIVE_FILTER_S",

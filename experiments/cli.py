@@ -139,7 +139,7 @@ def cmd_reduce(args: argparse.Namespace) -> int:
     from torqueshape.reduced.export import export_all
     from torqueshape.reduced.linearize import linearize_plant
     from torqueshape.reduced.report import write_report
-    from torqueshape.reduced.validate import build_reduced
+    from torqueshape.reduced.two_inertia import build_reduced
 
     params = _load_params(args)
     speed = rpm_to_rad_s(args.engine_speed_rpm)

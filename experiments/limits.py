@@ -41,8 +41,7 @@ from torqueshape.experiments.rise_limits import RiseFloor, rise_floor
 from torqueshape.experiments.scenario import Scenario
 from torqueshape.experiments.targets import TARGETS
 from torqueshape.plant.model import DrivelineModel
-from torqueshape.reduced.two_inertia import ENGINE_SPEED, LASH_ANGLE, WHEEL_SPEED
-from torqueshape.reduced.validate import build_reduced
+from torqueshape.reduced.two_inertia import ENGINE_SPEED, LASH_ANGLE, WHEEL_SPEED, build_reduced
 
 __all__ = [
     "CLUNK_CUTS",

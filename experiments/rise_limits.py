@@ -52,8 +52,7 @@ from torqueshape.experiments.closed_loop import run_closed_loop
 from torqueshape.experiments.compare import metrics_row, reference_acceleration
 from torqueshape.experiments.metrics import RESPONSE_FRACTION, SHUFFLE_WINDOW_S, oscillation
 from torqueshape.reduced.discretize import discretize
-from torqueshape.reduced.two_inertia import LASH_ANGLE
-from torqueshape.reduced.validate import build_reduced
+from torqueshape.reduced.two_inertia import LASH_ANGLE, build_reduced
 
 __all__ = [
     "MODEL_CHECK_S",

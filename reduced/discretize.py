@@ -85,7 +85,7 @@ def discretize(model: TwoInertiaModel, sample_time: float) -> DiscretePWA:
     Parameters
     ----------
     model : TwoInertiaModel
-        The reduced model (:func:`~torqueshape.reduced.validate.build_reduced`).
+        The reduced model (:func:`~torqueshape.reduced.two_inertia.build_reduced`).
     sample_time : float
         The controller period [s], below the Nyquist limit of the fastest kept mode.
 
@@ -97,7 +97,7 @@ def discretize(model: TwoInertiaModel, sample_time: float) -> DiscretePWA:
     Examples
     --------
     >>> from torqueshape.plant.parameters import DrivelineParams
-    >>> from torqueshape.reduced.validate import build_reduced
+    >>> from torqueshape.reduced.two_inertia import build_reduced
     >>> d = discretize(build_reduced(DrivelineParams(), 5), 0.01)
     >>> d.delay_steps, d.state_names[:4]
     (5, ('engine_speed', 'wheel_speed_reflected', 'lash_angle', 'delivered_torque'))

@@ -65,6 +65,7 @@ __all__ = [
     "AffineMode",
     "TwoInertiaModel",
     "TwoInertiaParams",
+    "build_reduced",
     "lumped_parameters",
 ]
 
@@ -322,3 +323,17 @@ def _functions(L: TwoInertiaParams):
     f = ca.Function("reduced_f", [x, u], [xdot], ["x", "u"], ["xdot"])
     h = ca.Function("reduced_h", [x, u], [y], ["x", "u"], ["y"])
     return f, h
+
+
+def build_reduced(params: DrivelineParams, gear, engine_speed: float = REFERENCE_ENGINE_SPEED):
+    """The two-inertia piecewise-affine reduced model of ``params`` in ``gear``, its lumped
+    values (:func:`lumped_parameters`) taken at
+    ``engine_speed`` [rad/s].
+
+    Examples
+    --------
+    >>> model = build_reduced(DrivelineParams(), 5)
+    >>> 7.0 < model.lumped.shuffle_frequency_hz < 8.0
+    True
+    """
+    return TwoInertiaModel(lumped_parameters(params, gear, engine_speed), engine_speed)

@@ -25,38 +25,18 @@ from torqueshape.plant.simulate import PiecewiseLinear, Simulator
 from torqueshape.plant.steady_state import solve_operating_point
 from torqueshape.reduced.balanced import balanced_truncation
 from torqueshape.reduced.linearize import linearize_plant, shuffle_frequency_hz
-from torqueshape.reduced.two_inertia import TwoInertiaModel, lumped_parameters
+from torqueshape.reduced.two_inertia import TwoInertiaModel, build_reduced
 
 __all__ = [
-    "REFERENCE_SPEED",
     "TIP_IN_POINTS",
     "TipInComparison",
     "ValidationReport",
     "bode_data",
-    "build_reduced",
     "frequency_table",
     "nrmse_fit",
     "simulate_reduced",
     "tip_in_comparison",
 ]
-
-REFERENCE_SPEED = REFERENCE_ENGINE_SPEED  # rad/s, the linearization point of the reduced model
-
-
-def build_reduced(params: DrivelineParams, gear, engine_speed: float = REFERENCE_SPEED):
-    """The two-inertia piecewise-affine reduced model of ``params`` in ``gear``, its lumped
-    values (:func:`~torqueshape.reduced.two_inertia.lumped_parameters`) taken at
-    ``engine_speed`` [rad/s].
-
-    Examples
-    --------
-    >>> from torqueshape.plant.parameters import DrivelineParams
-    >>> model = build_reduced(DrivelineParams(), 5)
-    >>> 7.0 < model.lumped.shuffle_frequency_hz < 8.0
-    True
-    """
-    return TwoInertiaModel(lumped_parameters(params, gear, engine_speed), engine_speed)
-
 
 def simulate_reduced(model: TwoInertiaModel, x0: np.ndarray, t: np.ndarray,
                      demand: np.ndarray, tol: float = 1e-8) -> tuple[np.ndarray, np.ndarray]:
@@ -100,7 +80,7 @@ TIP_IN_POINTS = [[0.0, -30.0], [1.0, -30.0], [1.5, 220.0], [3.0, 220.0]]
 
 
 def tip_in_comparison(params: DrivelineParams, gear=5,
-                      engine_speed: float = REFERENCE_SPEED) -> TipInComparison:
+                      engine_speed: float = REFERENCE_ENGINE_SPEED) -> TipInComparison:
     """Full plant vs reduced model on the seed's tip-in through both backlashes."""
     request = PiecewiseLinear(TIP_IN_POINTS)
     delivered0 = max(TIP_IN_POINTS[0][1], params.engine.motoring_torque)
@@ -147,7 +127,7 @@ class ValidationReport:
         return max(abs(r / f - 1.0) for _, f, r in self.frequencies)
 
 
-def frequency_table(params: DrivelineParams, speed: float = REFERENCE_SPEED):
+def frequency_table(params: DrivelineParams, speed: float = REFERENCE_ENGINE_SPEED):
     rows = []
     for g in range(1, 11):
         full = shuffle_frequency_hz(linearize_plant(params, g, speed).A)
@@ -158,7 +138,7 @@ def frequency_table(params: DrivelineParams, speed: float = REFERENCE_SPEED):
 
 def bode_data(params: DrivelineParams, gear, omega: np.ndarray, order: int = 6):
     """Frequency responses from demand to (engine speed, vehicle acceleration)."""
-    full = linearize_plant(params, gear, REFERENCE_SPEED)
+    full = linearize_plant(params, gear, REFERENCE_ENGINE_SPEED)
     outs = ["engine_speed", "vehicle_acceleration"]
     sys_full = full.select(["engine_torque_demand"], outs).to_statespace()
     bal = balanced_truncation(full, order, ["engine_torque_demand"], outs)

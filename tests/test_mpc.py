@@ -13,7 +13,7 @@ from torqueshape.experiments.scenario import scenario_by_name
 from torqueshape.experiments.targets import ALL_METRICS, TARGETS
 from torqueshape.plant.model import build_model
 from torqueshape.plant.steady_state import solve_operating_point
-from torqueshape.reduced.validate import build_reduced
+from torqueshape.reduced.two_inertia import build_reduced
 
 from conftest import perturbed_plant
 

@@ -19,7 +19,7 @@ from torqueshape.experiments.rise_limits import (
     solve_rise,
 )
 from torqueshape.experiments.scenario import load_scenario, scenario_by_name
-from torqueshape.reduced.validate import build_reduced
+from torqueshape.reduced.two_inertia import build_reduced
 
 
 @pytest.fixture(scope="module")
