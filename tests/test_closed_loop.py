@@ -16,6 +16,7 @@ from torqueshape.experiments.compare import reference_acceleration, run_comparis
 from torqueshape.experiments.metrics import drivability_metrics
 from torqueshape.experiments.open_loop import simulate_scenario
 from torqueshape.experiments.scenario import scenario_by_name
+from torqueshape.plant.model import DrivelineModel
 
 
 @pytest.fixture(scope="module")
@@ -115,19 +116,30 @@ def test_the_fallback_is_the_rate_limited_request(tip_in):
 
 
 def test_oracle_controllers_get_the_state_and_others_do_not(tip_in):
-    seen = []
+    """Every period an oracle controller is stepped with the plant's full state, and a
+    production one with none: the step count is the run's period count for both."""
+    periods = round(tip_in.duration / 0.01)
 
-    class Probe(Controller):
-        name = "probe"
-        uses_oracle = True
+    def probe(oracle: bool):
+        seen = []
 
-        def step(self, t, m, r):
-            seen.append(m.state is not None and m.state.size == len(self.context.state_names))
-            return r
+        class Probe(Controller):
+            name = "probe"
+            uses_oracle = oracle
 
-    run_closed_loop(tip_in, Probe())
-    assert all(seen)
-    assert run_closed_loop(tip_in, PassThrough()).uses_oracle is False
+            def step(self, t, m, r):
+                seen.append(None if m.state is None else m.state.size)
+                return r
+
+        res = run_closed_loop(tip_in, Probe())
+        return res, seen
+
+    res, seen = probe(True)
+    assert res.uses_oracle is True
+    assert len(seen) == periods and set(seen) == {len(DrivelineModel.state_names)}
+    res, seen = probe(False)
+    assert res.uses_oracle is False
+    assert len(seen) == periods and set(seen) == {None}
 
 
 @pytest.mark.parametrize("kw,field", [({"period": 0.0}, "period"),

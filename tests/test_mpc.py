@@ -403,7 +403,7 @@ def test_the_rise_follows_the_pedals_pace_within_its_bounds(params):
         MpcSettings(rise_per_request_rate=-1.0)
 
 
-@pytest.mark.xfail(strict=True, reason=(
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "missed, docs/mpc.md 'What physics allows': at the clunk bound the reduced model's fastest "
     "traversal closes at +346 ms, and from there no acceleration that rises without falling "
     "back has −70% shuffle before none + 180 ms (−48% at none + 100 ms)"))

@@ -186,7 +186,8 @@ def test_eighth_gear_meets_clunk_shuffle_and_jerk():
     assert _unmet(m, base, "clunk_rad_s", "shuffle_p2p_m_s2", "jerk_peak_m_s3") == []
 
 
-@pytest.mark.xfail(strict=True, reason="8th gear: response 0.505 s against none's 0.304 s "
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="8th gear: response 0.505 s against none's 0.304 s "
                    "(+201 ms). none gets to 90% on its clunk spike; within the shuffle bound "
                    "only a rise of the floor's shape gets to 90% in time after the pid's "
                    "closure at +303 ms (about 5 ms to spare), and its rise follows the "

@@ -8,6 +8,7 @@ import subprocess
 
 import casadi as ca
 import control
+import fmpy
 import numpy as np
 import pytest
 import scipy.io
@@ -92,19 +93,18 @@ def test_balanced_truncation_keeps_the_shuffle(full5):
     assert shuffle_frequency_hz(red.A) == pytest.approx(shuffle_frequency_hz(full5.A), rel=0.01)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("mode", ["positive", "gap", "negative"])
-@pytest.mark.parametrize("ts", [0.01, 0.012])  # 50 ms is 5 steps; at 12 ms a fractional delay
-def test_discrete_modes_match_the_continuous_affine_system(reduced5, mode, ts):
-    d = discretize(reduced5, ts)
-    m = reduced5.modes[mode]
+def _against_fine_rk4(model, mode: str, ts: float) -> None:
+    """The discrete mode against the affine ODE with u delayed by τ, integrated by RK4 on a
+    2 µs grid (on which the delayed input switches exactly): within 1e-6 at every sample (the
+    fine RK4's own error is far below that)."""
+    d = discretize(model, ts)
+    m = model.modes[mode]
     rng = np.random.default_rng(3)
     u_seq = rng.uniform(-50, 300, 15)
     x0 = np.array([220.0, 219.0, 0.1 if mode == "positive" else (-0.1 if mode == "negative"
                                                                   else 0.0), 20.0])
-    # continuous truth: the affine ODE with u delayed by τ, integrated finely
-    tau = reduced5.lumped.delay
-    fine = round(ts / 2e-6)  # 2 µs: the delayed input switches exactly on this grid
+    tau = model.lumped.delay
+    fine = round(ts / 2e-6)
     t_end = ts * len(u_seq)
     tt = np.linspace(0.0, t_end, fine * len(u_seq) + 1)
     x = x0.copy()
@@ -127,6 +127,24 @@ def test_discrete_modes_match_the_continuous_affine_system(reduced5, mode, ts):
     for k, u in enumerate(u_seq):
         z = dm.A @ z + dm.B.ravel() * u + dm.f
         np.testing.assert_allclose(z[:4], xs_true[k + 1], rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["positive", "gap", "negative"])
+@pytest.mark.parametrize("ts", [0.01, 0.012])  # 50 ms is 5 steps; at 12 ms a fractional delay
+def test_discrete_modes_match_the_continuous_affine_system(reduced5, mode, ts):
+    _against_fine_rk4(reduced5, mode, ts)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("delay", "steps"), [(0.0, 0), (0.004, 1), (0.01, 1), (0.013, 2)])
+def test_delays_of_none_under_one_sample_and_whole_samples_discretize_exactly(params, delay,
+                                                                              steps):
+    """No delay (no delay states), a delay under one sample (the fractional case alone), exactly
+    one sample, and one sample and a fraction, at 10 ms: each against the fine RK4."""
+    model = build_reduced(params.with_overrides({"engine.delay": delay}), 5)
+    assert discretize(model, 0.01).delay_steps == steps
+    _against_fine_rk4(model, "positive", 0.01)
 
 
 @pytest.mark.parametrize("ts", [0.0, -0.01, 0.5, math.nan])
@@ -207,7 +225,6 @@ int main(void) {
 
 
 def test_fmu_simulated_by_fmpy_matches_our_simulation(exported, reduced5):
-    fmpy = pytest.importorskip("fmpy")
     out, _ = exported
     L = reduced5.lumped
     x0 = reduced5.steady_state(SPEED, 60.0, "positive")

@@ -23,7 +23,7 @@ def test_seed_claim_holds(claims_and_runs, number):
     assert claim.passed, claim.measured
 
 
-@pytest.mark.xfail(strict=True, reason=(
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "Seed 3.1.4: with the seed's dip timing (0.10 s / 0.07 s into the ramp) the dip lands "
     "before our traversal and its jump back onto the ramp drives a harder second impact; "
     "see the dip-timing table in the reproduction report"))
