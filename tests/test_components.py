@@ -38,6 +38,47 @@ def test_damping_torque_never_exceeds_the_spring_torque(extra, w, b, k, d):
     assert tau <= 2.0 * k * (phi - b) * (1 + 1e-12) + 1e-12
 
 
+def _modelica_elasto_backlash(phi: float, w: float, b: float, k: float, d: float) -> float:
+    """The Modelica Standard Library's ElastoBacklash, branch by branch, written from its
+    documentation (an implementation independent of ours)."""
+    if -b <= phi <= b:
+        return 0.0
+    if phi > b:
+        tau_c, tau_d = k * (phi - b), d * w
+        return 0.0 if tau_c + tau_d <= 0.0 else tau_c + min(tau_c, tau_d)
+    tau_c, tau_d = k * (phi + b), d * w
+    return 0.0 if tau_c + tau_d >= 0.0 else tau_c + max(tau_c, tau_d)
+
+
+@given(phi=st.floats(-0.7, 0.7), w=finite, b=gap, k=stiff, d=damp)
+def test_both_flanks_follow_the_modelica_law(phi, w, b, k, d):
+    ours = cp.elastic_backlash(phi, w, b, k, d)
+    want = _modelica_elasto_backlash(phi, w, b, k, d)
+    # the only difference is how the penetration φ ∓ b is rounded: a few ulp of k·|φ|
+    assert ours == pytest.approx(want, rel=1e-9, abs=1e-9 * k * (abs(phi) + b))
+
+
+@given(phi=st.floats(-0.7, 0.7), w=finite, b=gap, k=stiff, d=damp)
+def test_the_law_is_odd_the_negative_flank_mirrors_the_positive(phi, w, b, k, d):
+    assert cp.elastic_backlash(-phi, -w, b, k, d) == -cp.elastic_backlash(phi, w, b, k, d)
+
+
+@given(extra=st.floats(0.0, 0.5), w=finite, b=gap, k=stiff, d=damp)
+def test_on_the_negative_flank_damping_never_exceeds_the_spring_torque(extra, w, b, k, d):
+    phi = -b - extra
+    tau = cp.elastic_backlash(phi, w, b, k, d)
+    assert tau >= 2.0 * k * (phi + b) * (1 + 1e-12) - 1e-12
+
+
+def test_negative_contact_pressing_adds_damping_and_separating_never_pushes():
+    b, k, d = 0.05, 2e5, 50.0
+    phi = -b - 1e-4  # 20 N·m of spring
+    assert cp.elastic_backlash(phi, -0.2, b, k, d) == pytest.approx(-20.0 - 10.0)  # pressing
+    assert cp.elastic_backlash(phi, +10.0, b, k, d) == 0.0  # separating fast: no push
+    taus = [cp.elastic_backlash(-b - e, -3.0, b, k, d) for e in (1e-4, 1e-6, 1e-8, 1e-10)]
+    assert taus == sorted(taus) and taus[-1] > -1e-4  # continuous at the onset
+
+
 def test_torque_is_continuous_at_contact_onset():
     b, k, d, w = 0.05, 2e5, 50.0, 3.0  # closing at 3 rad/s
     taus = [cp.elastic_backlash(b + e, w, b, k, d) for e in (1e-4, 1e-6, 1e-8, 1e-10)]
