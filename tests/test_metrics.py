@@ -106,3 +106,19 @@ def test_residual_shuffle_leaves_out_the_rise_but_keeps_the_ringing():
                             gear_ratio=1.52)
     assert m["shuffle_residual_p2p_m_s2"] == pytest.approx(2 * 0.2 * math.exp(-0.25 / 2.0),
                                                           rel=0.1)
+
+
+def test_the_shuffle_window_opens_at_the_last_closure_of_several():
+    """A 7.5 Hz ring of 0.3 m/s² amplitude that stops at 1.6 s, with closures at 1.0 s (first)
+    and 2.0 s (last): the shuffle window [2.0, 3.0] s holds only the 0.05 m/s² ring after it.
+    A window from the first closure would see 0.6 m/s² peak to peak."""
+    ring = np.where(T < 1.6, 0.3, 0.05) * np.sin(2 * np.pi * 7.5 * T)
+    a = 1.0 + ring
+    events = [BacklashEvent(1.0, "transmission", "closing", "positive", 1.0),
+              BacklashEvent(1.2, "transmission", "opening", "positive", 0.5),
+              BacklashEvent(2.0, "final_drive", "closing", "positive", 1.0)]
+    m = drivability_metrics(_trace(a, events=events), t_change=0.5, a_final=1.0,
+                            gear_ratio=1.52)
+    # the 2 Hz high-pass passes 7.5 Hz at > 0.97 of its amplitude: 2·0.05 within 5%
+    assert m["shuffle_p2p_m_s2"] == pytest.approx(0.1, rel=0.05)
+    assert m["traversal_time_s"] == pytest.approx(2.0 - 1.2)
