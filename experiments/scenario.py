@@ -241,8 +241,8 @@ def scenario_from_dict(data: dict[str, Any], source: str = "") -> Scenario:
         start = _number(met.get("start_s", 0.0), "metrics.start_s", source, 0.0, duration)
         end = _number(met.get("end_s", duration), "metrics.end_s", source, 0.0, duration)
         if end <= start:
-            raise ScenarioError("metrics.end_s", f"{end:g} s must be after start_s {start:g} s",
-                                source)
+            raise ScenarioError("metrics.end_s",
+                                f"{end:g} s must be after metrics.start_s = {start:g} s", source)
         window = (start, end)
     return Scenario(
         name=name.strip(), gear=gear, duration=duration, engine_speed=rpm_to_rad_s(rpm),

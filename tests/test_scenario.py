@@ -142,3 +142,54 @@ def test_positive_torque_against_negative_contact_is_a_clean_cli_error(tmp_path,
     p.write_bytes(tomli_w.dumps(d).encode())
     assert main(["simulate", str(p), "--out", str(tmp_path / "o")]) == 2
     assert "against the requested 'negative' contact" in capsys.readouterr().err
+
+
+# (path into the table, lowest, highest, lowest excluded): every validated number's range
+_RANGES = [
+    (("duration_s",), 0.0, 600.0, True),
+    (("initial", "engine_speed_rpm"), 300.0, 7000.0, False),
+    (("tcc", "capacity_nm"), 0.0, 1e5, False),
+    (("road", "grade_percent"), -30.0, 30.0, False),
+    (("road", "wind_mps"), -50.0, 50.0, False),
+    (("request", "points", 1, 1), -1e5, 1e5, False),
+    (("metrics", "start_s"), 0.0, 2.0, False),
+    (("metrics", "end_s"), 0.0, 2.0, False),
+]
+
+
+def _with(path, value):
+    data = copy.deepcopy(GOOD)
+    if path[0] == "duration_s":  # a request inside any duration
+        data["request"]["points"] = [[0.0, -30.0]]
+    if path[0] == "metrics":  # the other end of the window well inside
+        data["metrics"] = {"start_s": 0.0} if path[1] == "end_s" else {"end_s": 2.0}
+    node = data
+    for key in path[:-1]:
+        node = node.setdefault(key, {}) if isinstance(key, str) else node[key]
+    node[path[-1]] = value
+    return data
+
+
+def _key(path):
+    return ".".join(p for p in path if isinstance(p, str))
+
+
+@pytest.mark.parametrize(("path", "lo", "hi", "open_lo"), _RANGES, ids=str)
+def test_every_boundary_of_every_validated_number(path, lo, hi, open_lo):
+    """At each end: the end itself accepted (refused where the range excludes it), the next
+    float outside refused naming the key, the next float inside accepted."""
+    inside_lo, outside_lo = math.nextafter(lo, math.inf), math.nextafter(lo, -math.inf)
+    inside_hi, outside_hi = math.nextafter(hi, -math.inf), math.nextafter(hi, math.inf)
+    accepted = [inside_lo, inside_hi, hi] + ([] if open_lo else [lo])
+    refused = [outside_lo, outside_hi] + ([lo] if open_lo else [])
+    if path == ("metrics", "end_s"):  # the window must also end after it starts
+        accepted.remove(lo)
+        refused.append(lo)
+    if path == ("metrics", "start_s"):
+        accepted.remove(hi)
+        refused.append(hi)
+    for v in accepted:
+        scenario_from_dict(_with(path, v))
+    for v in refused:
+        with pytest.raises(ScenarioError, match=_key(path).replace(".", r"\.")):
+            scenario_from_dict(_with(path, v))
