@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
+from torqueshape.controllers import mpc_qp
 from torqueshape.controllers.mpc import LinearMpc, MpcSettings, reduced_state
+from torqueshape.controllers.mpc_qp import MODE_ORDER
 from torqueshape.core.errors import ParameterError
 from torqueshape.core.units import REFERENCE_ENGINE_SPEED
 from torqueshape.experiments.closed_loop import run_closed_loop
@@ -410,3 +414,50 @@ def test_the_rise_follows_the_pedals_pace_within_its_bounds(params):
 def test_the_mpc_meets_the_response_target_on_the_500_nm_s_tip_in():
     base, m = _seed_metrics("tip-in-traversal-500")
     assert TARGETS["mpc"].unmet(m, base, ("response_time_s",)) == []
+
+
+_MODES = {name: [1.0 if n == name else 0.0 for n in MODE_ORDER] for name in MODE_ORDER}
+
+
+@pytest.mark.parametrize(("before", "after", "side", "landing"), [
+    ("gap_transmission", "gap_final_drive", "hi", "up"),  # tip-in: the transmission closes
+    ("gap_final_drive", "positive", "hi", "final_drive"),  # tip-in: the final drive at +α
+    pytest.param(  # tip-out: the final drive at φ_f
+        "gap_final_drive", "gap_transmission", "lo", "final_drive",
+        marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+            "open defect: the row takes the transmission's landing speed. With the final "
+            "drive's, as designed, the seed tip-out's clunk goes 0.217 → 0.362 rad/s "
+            "(none: 5.78) and the 0.7/1.2/0.85 robustness corner's tip-in clunk 1.44 rad/s "
+            "against its 1.10 bound (none 2.74): the fix needs that corner retuned first"))),
+    ("gap_transmission", "negative", "lo", "transmission"),  # tip-out: the transmission at −α
+])
+def test_each_closure_is_bound_by_the_closing_lashs_own_landing_speed(before, after, side,
+                                                                       landing):
+    """Both directions of every closure row (module docstring): moving up the bound is
+    Δω ≤ ω_e, moving down Δω ≥ −ω_e, ω_e the landing speed of the lash that closes — through
+    φ_f upwards the transmission's after the impact (r·ω_tx), downwards the final drive's."""
+    flags = mpc_qp._flag_function()
+    a, flank, ratio, v_tx, v_fd = 0.1, -0.05, 0.6, 0.3, 0.9
+    out = flags(0.0, 0.0, _MODES[before], _MODES[after], 0.0, 0.0, 1.0, 1.0, a, flank, ratio,
+                v_tx, v_fd, 8.0)
+    hi, lo = float(out[6]), float(out[7])
+    want = {"up": ratio * v_tx, "final_drive": v_fd, "transmission": v_tx}[landing]
+    if side == "hi":
+        assert hi == pytest.approx(want) and lo == -math.inf
+    else:
+        assert lo == pytest.approx(-want) and hi == math.inf
+
+
+@pytest.mark.parametrize(("before", "after", "row", "value"), [
+    ("gap_final_drive", "positive", 8, "lo"),  # φ_{k+1} ≥ α
+    ("gap_transmission", "negative", 9, "hi"),  # φ_{k+1} ≤ −α: the tip-out mirror
+])
+def test_arrival_rows_put_the_lash_past_the_flank_it_lands_on(before, after, row, value):
+    flags = mpc_qp._flag_function()
+    a, off_phi = 0.1, 0.02
+    out = flags(0.0, 0.0, _MODES[before], _MODES[after], 0.0, off_phi, 1.0, 1.0, a, -0.05, 0.6,
+                0.3, 0.9, 8.0)
+    bound = float(out[row])
+    assert bound == pytest.approx(a - off_phi if value == "lo" else -a - off_phi)
+    other = float(out[9 if row == 8 else 8])
+    assert other == (-math.inf if row == 9 else math.inf)
