@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from torqueshape.experiments.open_loop import simulate_scenario
-from torqueshape.experiments.reproduce import SETTINGS, Run, evaluate_claims, nodip_500, seed_events
+from torqueshape.experiments.reproduce import SETTINGS, Run, evaluate_claims, nodip_500
 from torqueshape.experiments.scenario import seed_scenarios
 
 
@@ -17,10 +18,101 @@ def claims_and_runs():
     return {c.number: c for c in evaluate_claims(runs)}, runs
 
 
-@pytest.mark.parametrize("number", [1, 2, 3, 4, 6])
-def test_seed_claim_holds(claims_and_runs, number):
-    claim = claims_and_runs[0][number]
-    assert claim.passed, claim.measured
+# The seed's own figures (Chapter 3), read off its text: event times on its axis [s]
+SEED_TIP_IN = {"transmission": 11.14, "final_drive": 11.19}
+SEED_TIP_OUT_OPENINGS = {"final_drive": 9.9, "transmission": 10.14}
+
+
+def _first(trace, element, kind, flank):
+    return next(e.time for e in trace.events
+                if e.element == element and e.kind == kind and e.flank == flank)
+
+
+def test_positive_contact_runs_never_open_a_lash(claims_and_runs):
+    """Seed 3.1.1: both lashes stay on their positive flanks, engine and reflected wheel speed
+    together (within 1% of the engine speed)."""
+    runs = claims_and_runs[1]
+    for name in ("tip-out-positive-150", "tip-in-positive-500"):
+        tr = runs[name].trace
+        assert tr.events == []
+        assert tr.edge("transmission_backlash_position").min() >= 5.0 - 1e-9
+        assert tr.edge("final_drive_backlash_position").min() >= 2.0 - 1e-9
+        gap = np.abs(tr.edge("engine_speed") - tr.edge("wheel_speed_reflected"))
+        assert gap.max() <= 0.01 * tr.edge("engine_speed").max()
+
+
+def test_tip_in_closures_follow_the_seeds_order_and_spacing(claims_and_runs):
+    """Seed 3.1.2.2: the transmission reaches positive contact, then the final drive, 50 ms
+    apart. Ours are later on the seed's axis (its delivered torque turns positive sooner than
+    a 50 ms delay and an 80 ms lag allow: the reproduction report), by at most 150 ms, and
+    their spacing is the seed's within 20 ms (the seed's times are given to 10 ms)."""
+    run = claims_and_runs[1]["tip-in-traversal-500"]
+    tx = _first(run.trace, "transmission", "closing", "positive") + run.offset()
+    fd = _first(run.trace, "final_drive", "closing", "positive") + run.offset()
+    assert tx < fd
+    for ours, seed in ((tx, SEED_TIP_IN["transmission"]), (fd, SEED_TIP_IN["final_drive"])):
+        assert 0.0 <= ours - seed <= 0.150
+    seed_gap = SEED_TIP_IN["final_drive"] - SEED_TIP_IN["transmission"]
+    assert fd - tx == pytest.approx(seed_gap, abs=0.020)
+
+
+def test_tip_out_opens_the_final_drive_first_then_the_transmission(claims_and_runs):
+    """Seed 3.1.2.1: the final drive leaves positive contact before the transmission. The
+    seed's times precede what its own stated ramp can reach (0 N·m only at 10.33 s, the report),
+    so ours come later, by at most 0.6 s."""
+    run = claims_and_runs[1]["tip-out-traversal-150"]
+    fd = _first(run.trace, "final_drive", "opening", "positive") + run.offset()
+    tx = _first(run.trace, "transmission", "opening", "positive") + run.offset()
+    assert fd < tx
+    for ours, seed in ((fd, SEED_TIP_OUT_OPENINGS["final_drive"]),
+                       (tx, SEED_TIP_OUT_OPENINGS["transmission"])):
+        assert 0.0 <= ours - seed <= 0.6
+
+
+def _spectral_peak_hz(trace, t_from, seconds=1.5):
+    """The engine speed's dominant frequency over ``seconds`` after ``t_from``, by a
+    zero-padded FFT of the detrended signal: independent of the report's zero crossings."""
+    sel = (trace.time >= t_from) & (trace.time <= t_from + seconds)
+    t, y = trace.time[sel], trace["engine_speed"][sel]
+    y = y - np.polyval(np.polyfit(t, y, 1), t)
+    n = 1 << 16
+    spectrum = np.abs(np.fft.rfft(y * np.hanning(y.size), n))
+    freq = np.fft.rfftfreq(n, t[1] - t[0])
+    band = (freq > 2.0) & (freq < 20.0)
+    return float(freq[band][np.argmax(spectrum[band])])
+
+
+@pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-traversal-1000"])
+def test_shuffle_after_the_tip_in_rings_in_the_seeds_7_to_8_hz(claims_and_runs, name):
+    run = claims_and_runs[1][name]
+    last = [e.time for e in run.trace.closures() if e.element == "final_drive"][-1]
+    assert 7.0 <= _spectral_peak_hz(run.trace, last) <= 8.0
+
+
+def test_the_faster_tip_in_rings_at_the_same_frequency_and_larger(claims_and_runs):
+    """Seed 3.1.3.1: 1000 against 500 N·m/s, the same frequency within 0.5 Hz, larger."""
+    runs = claims_and_runs[1]
+    f = {}
+    for name in ("tip-in-traversal-500", "tip-in-traversal-1000"):
+        tr = runs[name].trace
+        last = [e.time for e in tr.closures() if e.element == "final_drive"][-1]
+        f[name] = _spectral_peak_hz(tr, last)
+    assert abs(f["tip-in-traversal-1000"] - f["tip-in-traversal-500"]) <= 0.5
+    assert runs["tip-in-traversal-1000"].amplitude("turbine_speed") > \
+        runs["tip-in-traversal-500"].amplitude("turbine_speed")
+
+
+def test_delivered_torque_follows_the_request_a_delay_later(claims_and_runs):
+    """Seed eqs. 1-2: the delivered torque does not move until the engine's 50 ms delay has
+    passed after the request starts to change, then moves."""
+    run = claims_and_runs[1]["tip-in-positive-500"]
+    tr, e = run.trace, run.scenario.params().engine
+    t_change = run.scenario.request_change_time()
+    delivered = tr["delivered_torque"]
+    before = tr.time < t_change + e.delay - 2e-3
+    after = (tr.time > t_change + e.delay + 0.02)
+    assert np.ptp(delivered[before]) < 1e-9
+    assert np.ptp(delivered[after]) > 1.0
 
 
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
@@ -30,19 +122,6 @@ def test_seed_claim_holds(claims_and_runs, number):
 def test_seed_claim_5_torque_dip_lowers_the_oscillation(claims_and_runs):
     claim = claims_and_runs[0][5]
     assert claim.passed, claim.measured
-
-
-def test_measured_shuffle_frequency_is_in_the_seed_band(claims_and_runs):
-    values = claims_and_runs[0][3].values
-    assert 7.0 <= values["frequency_hz"] <= 8.0
-
-
-def test_event_order_matches_the_seed(claims_and_runs):
-    rows = seed_events(claims_and_runs[1])
-    tip_in = [r for r in rows if r["scenario"] == "tip-in-traversal-500"]
-    ours = [r["ours_s"] for r in tip_in]
-    seed = [r["seed_s"] for r in tip_in]
-    assert ours == sorted(ours) and seed == sorted(seed)  # torque > 0, then tx, then fd
 
 
 @pytest.mark.slow
