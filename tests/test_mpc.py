@@ -375,6 +375,14 @@ def test_the_mpc_meets_every_target_on_the_1000_nm_s_tip_in():
     assert unshaped["shuffle_p2p_m_s2"] > 1.5 * m["shuffle_p2p_m_s2"]
 
 
+def test_the_mpc_meets_every_target_on_the_seed_tip_out():
+    """The mirror of the tip-in acceptance: the seed's traversal tip-out (200 → −30 N·m at
+    150 N·m/s, the final drive crossed first), every target against `none`, no fallback."""
+    base, m = _seed_metrics("tip-out-traversal-150")
+    assert TARGETS["mpc"].unmet(m, base) == []
+    assert m["fallbacks"] == 0
+
+
 @pytest.mark.slow
 def test_the_mpc_lands_the_500_nm_s_tip_in_softly_and_without_shuffle():
     """What the 500 N·m/s seed tip-in meets: clunk −80%, shuffle −70%, jerk −60%, no fallback;

@@ -165,10 +165,12 @@ def test_seed_tip_ins_meet_every_target(name):
     assert res.fallbacks == 0
 
 
-def test_tip_out_meets_the_shuffle_and_jerk_targets():
-    """Measured: shuffle 0.030 against 0.129 m/s² (−77%), jerk −59%."""
-    _, m, base = _targets("tip-out-traversal-150")
-    assert _unmet(m, base, "shuffle_p2p_m_s2", "jerk_peak_m_s3") == []
+def test_tip_out_meets_every_target():
+    """The seed's traversal tip-out, the mirror of the tip-in acceptance: clunk, shuffle, jerk
+    and response against `none`, no fallback."""
+    res, m, base = _targets("tip-out-traversal-150")
+    assert _unmet(m, base, *_ALL) == []
+    assert res.fallbacks == 0
 
 
 def test_third_gear_meets_every_target():
