@@ -97,6 +97,7 @@ def test_mpc_stays_stable_on_a_changed_plant(params, backlash, stiffness, mass):
     assert out["mpc"][0] < out["none"][0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("backlash", "stiffness", "mass"), [(1.3, 0.8, 0.85), (1.3, 1.2, 1.15),
                                                              (0.7, 1.2, 0.85)])
 def test_mpc_cuts_clunk_60_percent_on_a_changed_plant(params, backlash, stiffness, mass):

@@ -25,6 +25,7 @@ from torqueshape.plant.parameters import DrivelineParams
 from conftest import perturbed_plant
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("gear", range(1, 11))
 def test_design_meets_the_margins_and_adds_damping_at_every_gear(params, gear):
     d = design_gains(params, gear, 0.01)
@@ -101,6 +102,7 @@ def test_bad_settings_fail_at_construction():
         PidSettings(landing_clunk=0.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backlash,stiffness,mass", [(0.7, 0.8, 0.85), (0.7, 1.2, 1.15),
                                                      (1.3, 0.8, 1.15), (1.3, 1.2, 0.85)])
 def test_robust_to_plant_changes_with_nominal_tuning(params, backlash, stiffness, mass):
