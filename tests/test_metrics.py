@@ -81,9 +81,10 @@ def test_vdv_scales_linearly_and_ignores_a_constant():
     v1, v2 = vdv(T, a), vdv(T, 2 * a)
     assert v2 == pytest.approx(2 * v1, rel=1e-9)
     assert vdv(T, np.full_like(T, 3.0)) == 0.0
-    # at 2 Hz, Wd is near 1/√2 of flat (the a-v transition corner): VDV ≈ (∫(0.7·a)^4)^¼
+    # a steady sine comes out of Wd scaled by |Wd(2 Hz)| (0.890, ISO 8041's weighting), so
+    # VDV = |Wd|·(∫a⁴)^¼; the filters' start from rest costs 0.1% over these 4 s: 0.5% bound
     flat = (np.sum(a**4) * 1e-3) ** 0.25
-    assert 0.5 * flat < v1 < 0.9 * flat
+    assert v1 == pytest.approx(_wd_analog(2.0) * flat, rel=5e-3)
 
 
 def test_settling_time_of_a_decaying_oscillation():
@@ -122,3 +123,44 @@ def test_the_shuffle_window_opens_at_the_last_closure_of_several():
     # the 2 Hz high-pass passes 7.5 Hz at > 0.97 of its amplitude: 2·0.05 within 5%
     assert m["shuffle_p2p_m_s2"] == pytest.approx(0.1, rel=0.05)
     assert m["traversal_time_s"] == pytest.approx(2.0 - 1.2)
+
+
+def _wd_analog(f: float) -> float:
+    """|Wd(j2πf)| from the ISO 8041 parameters of the weighting (band limiting 0.4 Hz and
+    100 Hz, Q = 1/√2; a-v transition f₃ = f₄ = 2 Hz, Q₄ = 0.63; no upward step), evaluated
+    directly: an implementation independent of the digital filter's."""
+    s = 2j * math.pi * f
+    w1, w2, w3, w4 = (2 * math.pi * x for x in (0.4, 100.0, 2.0, 2.0))
+    q, q4 = 1 / math.sqrt(2), 0.63
+    high = s**2 / (s**2 + w1 / q * s + w1**2)
+    low = w2**2 / (s**2 + w2 / q * s + w2**2)
+    transition = (1 + s / w3) / (1 + s / (q4 * w4) + s**2 / w4**2)
+    return abs(high * low * transition)
+
+
+@pytest.mark.parametrize("f", [0.5, 1.0, 2.0, 4.0, 7.5, 8.0, 12.5, 20.0])
+def test_the_wd_filter_follows_the_iso_8041_weighting(f):
+    """At 1 kHz sampling the digital Wd (bilinear) is within 1% of the analog weighting over the
+    band the shuffle and jerk live in (the bilinear's warping grows towards the 100 Hz corner)."""
+    from scipy.signal import freqz
+
+    from torqueshape.experiments.metrics import iso2631_wd_filter
+
+    fs = 1000.0
+    b, a = iso2631_wd_filter(fs)
+    _, h = freqz(b, a, worN=[2 * math.pi * f / fs])
+    assert abs(h[0]) == pytest.approx(_wd_analog(f), rel=0.01)
+
+
+def test_the_wd_weighting_has_the_standards_value_at_its_reference_frequency():
+    """Wd at 100 rad/s (15.915 Hz) is 0.1261, as tabulated for ISO 2631-1 Wd; the analog form
+    within 0.1% (the table's four digits), the digital filter within 0.5%."""
+    from scipy.signal import freqz
+
+    from torqueshape.experiments.metrics import iso2631_wd_filter
+
+    f = 100.0 / (2 * math.pi)
+    assert _wd_analog(f) == pytest.approx(0.1261, rel=1e-3)
+    b, a = iso2631_wd_filter(1000.0)
+    _, h = freqz(b, a, worN=[100.0 / 1000.0])
+    assert abs(h[0]) == pytest.approx(0.1261, rel=5e-3)

@@ -29,8 +29,15 @@ def test_full_state_maps_onto_the_reduced_state(params):
     want = red.steady_state(REFERENCE_ENGINE_SPEED, 120.0, "positive")
     assert z[0] == pytest.approx(want[0]) and z[1] == pytest.approx(want[1], rel=1e-9)
     a = red.lumped.half_gap
-    # the twist beyond the lumped flank: the same series compliance, within the Dahl share
-    assert (z[2] - a) == pytest.approx(want[2] - a, rel=0.5)
+    # the twist beyond the lumped flank: the same series compliance but for the damper's Dahl
+    # hysteresis, which the reduced model lumps as a spring k_h in parallel with k_d. Settled
+    # from rest, the full plant's hysteresis torque is 0 and its damper twists by T/k_d, so
+    # the lumped twist is short, by at most T·(1/k_d − 1/(k_d + k_h)) (part of T takes the
+    # fluid path)
+    tc = params.torque_converter
+    k_d, k_h = tc.damper_stiffness, tc.hysteresis_stiffness
+    short = (z[2] - a) - (want[2] - a)
+    assert 0.0 < short <= 120.0 * (1.0 / k_d - 1.0 / (k_d + k_h))
     assert z[2] > a
 
 
