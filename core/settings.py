@@ -258,13 +258,3 @@ class Settings:
     def replace(self: S, **changes: Any) -> S:
         """A copy with ``changes``, validated like a new one."""
         return dataclasses.replace(self, **changes)  # type: ignore[type-var]
-
-    @classmethod
-    def rows(cls) -> list[tuple[str, Any, str, str]]:
-        """(``group.field``, default, allowed, meaning) for every declared field."""
-        out = []
-        for f in fields(cls):  # type: ignore[arg-type]
-            spec = f.metadata.get("spec")
-            if spec is not None:
-                out.append((cls._name(f.name), f.default, spec.allowed(), spec.doc))
-        return out

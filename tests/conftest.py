@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from torqueshape.core.units import REFERENCE_ENGINE_SPEED
@@ -31,3 +33,14 @@ def perturbed_plant(params: DrivelineParams, backlash: float, stiffness: float,
         "driveshaft.stiffness_left": ds.stiffness_left * stiffness,
         "driveshaft.stiffness_right": ds.stiffness_right * stiffness,
         "vehicle.mass": params.vehicle.mass * mass})
+
+
+ROOT = Path(__file__).resolve().parents[1]
+#: The package's layers, lowest first: a module may import its own layer and the ones before.
+LAYERS = ("core", "plant", "reduced", "controllers", "experiments")
+
+
+def layer_modules(with_init: bool = False) -> list[tuple[str, Path]]:
+    """(layer, path) of every module of every layer, in layer order."""
+    return [(layer, path) for layer in LAYERS for path in sorted((ROOT / layer).glob("*.py"))
+            if with_init or path.stem != "__init__"]

@@ -4,13 +4,11 @@ docstrings aside), public modules declare what they export."""
 from __future__ import annotations
 
 import ast
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-#: Layers, lowest first: a module may import its own layer and the ones before it.
-LAYERS = ("core", "plant", "reduced", "controllers", "experiments")
+from conftest import LAYERS, ROOT, layer_modules
+
 MAX_LINES = 60
 #: Functions allowed to be longer, and why: each is one list of equations or one symbolic
 #: problem written out in the order of its docstring, which splitting would only scatter.
@@ -20,9 +18,7 @@ LONG_ALLOWED = {
 
 
 def _modules():
-    for layer in LAYERS:
-        for path in sorted((ROOT / layer).glob("*.py")):
-            yield layer, path
+    return layer_modules(with_init=True)
 
 
 def _imports(tree: ast.AST):

@@ -6,12 +6,10 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-LAYERS = ("core", "plant", "reduced", "controllers", "experiments")
+from conftest import LAYERS, ROOT, layer_modules
 
 
 @pytest.mark.slow
@@ -29,9 +27,8 @@ def test_the_api_reference_builds_without_a_warning(tmp_path):
 @pytest.mark.parametrize("layer", LAYERS)
 def test_every_module_is_in_the_api_reference(layer):
     page = (ROOT / "docs" / "api" / f"{layer}.rst").read_text()
-    for path in sorted((ROOT / layer).glob("*.py")):
-        if path.stem != "__init__":
-            assert f".. automodule:: torqueshape.{layer}.{path.stem}" in page, path.name
+    for _, path in (m for m in layer_modules() if m[0] == layer):
+        assert f".. automodule:: torqueshape.{layer}.{path.stem}" in page, path.name
 
 
 @pytest.mark.parametrize("path", sorted((ROOT / "notebooks").glob("*.ipynb")),

@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import doctest
 import importlib
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-MODULES = [f"torqueshape.{layer}.{p.stem}"
-           for layer in ("core", "plant", "reduced", "controllers", "experiments")
-           for p in sorted((ROOT / layer).glob("*.py")) if p.stem != "__init__"]
+from conftest import layer_modules
+
+MODULES = [f"torqueshape.{layer}.{p.stem}" for layer, p in layer_modules()]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -18,15 +18,12 @@ import math
 from pathlib import Path
 
 import pytest
+from golden.record import LIMITS_SCENARIOS, SCENARIOS
 
 from torqueshape.experiments.cli import main
 
 GOLDEN = Path(__file__).parent / "golden"
-SCENARIOS = Path(__file__).parents[1] / "experiments" / "scenarios"
 SCENARIO_FILES = sorted(p.name for p in SCENARIOS.glob("*.toml"))
-# the 1000 N·m/s seed tip-in: every part of the report (traversals, floors, both controllers'
-# best rises) in one run; each limits run takes minutes, and test_limits covers the 500 N·m/s
-LIMITS_SCENARIOS = ("seed-3.1.3.1-tip-in-traversal-1000.toml",)
 WALL_CLOCK = {"solve_ms_median", "solve_ms_p99"}
 
 pytestmark = pytest.mark.slow
