@@ -44,6 +44,7 @@ from torqueshape.controllers.mpc import (
     step_function,
 )
 from torqueshape.core.errors import ParameterError
+from torqueshape.core.jit import c_compiler
 from torqueshape.plant.parameters import DrivelineParams, validate_gear
 
 __all__ = [
@@ -151,7 +152,7 @@ def generate(out: Path, gear, *, solver: str = "daqp", settings: MpcSettings | N
 
 def compile_shared(c_file: Path, library: Path, solver: str = "daqp") -> Path:
     """gcc the generated folder into a shared library (the test's and the user's build)."""
-    gcc = shutil.which("gcc") or shutil.which("cc")
+    gcc = c_compiler()
     if gcc is None:
         raise RuntimeError("no C compiler (gcc or cc) on PATH")
     cmd = build_command(solver, c_file.name, str(Path(library).resolve()))

@@ -229,10 +229,9 @@ def _flag_function() -> ca.Function:
     up = ca.logic_and(ca.logic_and(w0[2], w1[0] + w1[1]), reach)  # transmission at φ_f
     down = ca.logic_and(ca.logic_and(w0[1], w1[2] + w1[3]), reach)  # final drive at φ_f
     closes = ca.logic_or(ca.logic_or(land_pos, land_neg), ca.logic_or(up, down))
-    # NB: through φ_f downwards the final drive closes, yet this row takes the transmission's
-    # landing speed (the module docstring and the braking curve take the final drive's): an
-    # open defect, pinned by a strict xfail in tests/test_mpc.py with what the fix costs
-    speed = ca.if_else(up, ratio * v_tx, ca.if_else(ca.logic_or(land_neg, down), v_tx, v_fd))
+    # the closing lash's own landing speed: the transmission's at −α and (after the impact)
+    # through φ_f upwards, the final drive's at +α and through φ_f downwards
+    speed = ca.if_else(up, ratio * v_tx, ca.if_else(land_neg, v_tx, v_fd))
     # the braking curve inside a sub-gap, towards the flank ahead
     approach = ca.logic_and(ca.logic_and(gap_next, near), 1 - closes)
     ahead = ca.if_else(dw1 > 0, ca.if_else(low_next, flank, a) - ph1,

@@ -19,6 +19,7 @@ import numpy as np
 
 __all__ = [
     "Buffered",
+    "c_compiler",
     "compile_external",
     "compile_function",
 ]
@@ -33,6 +34,13 @@ _JIT_OPTS = {
     "jit_options": {"flags": ["-O3"], "verbose": False,
                     "directory": tempfile.gettempdir() + os.sep},
 }
+
+
+def c_compiler() -> str | None:
+    """The C compiler every build here uses: ``gcc``, else ``cc``, on PATH; None without one
+    (the JIT then falls back to CasADi's VM, code generation raises, and the tests that compile
+    C skip with the reason ``no C compiler``)."""
+    return shutil.which("gcc") or shutil.which("cc")
 
 
 def compile_function(name: str, ins: list, outs: list, jit: bool) -> ca.Function:
@@ -50,7 +58,7 @@ def compile_external(fn: ca.Function,
     """``fn`` generated to C, built by gcc -O3 into a shared library in a temporary folder and
     loaded back (``casadi.external``): the whole call runs compiled, plugins included (``flags``
     carries their include folders and static libraries). None when no compiler builds it."""
-    gcc = shutil.which("gcc") or shutil.which("cc")
+    gcc = c_compiler()
     if gcc is None:
         return None
     folder = tempfile.mkdtemp(prefix="torqueshape_")

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
 import pytest
 
+from torqueshape.core.jit import c_compiler
 from torqueshape.core.units import REFERENCE_ENGINE_SPEED
 from torqueshape.plant.parameters import DrivelineParams
 from torqueshape.plant.steady_state import solve_operating_point
@@ -35,6 +38,9 @@ def perturbed_plant(params: DrivelineParams, backlash: float, stiffness: float,
         "vehicle.mass": params.vehicle.mass * mass})
 
 
+#: The one way a test that compiles C meets a machine without a compiler: it skips, saying so.
+requires_c_compiler = pytest.mark.skipif(c_compiler() is None, reason="no C compiler")
+
 ROOT = Path(__file__).resolve().parents[1]
 #: The package's layers, lowest first: a module may import its own layer and the ones before.
 LAYERS = ("core", "plant", "reduced", "controllers", "experiments")
@@ -44,3 +50,18 @@ def layer_modules(with_init: bool = False) -> list[tuple[str, Path]]:
     """(layer, path) of every module of every layer, in layer order."""
     return [(layer, path) for layer in LAYERS for path in sorted((ROOT / layer).glob("*.py"))
             if with_init or path.stem != "__init__"]
+
+
+@pytest.fixture(autouse=True)
+def _fresh_caches_for_mutmuts_stats_run():
+    """Under mutmut's stats run (``tests/mutation/run.py``) every test starts with the
+    package's ``functools.cache`` builders empty, so each test that needs the symbolic plant
+    or a compiled step is recorded as calling the functions that build it (with the caches
+    warm, only the first such test would be, and mutants there would run too few tests)."""
+    if os.environ.get("MUTANT_UNDER_TEST") == "stats":
+        for name, module in list(sys.modules.items()):
+            if name.startswith("torqueshape."):
+                for value in vars(module).values():
+                    if callable(getattr(value, "cache_clear", None)):
+                        value.cache_clear()
+    yield

@@ -38,6 +38,7 @@ def test_pass_through_equals_the_open_loop_run_for_a_held_request(tip_in):
     s = tip_in.with_request(pts)
     closed = run_closed_loop(s, PassThrough()).trace
     opened = simulate_scenario(s)
+    # reference: the same RK4 on the same grid, chunked differently: round-off only (~1e-13 rel)
     np.testing.assert_allclose(closed["engine_speed"], opened["engine_speed"], atol=1e-9)
 
 

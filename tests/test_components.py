@@ -112,6 +112,7 @@ def test_same_law_on_floats_numpy_and_casadi():
     as_casadi = np.array(f.map(200)(phi, w)).ravel()
     assert isinstance(cp.elastic_backlash(0.1, 0.0, b, k, d), float)
     np.testing.assert_array_equal(as_numpy, as_float)
+    # reference: the same law in NumPy: CasADi's VM differs by round-off, a few ulp of k·|φ| ≤ 1e3
     np.testing.assert_allclose(as_casadi, as_numpy, rtol=0, atol=1e-12)
 
 

@@ -17,7 +17,8 @@ from torqueshape.experiments.limits import (
     tip_in_limits,
 )
 from torqueshape.experiments.metrics import oscillation
-from torqueshape.experiments.scenario import scenario_by_name
+from torqueshape.experiments.scenario import SCENARIO_DIR, scenario_by_name
+from torqueshape.experiments.targets import TARGETS
 
 
 @pytest.fixture(scope="module")
@@ -58,6 +59,7 @@ def test_the_fastest_traversal_holds_when_replayed_by_an_independent_integrator(
             z = run(mode, z, u, step)
             if k < len(commands) - 1:
                 assert z[2] <= end + 1e-6
+        # reference: RK45 at rtol 1e-10 against the OCP's own RK4 grid: 1e-5 rad is 1e-4 of α
         assert z[2] == pytest.approx(end, abs=1e-5)
         if mode == "gap_transmission":
             assert z[0] - z[1] <= b.landing_speed_transmission * i_t * (1 + 1e-4)
@@ -88,6 +90,18 @@ def test_a_looser_clunk_bound_crosses_sooner_and_no_controller_beats_the_floor(s
     text = limits_markdown([seed_500])
     assert "| clunk −80% |" in text and "| mpc |" in text and "Best rise" in text
     limits_figure([seed_500])
+
+
+@pytest.mark.slow
+def test_no_rise_after_the_mpcs_fastest_landing_meets_its_shuffle_and_response_targets(seed_500):
+    """The claim of the MPC's 500 N·m/s xfail (tests/test_mpc.py): landing within the MPC's
+    clunk target, the lashes close no sooner than the fastest traversal, and from there the
+    least shuffle of any rise that reaches 90% by `none`'s response plus the MPC's allowance
+    (and does not fall back) is above the MPC's shuffle target."""
+    mpc = TARGETS["mpc"]
+    label = f"clunk −{mpc.clunk_cut:.0%}"
+    floor = seed_500.floors[label][f"none + {mpc.response_allowance_s * 1e3:.0f} ms"]
+    assert floor > mpc.bound("shuffle_p2p_m_s2") * seed_500.none["shuffle_p2p_m_s2"]
 
 
 def _metric_on_grid(t, a, tc):
@@ -126,7 +140,7 @@ def test_limits_cli_refuses_a_tip_out_and_writes_nothing(tmp_path, capsys):
     from torqueshape.experiments.cli import main
 
     out = tmp_path / "lim"
-    code = main(["limits", "experiments/scenarios/seed-3.1.2.1-tip-out-traversal-150.toml",
+    code = main(["limits", str(SCENARIO_DIR / "seed-3.1.2.1-tip-out-traversal-150.toml"),
                  "--out", str(out)])
     assert code == 2 and not out.exists()
     assert "limits.scenario" in capsys.readouterr().err

@@ -31,16 +31,19 @@ def _trace(accel, jerk=None, torque=None, events=()):
 def test_shuffle_of_a_pure_sine_is_twice_its_amplitude_at_its_frequency():
     a = 1.0 + 0.3 * np.sin(2 * np.pi * 7.5 * T)  # on top of a constant acceleration
     osc = oscillation(T, a)
+    # reference: the sine's exact 7.5 Hz; a 3 s window zero-padded resolves ~1 mHz
     assert dominant_frequency(T, osc, 0.5, 3.5) == pytest.approx(7.5, abs=0.01)
     closure = BacklashEvent(1.0, "final_drive", "closing", "positive", 1.0)
     m = drivability_metrics(_trace(a, events=[closure]), t_change=0.5, a_final=1.0,
                             gear_ratio=1.52)
+    # reference: 2·0.3 exactly; the 2 Hz high-pass passes 7.5 Hz at > 0.98 of its amplitude
     assert m["shuffle_p2p_m_s2"] == pytest.approx(0.6, rel=0.02)
 
 
 def test_response_time_of_a_known_ramp():
     # acceleration ramps from 0 to 2 m/s² between 1.0 and 1.5 s: 90% at 1.45 s
     a = np.clip((T - 1.0) / 0.5, 0, 1) * 2.0
+    # reference: the ramp's exact 0.45 s; the crossing is found on the 1 ms grid (±1 sample)
     assert response_time(T, a, 1.0, 0.0, 2.0) == pytest.approx(0.45, abs=1.5e-3)
     # a downward change is measured the same way
     assert response_time(T, -a, 1.0, 0.0, -2.0) == pytest.approx(0.45, abs=1.5e-3)
@@ -65,6 +68,7 @@ def test_impact_torque_rate_after_a_synthetic_closure():
     ev = [BacklashEvent(1.2, "final_drive", "closing", "positive", 1.0)]
     m = drivability_metrics(_trace(np.zeros_like(T), torque=torque, events=ev), t_change=1.0,
                             a_final=0.0, gear_ratio=1.0)
+    # reference: the ramp's exact 5 kN·m/s; a finite difference of a straight line: round-off
     assert m["impact_torque_rate_nm_s"] == pytest.approx(5000.0, rel=1e-6)
 
 
@@ -72,6 +76,8 @@ def test_jerk_peak_and_rms_of_a_sine():
     j = 10.0 * np.sin(2 * np.pi * 5 * T)
     m = drivability_metrics(_trace(np.zeros_like(T), jerk=j), t_change=0.0, a_final=0.0,
                             gear_ratio=1.0)
+    # reference: amplitude 10 and RMS 10/√2 exactly; on a 1 ms grid a 5 Hz sine's sampled peak is
+    # within cos(π·5e-3) − 1 ≈ 1.2e-4 and its RMS over whole periods within round-off
     assert m["jerk_peak_m_s3"] == pytest.approx(10.0, rel=1e-4)
     assert m["jerk_rms_m_s3"] == pytest.approx(10.0 / math.sqrt(2), rel=1e-3)
 
@@ -79,6 +85,7 @@ def test_jerk_peak_and_rms_of_a_sine():
 def test_vdv_scales_linearly_and_ignores_a_constant():
     a = 0.5 * np.sin(2 * np.pi * 2.0 * T)
     v1, v2 = vdv(T, a), vdv(T, 2 * a)
+    # reference: VDV is homogeneous of degree 1, exactly; round-off of a 4th-power sum
     assert v2 == pytest.approx(2 * v1, rel=1e-9)
     assert vdv(T, np.full_like(T, 3.0)) == 0.0
     # a steady sine comes out of Wd scaled by |Wd(2 Hz)| (0.890, ISO 8041's weighting), so
@@ -105,6 +112,8 @@ def test_residual_shuffle_leaves_out_the_rise_but_keeps_the_ringing():
     ring = rise + 0.2 * np.sin(2 * np.pi * 7.0 * (T - 1.0)) * np.exp(-(T - 1.0) / 2.0) * (T > 1.0)
     m = drivability_metrics(_trace(ring, events=closure), t_change=0.5, a_final=1.0,
                             gear_ratio=1.52)
+    # reference: the envelope at 250 ms, 2·0.2·e^(−0.125); a peak-to-peak of a decaying sine
+    # reads up to half a period's decay (e^(−0.071/2) ≈ 0.965) and the high-pass's phase: 10%
     assert m["shuffle_residual_p2p_m_s2"] == pytest.approx(2 * 0.2 * math.exp(-0.25 / 2.0),
                                                           rel=0.1)
 

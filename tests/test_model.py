@@ -29,6 +29,8 @@ def test_shuffle_mode_is_the_same_on_either_flank(params):
     pos = shuffle_mode(params, 5, REFERENCE_ENGINE_SPEED, contact="positive", delivered_torque=80.0)
     neg = shuffle_mode(params, 5, REFERENCE_ENGINE_SPEED, contact="negative",
                        delivered_torque=-10.0)
+    # reference: the other flank's linearization; the only difference is the operating point's
+    # converter slip and Dahl stiffness, which move the frequency by well under 2%
     assert pos.frequency_hz == pytest.approx(neg.frequency_hz, rel=0.02)
 
 

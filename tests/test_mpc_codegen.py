@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 
 import casadi as ca
 import numpy as np
@@ -15,8 +14,9 @@ from torqueshape.experiments.cli import main
 from torqueshape.experiments.closed_loop import run_closed_loop
 from torqueshape.experiments.scenario import scenario_by_name
 
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None,
-                                reason="no C compiler")
+from conftest import requires_c_compiler
+
+pytestmark = requires_c_compiler
 
 
 @pytest.fixture(scope="module")

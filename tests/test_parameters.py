@@ -30,6 +30,7 @@ def test_defaults_are_the_seed_truck(params):
     assert params.transmission.backlash_deg == 5.0
     assert params.final_drive.backlash_deg == 2.0
     assert 2350 <= params.vehicle.mass <= 2450
+    # reference: the seed's tire, P265/70R17 (0.39 m to the nearest cm in the report)
     assert params.tire.rolling_radius == pytest.approx(0.39, abs=0.01)
 
 

@@ -58,6 +58,8 @@ def test_crossing_model_predicts_the_plants_transmission_landing(name, guard):
     landing, t_close = predict_landing(crossing, snap["pipeline"] + commands, snap["delivered"],
                                        theta, snap["y"], road)
     closure = res.trace.closures("transmission")[0]
+    # reference: the full plant's landing; the crossing model is linearized mid-gap (docs/pid.md,
+    # 'What it cannot do'): 0.2 rad/s is the first-order error of its ring at these speeds
     assert landing == pytest.approx(closure.rel_speed, abs=0.2)
     assert 1.0 + t_close == pytest.approx(closure.time, abs=0.005)
 
@@ -84,6 +86,8 @@ def test_pedal_landing_predicts_what_none_lands_at(name):
     y = snap["engine"] - probe.model.total_ratio * snap["wheel"]
     landing = pedal_landing(probe.crossing, snap["request"], 500.0, snap["delivered"], theta, y,
                             road)
+    # reference: the full plant's landing under the pedal's own ramp: without a push the crossing
+    # is slow and the mid-gap linearization nearly exact
     assert landing == pytest.approx(res.trace.closures("transmission")[0].rel_speed, rel=0.02)
 
 
@@ -105,6 +109,8 @@ def test_the_ring_is_the_plants_own_free_oscillation():
 
     (_, _, sigma, omega), _ = curve_fit(damped, s_, ring[k], p0=[0.6, 0.1, 7.0, 2 * math.pi * 15])
     mode = transmission_open_ring(s.params(), s.gear, 1600 * math.pi / 30)
+    # reference: a damped cosine fitted to the plant's own ring (least squares over ~4 periods:
+    # frequency to < 1%, damping ratio to ~15% from so few periods)
     assert mode.frequency_hz == pytest.approx(math.hypot(sigma, omega) / (2 * math.pi), rel=0.01)
     assert mode.damping_ratio == pytest.approx(sigma / math.hypot(sigma, omega), rel=0.15)
 

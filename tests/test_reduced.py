@@ -14,6 +14,7 @@ import pytest
 import scipy.io
 
 from torqueshape.core.errors import OperatingPointError, ParameterError
+from torqueshape.core.jit import c_compiler
 from torqueshape.core.units import REFERENCE_ENGINE_SPEED
 from torqueshape.reduced.balanced import balanced_truncation
 from torqueshape.reduced.discretize import discretize
@@ -25,6 +26,8 @@ from torqueshape.reduced.validate import (
     simulate_reduced,
     tip_in_comparison,
 )
+
+from conftest import requires_c_compiler
 
 SPEED = REFERENCE_ENGINE_SPEED
 
@@ -54,6 +57,8 @@ def test_linearization_is_the_exact_jacobian(params, full5):
         xm[j] -= h
         A_fd[:, j] = (np.array(m.f(xp, u0, p)).ravel() - np.array(m.f(xm, u0, p)).ravel()) / (
             2 * h)
+    # reference: central differences with h = 1e-6: truncation O(h²) and round-off O(ε/h) ≈ 1e-10
+    # relative, far inside 1e-5 (the stiff tire rows have entries 1e6 times the smallest)
     np.testing.assert_allclose(full5.A, A_fd, rtol=1e-5, atol=1e-4 * np.abs(full5.A).max())
     assert full5.state_names[0] == "engine_speed" and full5.operating_point.gear == 5
 
@@ -74,6 +79,8 @@ def test_reduced_shuffle_frequency_within_3_percent_at_every_gear(params):
 def test_lumped_values_follow_the_physics(params):
     lo, hi = build_reduced(params, 1).lumped, build_reduced(params, 10).lumped
     # reflected to the input, the wheel side grows as 1/ratio²
+    # reference: 1/ratio² exactly for the wheel and vehicle; the propshaft and final drive's own
+    # inertias reflect through the gear ratio only, a few % of the total
     assert hi.inertia_wheel / lo.inertia_wheel == pytest.approx(
         (lo.total_ratio / hi.total_ratio) ** 2, rel=0.05)
     assert lo.half_gap > hi.half_gap  # the final drive's gap seen from the input shrinks
@@ -90,6 +97,8 @@ def test_balanced_truncation_keeps_the_shuffle(full5):
     red = balanced_truncation(full5, 4, ["engine_torque_demand"],
                               ["engine_speed", "vehicle_acceleration"])
     assert red.nstates == 4
+    # reference: the full linearization's shuffle mode; truncation keeps the dominant Hankel
+    # states, whose mode moves by a fraction of a percent
     assert shuffle_frequency_hz(red.A) == pytest.approx(shuffle_frequency_hz(full5.A), rel=0.01)
 
 
@@ -126,6 +135,8 @@ def _against_fine_rk4(model, mode: str, ts: float) -> None:
     dm = d.modes[mode]
     for k, u in enumerate(u_seq):
         z = dm.A @ z + dm.B.ravel() * u + dm.f
+        # reference: RK4 at a 100× finer step: its error (h/100)⁴ ≈ 1e-12 relative; the exact
+        # discretization (matrix exponential) agrees to round-off, so 1e-6 is generous
         np.testing.assert_allclose(z[:4], xs_true[k + 1], rtol=1e-6, atol=1e-6)
 
 
@@ -195,9 +206,11 @@ def test_serialized_functions_load_and_agree(exported, reduced5):
     np.testing.assert_allclose(np.array(f(x, u)), np.array(reduced5.f(x, u)))
     step = ca.Function.load(str(out / "reduced_step.casadi"))
     z = np.concatenate([x, np.full(5, 100.0)])
+    # reference: the in-memory Function: serialization is exact, round-off only
     np.testing.assert_allclose(np.array(step(z, 150.0)).ravel(), d.step(z, 150.0), rtol=1e-12)
 
 
+@requires_c_compiler
 def test_generated_c_compiles_and_runs(exported, reduced5, tmp_path):
     out, _ = exported
     main = tmp_path / "main.c"
@@ -215,12 +228,13 @@ int main(void) {
 }
 """)
     exe = tmp_path / "smoke"
-    subprocess.run(["gcc", "-O2", "-I", str(out / "reduced_c"), str(main),
+    subprocess.run([c_compiler(), "-O2", "-I", str(out / "reduced_c"), str(main),
                     str(out / "reduced_c" / "torqueshape_reduced.c"), "-lm", "-o", str(exe)],
                    check=True)
     got = np.array([float(v) for v in subprocess.run([str(exe)], check=True, capture_output=True,
                                                       text=True).stdout.split()])
     want = np.array(reduced5.f([220.0, 219.0, 0.3, 100.0], [150.0])).ravel()
+    # reference: CasADi's VM on the same expression: gcc -O2 keeps IEEE order, round-off only
     np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
@@ -278,6 +292,8 @@ def test_transmission_sub_gap_mode_is_the_engine_group_moving_alone(params):
     je, jt = params.engine.inertia, params.torque_converter.turbine_inertia
     group = np.gradient(je * tr["engine_speed"] + jt * tr["turbine_speed"], tr.time)[sel]
     T = tr["delivered_torque"][sel]
+    # reference: d/dt of the engine group's momentum on the 1 ms output grid (np.gradient,
+    # O(h²)); the converter's slip torque differs from the delivered torque by ~1%
     np.testing.assert_allclose(group, T, atol=0.02 * np.abs(T).max())
     red = build_reduced(params, 5)
     x = np.vstack([tr["engine_speed"][sel], tr["wheel_speed_reflected"][sel], 0 * T, T])

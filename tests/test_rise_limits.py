@@ -18,13 +18,13 @@ from torqueshape.experiments.rise_limits import (
     run_commands,
     solve_rise,
 )
-from torqueshape.experiments.scenario import load_scenario, scenario_by_name
+from torqueshape.experiments.scenario import SCENARIO_DIR, load_scenario, scenario_by_name
 from torqueshape.reduced.two_inertia import build_reduced
 
 
 @pytest.fixture(scope="module")
 def gear8():
-    s = load_scenario("experiments/scenarios/tip-in-gear8-500.toml")
+    s = load_scenario(SCENARIO_DIR / "tip-in-gear8-500.toml")
     ref = reference_acceleration(s)
     none = metrics_row(run_closed_loop(s, registry.make("none")), ref).metrics
     pid = run_closed_loop(s, registry.make("pid"))
@@ -50,6 +50,8 @@ def test_the_rise_model_follows_the_full_plant_from_the_closure(gear8):
     assert P.t_start >= P.t_closure > P.t_start - 0.01
     assert P.model_error < 0.08
     own = P.acceleration(P.own)
+    # reference: the run's final acceleration; the model's error against the plant (< 0.08 m/s²
+    # above) is at most 2% of the rise at its end, where the shafts have settled
     assert own[-1] == pytest.approx(P.a_final, abs=0.02 * (P.a_final - P.a_start))
 
 
@@ -71,6 +73,7 @@ def test_the_runs_own_rise_is_a_candidate_and_more_time_never_costs(gear8):
     assert commands and floor <= P.shuffle(P.own) + 1e-9
     # the floor is the shuffle of its own commands, and they meet the 90% line in time
     best = np.array(commands)
+    # reference: the LP's own objective, recomputed: the solver's optimality tolerance 1e-9
     assert floor == pytest.approx(P.shuffle(best), abs=1e-6)
     reach = P.acceleration(best)[P.acting]
     assert np.any(reach[P.time[P.acting] <= P.t_change + limit + 1e-9] >= target - 1e-9)

@@ -40,6 +40,7 @@ def test_the_seven_seed_runs_ship_and_load():
 def test_seed_levels_and_rates(name, rate):
     s = next(x for x in seed_scenarios() if x.name == name)
     (t0, v0), (t1, v1) = s.request_points[1], s.request_points[2]
+    # reference: the seed's stated rate; the file gives the ramp's ends to 6 digits
     assert (v1 - v0) / (t1 - t0) == pytest.approx(rate, rel=1e-6)
     assert s.tcc_points == ((0.0, 700.0),) and s.gear == 5
 

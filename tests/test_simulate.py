@@ -107,9 +107,12 @@ def test_delivered_torque_lags_the_request_by_the_delay_and_time_constant(params
     tr = sim.run(op.x, 1.5, step)
     delay, tau = params.engine.delay, params.engine.time_constant
     before = tr.time < 1.0 + delay - 1e-9
+    # reference: the held input, exactly: round-off of a first-order filter at rest
     assert np.allclose(tr["delivered_torque"][before], 50.0, atol=1e-9)
     # first order after the delay: 63.2 % of the step one time constant later
     expected = 50 + 100 * (1 - math.e**-1)
+    # reference: the lag's closed form 50 + 100(1 − e⁻¹); RK4 at 0.5 ms on τ = 80 ms: ~1e-10
+    # relative; the output grid's linear interpolation: < 1e-3 N·m
     assert tr.at("delivered_torque", 1.0 + delay + tau) == pytest.approx(expected, abs=0.05)
 
 
@@ -129,6 +132,7 @@ def test_speed_dependent_delay_adds_crank_angle_over_engine_speed(params):
     assert sim.delay_at(REFERENCE_ENGINE_SPEED) == pytest.approx(expected)
     tr = sim.run(op.x, 1.5, PiecewiseLinear([[0, 50], [1.0, 50], [1.0, 150], [2, 150]]))
     moved = tr.time[np.flatnonzero(tr["delivered_torque"] > 50.01)[0]]
+    # reference: the stated delay; the first sample past it on the 1 ms output grid (±1 sample)
     assert moved == pytest.approx(1.0 + expected, abs=2e-3)
 
 
@@ -144,6 +148,7 @@ def test_closed_loop_session_equals_the_whole_trace_run(params, negative_point):
     for k, level in enumerate(levels):
         pts += [[k * period, level], [(k + 1) * period, level]]
     opened = sim.run(negative_point.x, 2.0, PiecewiseLinear(pts))
+    # reference: the same RK4 on the same grid, chunked differently: round-off only
     np.testing.assert_allclose(closed["engine_speed"], opened["engine_speed"], rtol=0, atol=1e-9)
     assert [round(e.time, 9) for e in closed.events] == [round(e.time, 9) for e in opened.events]
 
@@ -174,6 +179,7 @@ def test_trace_csv_carries_units_in_the_column_names(tmp_path, tip_in_pair):
                 "propshaft_torque_nm", "vehicle_acceleration_m_s2", "vehicle_jerk_m_s3"):
         assert col in header
     speed = float(first[header.index("engine_speed_rpm")])
+    # reference: the scenario's 2090 rpm, converted rad/s → rpm once at the edge: round-off
     assert speed == pytest.approx(2090.0, abs=1e-6)
     pos = float(first[header.index("transmission_backlash_position_deg")])
     assert pos == pytest.approx(-5.0)
