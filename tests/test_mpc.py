@@ -232,7 +232,7 @@ def test_four_mode_prediction_follows_the_full_plant_through_both_sub_gaps(param
     for u in applied:
         z = pr.pwa.step(z, u)
         lumped.append(z[0] - z[1])
-    # measured: 0.30 rad/s at worst (after the impact), 0.1 typical; the lumped mode is off by 1.3
+    # the sub-gap modes follow the plant within 10% of its peak speed; the lumped one strays 30%+
     assert np.abs(dw - actual_dw).max() < 0.1 * actual_dw.max()
     assert np.abs(np.array(lumped) - actual_dw).max() > 0.3 * actual_dw.max()
 
@@ -380,7 +380,7 @@ def _seed_metrics(name: str, settings: MpcSettings | None = None):
 def test_the_mpc_meets_every_target_on_the_1000_nm_s_tip_in():
     """The issue's bounds against `none` on the seed's fast traversal tip-in: clunk −80%,
     shuffle −70%, jerk −60%, response no more than 100 ms later, no fallback; and the shaped
-    rise is what takes the shuffle there (without it the shafts ring: measured −51%)."""
+    rise is what takes the shuffle there (without it the shafts ring)."""
     base, m = _seed_metrics("tip-in-traversal-1000")
     assert TARGETS["mpc"].unmet(m, base) == []
     assert m["fallbacks"] == 0
@@ -399,8 +399,8 @@ def test_the_mpc_meets_every_target_on_the_seed_tip_out():
 @pytest.mark.slow
 def test_the_mpc_lands_the_500_nm_s_tip_in_softly_and_without_shuffle():
     """What the 500 N·m/s seed tip-in meets: clunk −80%, shuffle −70%, jerk −60%, no fallback;
-    the rise paced by the pedal is what takes the shuffle there (at the fixed 1850 N·m/s of a
-    pedal step: measured −55%)."""
+    the rise paced by the pedal is what takes the shuffle there (not the fixed 1850 N·m/s of a
+    pedal step)."""
     base, m = _seed_metrics("tip-in-traversal-500")
     assert TARGETS["mpc"].unmet(m, base, ALL_METRICS[:3]) == []
     assert m["fallbacks"] == 0

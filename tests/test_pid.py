@@ -1,6 +1,6 @@
 """The active-damping PID: its design rule's margins, its traversal logic and rise, and the
 issue's drivability targets on the seed tip-ins, the tip-out and 3rd/8th gear (the one miss,
-8th-gear response, is a strict xfail with its measured figures)."""
+8th-gear response, is an open defect: docs/pid.md)."""
 
 from __future__ import annotations
 
@@ -80,7 +80,7 @@ def test_state_machine_runs_push_approach_per_gap_then_ramp_and_damping():
 
 def test_the_final_drive_push_issued_before_the_transmission_closes_crosses_sooner():
     """The pre-push starts before the transmission closes and the final drive closes at least
-    80 ms sooner than without it (measured: +311 against +436 ms after the request change);
+    80 ms sooner than without it;
     the 500 N·m/s tip-in then answers within the issue's 150 ms of `none`, at −50% clunk."""
     s = scenario_by_name("tip-in-traversal-500")
     t0 = s.request_change_time()
@@ -162,8 +162,7 @@ _ALL = ALL_METRICS
 
 @pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-traversal-1000"])
 def test_seed_tip_ins_meet_every_target(name):
-    """Clunk −50%, shuffle −60%, jerk −40%, response within 150 ms of `none`, no fallback.
-    Measured: 500 N·m/s −67% / −70% / −62% / +133 ms; 1000 N·m/s −71% / −71% / −70% / +52 ms."""
+    """Clunk −50%, shuffle −60%, jerk −40%, response within 150 ms of `none`, no fallback."""
     res, m, base = _targets(name)
     assert _unmet(m, base, *_ALL) == []
     assert res.fallbacks == 0
@@ -178,16 +177,15 @@ def test_tip_out_meets_every_target():
 
 
 def test_third_gear_meets_every_target():
-    """Met by the landing guard (the push planned on the crossing model). Measured: clunk
-    0.97 rad/s (−56%), shuffle −67%, jerk −52%, response +128 ms; without the guard the
-    transmission landed at 1.27 rad/s (−43%)."""
+    """Met by the landing guard (the push planned on the crossing model); without it the
+    transmission lands harder than the clunk target."""
     res, m, base = _targets("tip-in-gear3-500")
     assert _unmet(m, base, *_ALL) == []
     assert res.fallbacks == 0
 
 
 def test_eighth_gear_meets_clunk_shuffle_and_jerk():
-    """Measured: clunk −65%, shuffle −65%, jerk −62%."""
+    """Clunk −50%, shuffle −60%, jerk −40% (the response: docs/pid.md, 'Open defects')."""
     _, m, base = _targets("tip-in-gear8-500")
     assert _unmet(m, base, "clunk_rad_s", "shuffle_p2p_m_s2", "jerk_peak_m_s3") == []
 
@@ -198,8 +196,7 @@ def test_eighth_gear_meets_clunk_shuffle_and_jerk():
 def test_the_lead_leaves_as_a_ramp_of_one_shuffle_period(name):
     """When the request stops ramping, the feed-forward's lead (t_p·ṙ, 65 N·m at 500 N·m/s)
     falls to zero over one shuffle period instead of in one step, which excites the shuffle:
-    the residual shuffle is at least 20% lower (measured 0.205 against 0.288 m/s², 0.253 against
-    0.419), at the same response."""
+    the residual shuffle is at least 20% lower, at the same response."""
     _, step = _run(name, ActiveDampingPid(PidSettings(lead_release=1e-3)))
     _, ramp = _run(name, ActiveDampingPid())
     assert ramp["shuffle_residual_p2p_m_s2"] <= 0.8 * step["shuffle_residual_p2p_m_s2"]
@@ -212,9 +209,9 @@ def test_the_lead_leaves_as_a_ramp_of_one_shuffle_period(name):
 @pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-traversal-1000"])
 def test_rate_rise_keeps_the_acceleration_rising_after_the_contact(name):
     """The delivered torque rising at R from the contact keeps the shafts winding: in the 300 ms
-    after the last closure the acceleration falls back by under 5% of its rise (measured 0.2% and
-    0.2%). The one-period command ramp lets the engine side bounce off the flank after the impact
-    and the acceleration stalls (measured 23% and 17%)."""
+    after the last closure the acceleration falls back by under 5% of its rise. The one-period
+    command ramp lets the engine side bounce off the flank after the impact and the acceleration
+    stalls."""
     def drawdown(shaper):
         res, _ = _run(name, ActiveDampingPid(PidSettings(shaper=shaper)))
         t, a = res.trace.time, res.trace["vehicle_acceleration"]
@@ -231,7 +228,7 @@ def test_rate_rise_keeps_the_acceleration_rising_after_the_contact(name):
 def test_rate_rise_delivers_the_ramp_from_the_contact_not_in_the_gap():
     """1000 N·m/s tip-in (its request is beyond what R·τ covers): the delivered torque is still
     at the hold level at the final drive's contact and then rises at rise_rate (R·τ step one
-    delay ahead through the lag τ: T_d = hold + R·(t − t_c)); measured 8 N·m and 1540 N·m/s."""
+    delay ahead through the lag τ: T_d = hold + R·(t − t_c))."""
     res, _ = _run("tip-in-traversal-1000", ActiveDampingPid())
     t, d = res.trace.time, res.trace["delivered_torque"]
     tc = res.trace.closures()[-1].time
@@ -300,9 +297,9 @@ def _pedal_tap():
 
 def test_damping_at_the_motoring_limit_does_not_sustain_a_rattle():
     """Back at −30 N·m the feed-forward sits at the motoring limit (−10 N·m) with the shafts
-    nearly unloaded. The feedback is kept from crossing to the other flank's side: measured, the
-    last closure is at 1.70 s and the one after 1.65 s lands at 0.73 rad/s. Unkept, the gap
-    speed fed back as twist rate drove a rattle to the end of the run (9 rad/s at 2.99 s)."""
+    nearly unloaded. The feedback is kept from crossing to the other flank's side, so the closures
+    end well before the run does and the late ones land softly. Unkept, the gap speed fed back
+    as twist rate drove a rattle to the end of the run."""
     s = _pedal_tap()
     res = run_closed_loop(s, ActiveDampingPid())
     i_t = abs(s.params().gear_ratio(s.gear))
@@ -315,9 +312,8 @@ def test_damping_at_the_motoring_limit_does_not_sustain_a_rattle():
 def test_pedal_tap_is_turned_back_and_lands_no_harder_than_none():
     """The request turns back at 1.1 s, while the transmission is being crossed. The traversal
     turns back with it (the same gaps in the other order), so the final drive is never crossed,
-    and the worst landing is no harder than `none`'s. Measured: 1.39 rad/s against 1.58.
-    Finishing the traversal first, the return crossing began while the final drive was still
-    closing, and landed at 2.18."""
+    and the worst landing is no harder than `none`'s. Finishing the traversal first, the return
+    crossing began while the final drive was still closing, and landed harder."""
     s = _pedal_tap()
     t0, a_final = reference_acceleration(s)
     m, runs = {}, {}
@@ -351,10 +347,8 @@ def test_a_one_period_dip_in_the_request_does_not_turn_the_traversal_back():
 def test_without_a_lash_to_cross_the_pid_keeps_the_engines_own_pedal_and_damps(name):
     """Both lashes stay closed (seed 3.1.1: 50 → 300 N·m, 200 → 50 N·m). The feed-forward does
     not lead the request there, so the response is `none`'s, and the damping lowers the
-    oscillation that outlasts the rise. Measured: response 0.582 / 1.008 s against 0.586 / 1.013,
-    residual shuffle 0.067 / 0.0081 against 0.083 / 0.0114 m/s², jerk peak 2.80 / 0.86 against
-    3.13 / 0.96 m/s³. Leading the request everywhere answered 133–135 ms sooner with 2.7× /
-    3.6× the shuffle."""
+    oscillation that outlasts the rise. Leading the request everywhere answered sooner with
+    several times the shuffle."""
     s = scenario_by_name(name)
     t0, a_final = reference_acceleration(s)
     m = {}

@@ -34,7 +34,7 @@ def _model_for(controller):
 def test_crossing_model_predicts_the_plants_transmission_landing(name, guard):
     """From the sensors and the delay line at 1.00 s (before the tip-in's first push), driven
     by the commands the PID then sent, the model lands the transmission as the full plant
-    does: within 0.2 rad/s at the engine side (measured ≤ 0.15) and 5 ms (measured ≤ 3.6)."""
+    does: within 0.2 rad/s at the engine side and 5 ms."""
     c = ActiveDampingPid(PidSettings(landing_guard=guard))
     snap, commands = {}, []
     step = c.step
@@ -67,7 +67,7 @@ def test_crossing_model_predicts_the_plants_transmission_landing(name, guard):
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_pedal_landing_predicts_what_none_lands_at(name):
     """The pedal alone (the request at its rate, unshaped): the model's landing against
-    `none`'s in the full plant, within 2% (measured ≤ 0.9%)."""
+    `none`'s in the full plant, within 2%."""
     snap = {}
     probe = ActiveDampingPid()
 
@@ -95,7 +95,7 @@ def test_the_ring_is_the_plants_own_free_oscillation():
     """The output side's ring with the transmission open (gear set and propshaft against the
     wheels), from the plant linearized mid-gap, against a damped cosine fitted to the output
     pair i_t·ω_out − n·ω_w of `none`'s 3rd-gear crossing: frequency within 1%, damping within
-    15% (measured 15.43 / 15.42 Hz, ζ 0.071 / 0.072)."""
+    15%."""
     s = scenario_by_name("tip-in-gear3-500")
     tr = run_closed_loop(s, PassThrough()).trace
     opening = next(e for e in tr.events if e.element == "transmission").time

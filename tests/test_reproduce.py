@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -115,13 +117,41 @@ def test_delivered_torque_follows_the_request_a_delay_later(claims_and_runs):
     assert np.ptp(delivered[after]) > 1.0
 
 
+_DIP_PAIRS = (("tip-in-dip-500", "tip-in-nodip-500"), ("tip-in-dip-1000", "tip-in-traversal-1000"))
+
+
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "Seed 3.1.4: with the seed's dip timing (0.10 s / 0.07 s into the ramp) the dip lands "
-    "before our traversal and its jump back onto the ramp drives a harder second impact; "
-    "see the dip-timing table in the reproduction report"))
+    "before our transmission has crossed and its jump back onto the ramp drives a harder "
+    "impact (asserted by test_the_seeds_dip_lands_mid_traversal_and_the_jump_back_lands_"
+    "harder); the dip-timing table in the reproduction report"))
 def test_seed_claim_5_torque_dip_lowers_the_oscillation(claims_and_runs):
-    claim = claims_and_runs[0][5]
-    assert claim.passed, claim.measured
+    """Seed 3.1.4: the dip lowers the engine- and turbine-speed oscillation at both rates,
+    measured on our traces (peak-to-peak over the same window from the ramp's start)."""
+    runs = claims_and_runs[1]
+    for dip, plain in _DIP_PAIRS:
+        for signal in ("engine_speed", "turbine_speed"):
+            assert runs[dip].amplitude(signal) < runs[plain].amplitude(signal), (dip, signal)
+
+
+def test_the_seeds_dip_lands_mid_traversal_and_the_jump_back_lands_harder(claims_and_runs):
+    """The physics behind claim 5's miss: the dip reaches the delivered torque (its start plus
+    the engine delay) before the run without it has landed the transmission on its positive
+    flank, and the torque jumping back onto the ramp lands that flank harder than the plain
+    ramp does, at both rates."""
+    runs = claims_and_runs[1]
+    for dip, plain in _DIP_PAIRS:
+        points = runs[dip].scenario.request_points
+        dip_start = next(t for (t, v), (t2, v2) in itertools.pairwise(points)
+                         if t2 == t and v2 < v)
+        delay = runs[dip].scenario.params().engine.delay
+
+        def positive_landings(name):
+            return [e for e in runs[name].trace.closures("transmission")
+                    if e.flank == "positive"]
+        assert dip_start + delay < positive_landings(plain)[0].time, dip
+        assert (max(e.rel_speed for e in positive_landings(dip))
+                > max(e.rel_speed for e in positive_landings(plain))), dip
 
 
 @pytest.mark.slow

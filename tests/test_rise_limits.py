@@ -45,7 +45,7 @@ def test_a_replay_of_a_runs_commands_is_the_run(gear8):
 @pytest.mark.slow
 def test_the_rise_model_follows_the_full_plant_from_the_closure(gear8):
     """Under the run's own commands the reduced model's acceleration stays within 0.08 m/s² of
-    the full plant's for 0.4 s after the closure (measured 0.056, of a 0.73 m/s² change)."""
+    the full plant's for 0.4 s after the closure (about a tenth of the rise)."""
     *_, P = gear8
     assert P.t_start >= P.t_closure > P.t_start - 0.01
     assert P.model_error < 0.08
