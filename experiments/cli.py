@@ -198,9 +198,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
     write_outputs(out, results, rows, tuning_rows, args.command_line)
     for r in rows:
         m = r.metrics
+        stalled = "  STALLED" if m.get("stalled", 0.0) > 0 else ""
         print(f"{r.scenario:24s} {r.controller:10s} clunk {m['clunk_rad_s']:6.2f} rad/s  "
-              f"jerk {m['jerk_peak_m_s3']:6.1f} m/s³  shuffle {m['shuffle_p2p_m_s2']:5.2f} m/s²  "
-              f"response {m['response_time_s']:.3f} s  fallbacks {int(m['fallbacks'])}")
+              f"jerk {m['jerk_peak_lp_m_s3']:6.1f} m/s³  "
+              f"shuffle {m['shuffle_dev_p2p_m_s2']:5.2f} m/s²  "
+              f"loss {m['response_loss_s']:.3f} s  fallbacks {int(m['fallbacks'])}{stalled}")
     print(f"wrote {out}/summary.md, metrics.csv, metrics.json, overlays and pareto.png")
     return 0
 

@@ -16,6 +16,12 @@ from torqueshape.core.atomic import atomic_write_text
 from torqueshape.core.provenance import provenance
 from torqueshape.core.settings import Settings
 from torqueshape.experiments.closed_loop import ClosedLoopResult, HarnessSettings, run_closed_loop
+from torqueshape.experiments.deviation import (
+    DEVIATION_METRICS,
+    IdealReference,
+    deviation_metrics,
+    ideal_reference,
+)
 from torqueshape.experiments.metrics import METRIC_NAMES, drivability_metrics
 from torqueshape.experiments.plots import save_figure
 from torqueshape.experiments.scenario import Scenario, scenario_by_name
@@ -40,9 +46,11 @@ __all__ = [
 
 DEFAULT_SCENARIOS = ("tip-in-traversal-500", "tip-in-traversal-1000", "tip-out-traversal-150")
 TUNING_LEVELS = (0.05, 0.15, 0.3, 0.45, 0.6, 0.75, 0.9, 1.0)
-HEADLINE = ("clunk_rad_s", "impact_torque_rate_nm_s", "jerk_peak_m_s3", "shuffle_p2p_m_s2",
-            "shuffle_residual_p2p_m_s2", "vdv_m_s175", "response_time_s", "traversal_time_s",
-            "fallbacks")
+#: What summary.md shows and ranks on: the metrics against the ideal lash-free truck
+#: (experiments/deviation.py), clunk first. The older columns stay in metrics.csv/json.
+HEADLINE = ("clunk_rad_s", "clunk_energy_j", "impacts", "jerk_peak_lp_m_s3",
+            "shuffle_dev_p2p_m_s2", "surge_m_s2", "overdelivery_nm", "response_loss_s",
+            "response_delay_s", "vdv_dev_m_s175", "stalled", "fallbacks")
 
 
 def reference_acceleration(scenario: Scenario) -> tuple[float, float]:
@@ -78,13 +86,18 @@ class Row:
 
 
 def metrics_row(res: ClosedLoopResult, ref: tuple[float, float],
-                aggressiveness: float | None = None) -> Row:
+                aggressiveness: float | None = None, ideal: IdealReference | None = None) -> Row:
     """The metrics of one closed-loop run against ``ref`` = (t_change, a_final), the
-    reference of :func:`reference_acceleration`, as one row of the comparison."""
+    reference of :func:`reference_acceleration`, as one row of the comparison; with ``ideal``
+    (:func:`~torqueshape.experiments.deviation.ideal_reference`) the metrics against the ideal
+    lash-free truck too."""
     s = res.scenario
     m = drivability_metrics(res.trace, t_change=ref[0], a_final=ref[1],
                             gear_ratio=s.params().gear_ratio(s.gear), window=s.metrics_window,
                             fallbacks=res.fallbacks, solve_ms=res.solve_times_ms)
+    if ideal is not None:
+        m |= deviation_metrics(res.trace, ideal.ideal, ideal.window, params=s.params(),
+                               gear=s.gear, start_contact=s.contact)
     return Row(s.name, res.controller, res.description,
                "oracle (full state)" if res.uses_oracle else "production sensors",
                aggressiveness, m)
@@ -120,17 +133,17 @@ def run_comparison(scenarios: list[Scenario], controllers: list[str], *, tuning:
     results: dict[tuple[str, str], ClosedLoopResult] = {}
     rows, tuning_rows = [], []
     for scn in scenarios:
-        ref = reference_acceleration(scn)
+        ref, ideal = reference_acceleration(scn), ideal_reference(scn)
         for name in controllers:
             res = run_closed_loop(scn, registry.make(name, controller_settings), settings)
             results[(scn.name, name)] = res
-            rows.append(metrics_row(res, ref))
+            rows.append(metrics_row(res, ref, ideal=ideal))
             progress(f"{scn.name} × {name}")
         if tuning:
             for name in tunable:
                 for a in TUNING_LEVELS:
                     res = run_closed_loop(scn, registry.make_tuned(name, a), settings)
-                    tuning_rows.append(metrics_row(res, ref, a))
+                    tuning_rows.append(metrics_row(res, ref, a, ideal))
                     progress(f"{scn.name} × {name} @ {a:.2f}")
     return results, rows, tuning_rows
 
@@ -141,29 +154,44 @@ def _fmt(v: float) -> str:
     return f"{v:.3g}"
 
 
+def _rank_key(r: Row) -> tuple:
+    """Stalled runs last, then by clunk, then by the time spent behind the ideal."""
+    m = r.metrics
+    loss = m.get("response_loss_s", math.nan)
+    return (m.get("stalled", 0.0) > 0, m["clunk_rad_s"], math.inf if math.isnan(loss) else loss)
+
+
+def _cell(r: Row, base: Row | None, k: str) -> str:
+    v = r.metrics.get(k, math.nan)
+    cell = _fmt(v)
+    if base is not None and r is not base and k not in ("fallbacks", "stalled", "impacts"):
+        b = base.metrics.get(k, math.nan)
+        if b and not math.isnan(b) and not math.isnan(v):
+            cell += f" ({100 * (v / b - 1):+.0f}%)"
+    return cell
+
+
 def summary_markdown(rows: list[Row], command: str = "torqueshape compare") -> str:
-    intro = ("Ranked per scenario by clunk (the largest relative speed at a backlash closure, "
-             "at the element's output shaft); each metric with its change against `none`. "
-             "Response time '—': the acceleration never reached 90% of its change in the run. "
-             "Formulas: `experiments/metrics.py`.")
+    intro = ("Measured against the ideal lash-free truck (same engine, rigid shafts) in one "
+             "window per scenario, the same for every controller; ranked per scenario with "
+             "stalled runs last (marked **stalled**: a lash not closed on the request's side, "
+             "or the rise short of 90%, a second after the ideal's T90), then by clunk (the "
+             "largest relative speed at a closure, at the element's output shaft), then by "
+             "response loss (time spent behind the ideal). Each metric with its change against "
+             "`none`; rows marked *reference* read the plant's full state. Definitions: "
+             "`docs/metrics.md`; the older columns are in `metrics.csv`.")
     out = ["# Closed-loop comparison", "", provenance(command), "", intro, ""]
     for scn in dict.fromkeys(r.scenario for r in rows):
-        rs = [r for r in rows if r.scenario == scn]
+        rs = sorted((r for r in rows if r.scenario == scn), key=_rank_key)
         base = next((r for r in rs if r.controller == "none"), None)
-        rs.sort(key=lambda r: (r.metrics["clunk_rad_s"], r.metrics["response_time_s"]))
         out += [f"## {scn}", "", "| rank | controller | sensors | " + " | ".join(HEADLINE) + " |",
                 "|" + "---|" * (3 + len(HEADLINE))]
         for i, r in enumerate(rs, 1):
-            cells = []
-            for k in HEADLINE:
-                v = r.metrics[k]
-                cell = _fmt(v)
-                if base is not None and r is not base and k != "fallbacks":
-                    b = base.metrics[k]
-                    if b and not math.isnan(b) and not math.isnan(v):
-                        cell += f" ({100 * (v / b - 1):+.0f}%)"
-                cells.append(cell)
-            out.append(f"| {i} | {r.description} | {r.measurement} | " + " | ".join(cells) + " |")
+            rank = f"{i} **stalled**" if r.metrics.get("stalled", 0.0) > 0 else str(i)
+            sensors = ("*reference*: " if r.measurement.startswith("oracle") else "") + \
+                r.measurement
+            out.append(f"| {rank} | {r.description} | {sensors} | "
+                       + " | ".join(_cell(r, base, k) for k in HEADLINE) + " |")
         out.append("")
     return "\n".join(out)
 
@@ -171,7 +199,7 @@ def summary_markdown(rows: list[Row], command: str = "torqueshape compare") -> s
 def rows_csv(rows: list[Row]) -> str:
     buf = io.StringIO()
     fields = ["scenario", "controller", "description", "measurement", "aggressiveness",
-              *METRIC_NAMES]
+              *METRIC_NAMES, *DEVIATION_METRICS]
     w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
     w.writeheader()
     for r in rows:
@@ -218,15 +246,15 @@ def pareto_figure(rows: list[Row], tuning_rows: list[Row]):
     fig, axes = plt.subplots(1, len(scns), figsize=(6 * len(scns), 5), squeeze=False)
     for ax, scn in zip(axes[0], scns, strict=True):
         for name in dict.fromkeys(r.controller for r in tuning_rows if r.scenario == scn):
-            pts = sorted((r.metrics["response_time_s"], r.metrics["clunk_rad_s"])
+            pts = sorted((r.metrics["response_loss_s"], r.metrics["clunk_rad_s"])
                          for r in tuning_rows if r.scenario == scn and r.controller == name)
             ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=4, label=f"{name} tuning")
         for r in rows:
             if r.scenario == scn:
-                ax.plot(r.metrics["response_time_s"], r.metrics["clunk_rad_s"], "k*", ms=10)
-                ax.annotate(r.controller, (r.metrics["response_time_s"], r.metrics["clunk_rad_s"]),
+                ax.plot(r.metrics["response_loss_s"], r.metrics["clunk_rad_s"], "k*", ms=10)
+                ax.annotate(r.controller, (r.metrics["response_loss_s"], r.metrics["clunk_rad_s"]),
                             textcoords="offset points", xytext=(4, 4), fontsize=8)
-        ax.set_xlabel("response time [s]")
+        ax.set_xlabel("response loss against the ideal truck [s]")
         ax.set_ylabel("clunk [rad/s]")
         ax.set_title(scn)
         ax.grid(True, alpha=0.3)

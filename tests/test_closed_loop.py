@@ -184,8 +184,28 @@ def test_compare_cli_outputs_and_bad_input(tmp_path, capsys):
     assert any(n.startswith("overlay_") for n in names)
     summary = (out / "summary.md").read_text()
     assert "ratelimit" in summary and "%" in summary
+    header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
+    from torqueshape.experiments.deviation import DEVIATION_METRICS
+    assert set(DEVIATION_METRICS) <= set(header) and "response_loss_s" in summary
     bad = tmp_path / "bad"
     assert main(["compare", "--controllers", "none,nope", "--out", str(bad)]) == 2
     assert "nope" in capsys.readouterr().err and not bad.exists()
     assert main(["compare", "--period", "0.0103", "--out", str(bad)]) == 2
     assert not bad.exists()
+
+
+def test_the_summary_ranks_stalled_runs_last_and_marks_them_and_reference_rows():
+    """A run that never crossed has the lowest clunk, yet ranks last, marked; a full-state row
+    is marked as a reference."""
+    from torqueshape.experiments.compare import HEADLINE, Row, summary_markdown
+
+    def row(name, clunk, stalled, measurement="production sensors"):
+        m = dict.fromkeys(HEADLINE, 1.0) | {"clunk_rad_s": clunk, "stalled": stalled,
+                                            "response_loss_s": 0.1}
+        return Row("s", name, name, measurement, None, m)
+
+    text = summary_markdown([row("none", 3.0, 0.0), row("stuck", 0.01, 1.0),
+                             row("oracle", 0.5, 0.0, "oracle (full state)")])
+    lines = [ln for ln in text.splitlines() if ln.startswith("| ") and "rank" not in ln]
+    assert [ln.split("|")[2].strip() for ln in lines] == ["oracle", "none", "stuck"]
+    assert "**stalled**" in lines[-1] and "*reference*" in lines[0]

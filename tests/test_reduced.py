@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import subprocess
@@ -12,12 +13,13 @@ import fmpy
 import numpy as np
 import pytest
 import scipy.io
+from scipy.integrate import solve_ivp
 
 from torqueshape.core.errors import OperatingPointError, ParameterError
 from torqueshape.core.jit import c_compiler
 from torqueshape.core.units import REFERENCE_ENGINE_SPEED
 from torqueshape.reduced.balanced import balanced_truncation
-from torqueshape.reduced.discretize import discretize
+from torqueshape.reduced.discretize import discretize, max_sample_time
 from torqueshape.reduced.export import export_all
 from torqueshape.reduced.linearize import LinearModel, linearize_plant, shuffle_frequency_hz
 from torqueshape.reduced.validate import (
@@ -147,21 +149,76 @@ def test_discrete_modes_match_the_continuous_affine_system(reduced5, mode, ts):
     _against_fine_rk4(reduced5, mode, ts)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize(("delay", "steps"), [(0.0, 0), (0.004, 1), (0.01, 1), (0.013, 2)])
+def _against_solve_ivp(model, mode: str, ts: float) -> None:
+    """The discrete mode against SciPy's RK45 (rtol 1e-11) on the affine ODE, integrated piece
+    by piece between the instants the delayed input switches: an independent integrator, fast
+    enough for the fast suite."""
+    d = discretize(model, ts)
+    m = model.modes[mode]
+    u_seq = np.random.default_rng(5).uniform(-50, 300, 12)
+    tau = model.lumped.delay
+    x = np.array([220.0, 219.0, 0.1, 20.0])
+    z = np.concatenate([x, np.zeros(d.delay_steps)])
+    dm = d.modes[mode]
+    for k, u_now in enumerate(u_seq):
+        # over [kT, (k+1)T) the plant sees u_{k−j} from kT on, j = the whole samples of τ
+        switches = sorted({k * ts, min(max(k * ts + (tau % ts or ts), k * ts), (k + 1) * ts),
+                           (k + 1) * ts})
+        for a, b in itertools.pairwise(switches):
+            idx = math.floor((0.5 * (a + b) - tau) / ts + 1e-12)
+            u = u_seq[idx] if idx >= 0 else 0.0
+            x = solve_ivp(lambda _t, y, u=u: m.A @ y + m.B.ravel() * u + m.f, (a, b), x,
+                          rtol=1e-11, atol=1e-9).y[:, -1]
+        z = dm.A @ z + dm.B.ravel() * u_now + dm.f
+        # reference: RK45 at rtol 1e-11 per smooth piece: ~1e-9 relative after 12 samples
+        np.testing.assert_allclose(z[:4], x, rtol=1e-7, atol=1e-7)
+
+
+@pytest.mark.parametrize(("delay", "steps"), [(0.0, 0), (0.004, 1), (0.01, 1), (0.013, 2),
+                                              (0.05, 5)])
 def test_delays_of_none_under_one_sample_and_whole_samples_discretize_exactly(params, delay,
                                                                               steps):
     """No delay (no delay states), a delay under one sample (the fractional case alone), exactly
-    one sample, and one sample and a fraction, at 10 ms: each against the fine RK4."""
+    one sample, one sample and a fraction, and the truck's own 50 ms (5.000…1 samples in
+    floating point: five, not six), at 10 ms: each against an independent integrator."""
     model = build_reduced(params.with_overrides({"engine.delay": delay}), 5)
     assert discretize(model, 0.01).delay_steps == steps
-    _against_fine_rk4(model, "positive", 0.01)
+    _against_solve_ivp(model, "positive", 0.01)
 
 
 @pytest.mark.parametrize("ts", [0.0, -0.01, 0.5, math.nan])
 def test_bad_sample_time_is_refused(reduced5, ts):
-    with pytest.raises(ParameterError, match="sample_time"):
+    with pytest.raises(ParameterError, match=r"sample_time = .* expected \(0, .*\) s: below the "
+                                             "Nyquist limit of the fastest kept mode"):
         discretize(reduced5, ts)
+
+
+def test_the_nyquist_bound_itself_is_refused(reduced5):
+    limit = max_sample_time(reduced5)
+    with pytest.raises(ParameterError, match="sample_time"):
+        discretize(reduced5, limit)
+    assert discretize(reduced5, 0.999 * limit).sample_time == 0.999 * limit
+
+
+def test_every_discrete_mode_keeps_its_name_and_the_model_its_inputs(reduced5):
+    d = discretize(reduced5, 0.01)
+    assert all(m.name == name for name, m in (d.modes | d.sub_gap_modes).items())
+    assert set(d.sub_gap_modes) == set(reduced5.sub_gap_modes())
+    assert d.input_names == reduced5.input_names
+
+
+def test_the_mode_follows_the_lash_angle_with_the_flanks_in_the_gap(reduced5):
+    """φ > α: positive; φ < −α: negative; −α ≤ φ ≤ α, both flanks included: the gap."""
+    d = discretize(reduced5, 0.01)
+    a, i = d.half_gap, d.lash_index
+    z = np.zeros(len(d.state_names))
+
+    def mode(phi):
+        z[i] = phi
+        return d.mode_of(z)
+
+    assert [mode(p) for p in (1.01 * a, a, 0.0, -a, -1.01 * a)] == [
+        "positive", "gap", "gap", "gap", "negative"]
 
 
 def test_bad_operating_points_are_refused(params):

@@ -1,0 +1,218 @@
+"""Drivability measured against the ideal lash-free truck (:mod:`torqueshape.experiments.ideal`).
+
+Every run of a scenario is measured in the same window, set by the ideal alone: with t_c the
+request change, LP the 2 Hz low-pass (2nd-order Butterworth run forwards and backwards, so zero
+phase and gain abs(H(f))²) and T90 when LP(a_ideal) first covers 90% of its change Δa_ideal,
+W = [t_c, T90 + 1.5 s] (or the scenario's ``[metrics]`` window); s is the change's sign.
+
+- ``response_loss_s`` = ∫_W max(0, s·(LP(a_ideal) − LP(a))) dt / abs(Δa_ideal): time spent behind
+  the ideal; a later spike does not pay it back. NaN (``response_flag`` 1) when
+  abs(Δa_ideal) < 0.2 m/s².
+- ``response_delay_s``: when LP(a) first covers 90% of Δa_ideal, minus T90.
+- ``shuffle_dev_p2p_m_s2``, ``shuffle_dev_rms_m_s2``: of BP(a(t) − a_ideal(t − τ*)) over W,
+  τ* ∈ [0, 0.5 s] the least-squares shift of LP(a) onto LP(a_ideal) and BP a 1–15 Hz band-pass
+  (2nd order, zero phase): a pure delay of the ideal scores zero.
+- ``surge_m_s2``: max over W of s·(LP(a) − a_ideal's final value), at least 0.
+- ``overdelivery_nm``: max over W of s·(T_delivered − T_ideal), at least 0.
+- ``clunk_energy_j``: Σ ½·J_eff·Δω² over the closures in W, J_eff = J₁J₂/(J₁ + J₂) of the two
+  inertias that meet at the flank (:func:`impact_inertias`); ``impacts``: those closures.
+- ``jerk_peak_lp_m_s3``: max over W of abs(d/dt LP₂₀(a)), LP₂₀ the 20 Hz low-pass.
+- ``vdv_dev_m_s175``: the ISO 2631-1 Wd vibration dose value of a − a_ideal over W.
+- ``stalled`` (0/1): at T90 + 1 s some lash is not closed on the request's side, or on a
+  tip-in LP(a) has not covered 90% of Δa_ideal.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import butter, filtfilt
+
+from torqueshape.experiments.ideal import IdealResponse, ideal_response
+from torqueshape.experiments.metrics import vdv
+from torqueshape.experiments.scenario import Scenario
+from torqueshape.plant.model import parameter_values
+from torqueshape.plant.parameters import DrivelineParams
+from torqueshape.plant.trace import Trace
+
+__all__ = [
+    "DEVIATION_METRICS",
+    "MIN_CHANGE_M_S2",
+    "IdealReference",
+    "Window",
+    "band_pass",
+    "deviation_metrics",
+    "ideal_reference",
+    "impact_inertias",
+    "low_pass",
+    "overdelivery_bound_nm",
+    "reference_window",
+]
+
+#: Below this abs(Δa_ideal) [m/s²] the response is not measured (NaN with a flag).
+MIN_CHANGE_M_S2 = 0.2
+_SETTLE_S, _STALL_S, _MAX_SHIFT_S = 1.5, 1.0, 0.5
+
+DEVIATION_METRICS = (
+    "response_loss_s", "response_flag", "response_delay_s", "shuffle_dev_p2p_m_s2",
+    "shuffle_dev_rms_m_s2", "surge_m_s2", "overdelivery_nm", "clunk_energy_j", "impacts",
+    "jerk_peak_lp_m_s3", "vdv_dev_m_s175", "stalled",
+)
+
+
+def _rate(time: np.ndarray) -> float:
+    return 1.0 / float(time[1] - time[0])
+
+
+def low_pass(time: np.ndarray, y: np.ndarray, cutoff_hz: float = 2.0) -> np.ndarray:
+    """2nd-order Butterworth low-pass at ``cutoff_hz`` run forwards and backwards (zero phase,
+    gain abs(H(f))²: 0.5 at the cut-off)."""
+    b, a = butter(2, cutoff_hz, fs=_rate(time))
+    return filtfilt(b, a, y)
+
+
+def band_pass(time: np.ndarray, y: np.ndarray, band_hz: tuple[float, float] = (1.0, 15.0)):
+    """2nd-order Butterworth band-pass over ``band_hz``, forwards and backwards (zero phase)."""
+    b, a = butter(2, band_hz, btype="band", fs=_rate(time))
+    return filtfilt(b, a, y)
+
+
+@dataclass(frozen=True)
+class Window:
+    """The ideal's measurement window (module docstring) [s], its change and sign."""
+
+    t_change: float
+    t90: float
+    start: float
+    end: float
+    initial: float  # a_ideal at t_c [m/s²]
+    change: float  # Δa_ideal [m/s²]
+    final: float  # a_ideal's final value [m/s²]
+
+    @property
+    def sign(self) -> float:
+        return 1.0 if self.change >= 0 else -1.0
+
+
+def reference_window(ideal: IdealResponse, t_change: float,
+                     override: tuple[float, float] | None = None) -> Window:
+    """T90 and W from the ideal alone, the same for every controller."""
+    t = ideal.time
+    lp = low_pass(t, ideal.acceleration)
+    # the settled values, unfiltered: a zero-phase filter already moves before t_c
+    a0 = float(np.interp(t_change, t, ideal.acceleration))
+    final = float(ideal.acceleration[-1])
+    change = final - a0
+    reached = np.flatnonzero((t >= t_change) & ((lp - a0) * math.copysign(1.0, change or 1.0)
+                                                >= 0.9 * abs(change)))
+    t90 = float(t[reached[0]]) if reached.size else float(t[-1])
+    start, end = override if override else (t_change, min(t90 + _SETTLE_S, float(t[-1])))
+    return Window(t_change, t90, start, end, a0, change, final)
+
+
+@dataclass(frozen=True)
+class IdealReference:
+    """One scenario's ideal run and window: the same for every controller run on it."""
+
+    ideal: IdealResponse
+    window: Window
+
+
+def ideal_reference(scenario: Scenario) -> IdealReference:
+    """The ideal truck through ``scenario`` (on a 1 ms grid) and its window, with the
+    scenario's ``[metrics]`` window when it has one."""
+    ideal = ideal_response(scenario)
+    return IdealReference(ideal, reference_window(ideal, scenario.request_change_time(),
+                                                  scenario.metrics_window))
+
+
+def impact_inertias(params: DrivelineParams, gear: int | str) -> dict[str, float]:
+    """J_eff [kg·m²] per lash, in the frame its relative speed is measured in: the reduced
+    inertia J₁J₂/(J₁ + J₂) of the two bodies that meet, each up to the next compliance.
+    Transmission (input side): the turbine against the gear set. Final drive (output side):
+    the pinion and propshaft (×i_fd²) against the differential. ½·J_eff·Δω² is the kinetic
+    energy a plastic impact of those two bodies dissipates."""
+    P = parameter_values(params, gear)
+
+    def reduced(j1: float, j2: float) -> float:
+        return j1 * j2 / (j1 + j2)
+
+    return {"transmission": reduced(P["turbine_inertia"], P["gearset_inertia"]),
+            "final_drive": reduced(P["propshaft_inertia"] * P["final_drive_ratio"] ** 2,
+                                   P["differential_inertia"])}
+
+
+def overdelivery_bound_nm(request_change_nm: float) -> float:
+    """The torque a controller may deliver above the ideal's: max(10 N·m, 5% of abs(ΔT_request))."""
+    return max(10.0, 0.05 * abs(request_change_nm))
+
+
+def _shifted_deviation(t: np.ndarray, a: np.ndarray, ideal_a: np.ndarray, lp: np.ndarray,
+                       lp_ideal: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    """a − a_ideal(t − τ*), τ* ∈ [0, 0.5 s] on the output grid: the least-squares shift of the
+    low-passed signals over ``sel``, so the ring being measured does not choose its own shift
+    (LP is time-invariant: LP of the shifted ideal is the shifted LP(a_ideal))."""
+    step = float(t[1] - t[0])
+    costs = []
+    for k in range(round(_MAX_SHIFT_S / step) + 1):
+        d = (lp - np.interp(t - k * step, t, lp_ideal))[sel]
+        costs.append(float(d @ d))
+    best = int(np.argmin(costs))
+    return a - np.interp(t - best * step, t, ideal_a)
+
+
+def _lash_closed_on(trace: Trace, element: str, side: str, start_side: str, when: float) -> bool:
+    state = start_side
+    for e in trace.events:
+        if e.element == element and e.time <= when:
+            state = e.flank if e.kind == "closing" else "open"
+    return state == side
+
+
+def deviation_metrics(trace: Trace, ideal: IdealResponse, window: Window, *,
+                      params: DrivelineParams, gear: int | str,
+                      start_contact: str) -> dict[str, float]:
+    """Every metric of :data:`DEVIATION_METRICS` for one run (module docstring).
+
+    ``ideal`` is resampled on ``trace.time``; ``start_contact`` is the flank both lashes rest
+    on at t = 0 ("positive" or "negative").
+    """
+    t, a = trace.time, trace["vehicle_acceleration"]
+    if ideal.time.shape != t.shape or not np.allclose(ideal.time, t):
+        ideal = IdealResponse(t, *(np.interp(t, ideal.time, y) for y in (
+            ideal.acceleration, ideal.delivered_torque, ideal.engine_speed, ideal.turbine_speed)))
+    s = window.sign
+    sel = (t >= window.start - 1e-12) & (t <= window.end + 1e-12)
+    dt = float(t[1] - t[0])
+    lp, lp_ideal = low_pass(t, a), low_pass(t, ideal.acceleration)
+    small = abs(window.change) < MIN_CHANGE_M_S2
+    loss = float(np.sum(np.maximum(0.0, s * (lp_ideal - lp))[sel]) * dt / abs(window.change))
+    a0 = window.initial
+    reached = np.flatnonzero((t >= window.t_change) & (s * (lp - a0) >= 0.9 * abs(window.change)))
+    delay = float(t[reached[0]]) - window.t90 if reached.size else math.nan
+    dev = band_pass(t, _shifted_deviation(t, a, ideal.acceleration, lp, lp_ideal, sel))[sel]
+    closures = [e for e in trace.closures() if window.start <= e.time <= window.end]
+    j_eff = impact_inertias(params, gear)
+    side = "positive" if s > 0 else "negative"
+    at = window.t90 + _STALL_S
+    open_lash = not all(_lash_closed_on(trace, el, side, start_contact, at)
+                        for el in ("transmission", "final_drive"))
+    short = s > 0 and s * (float(np.interp(at, t, lp)) - a0) < 0.9 * abs(window.change)
+    jerk = np.gradient(low_pass(t, a, 20.0), t)
+    return {
+        "response_loss_s": math.nan if small else loss,
+        "response_flag": 1.0 if small else 0.0,
+        "response_delay_s": math.nan if small else delay,
+        "shuffle_dev_p2p_m_s2": float(np.ptp(dev)),
+        "shuffle_dev_rms_m_s2": float(np.sqrt(np.mean(dev**2))),
+        "surge_m_s2": max(0.0, float(np.max(s * (lp[sel] - window.final)))),
+        "overdelivery_nm": max(0.0, float(np.max(
+            s * (trace["delivered_torque"] - ideal.delivered_torque)[sel]))),
+        "clunk_energy_j": float(sum(0.5 * j_eff[e.element] * e.rel_speed**2 for e in closures)),
+        "impacts": float(len(closures)),
+        "jerk_peak_lp_m_s3": float(np.max(np.abs(jerk[sel]))),
+        "vdv_dev_m_s175": vdv(t[sel], (a - ideal.acceleration)[sel]),
+        "stalled": 1.0 if (open_lash or short) else 0.0,
+    }
