@@ -23,7 +23,7 @@ def main() -> int:
     scenarios = default_scenarios()
     for label in ("first (with JIT compilation)", "second"):
         t0 = time.perf_counter()
-        results, rows, tuning = run_comparison(scenarios, names, progress=lambda _: None)
+        results, rows, tuning, _ = run_comparison(scenarios, names, progress=lambda _: None)
         t_runs = time.perf_counter() - t0
         with tempfile.TemporaryDirectory() as tmp:
             write_outputs(Path(tmp), results, rows, tuning)

@@ -191,11 +191,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
     scenarios = [load_scenario(p) for p in args.scenarios] if args.scenarios else (
         default_scenarios())
     settings = HarnessSettings(period=args.period)
-    results, rows, tuning_rows = run_comparison(scenarios, names, tuning=args.tuning,
-                                                settings=settings,
-                                                controller_settings=controller_settings)
+    results, rows, tuning_rows, failures = run_comparison(
+        scenarios, names, tuning=args.tuning, settings=settings,
+        controller_settings=controller_settings)
     out = Path(args.out)
-    write_outputs(out, results, rows, tuning_rows, args.command_line)
+    write_outputs(out, results, rows, tuning_rows, args.command_line, failures)
     for r in rows:
         m = r.metrics
         stalled = "  STALLED" if m.get("stalled", 0.0) > 0 else ""
@@ -204,7 +204,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
               f"shuffle {m['shuffle_dev_p2p_m_s2']:5.2f} m/s²  "
               f"loss {m['response_loss_s']:.3f} s  fallbacks {int(m['fallbacks'])}{stalled}")
     print(f"wrote {out}/summary.md, metrics.csv, metrics.json, overlays and pareto.png")
-    return 0
+    for f in failures:
+        print(f"error: {f.scenario} × {f.controller} failed: {f.error}", file=sys.stderr)
+    return 1 if failures else 0
 
 
 def cmd_limits(args: argparse.Namespace) -> int:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -13,6 +14,7 @@ from pathlib import Path
 
 from torqueshape.controllers import registry
 from torqueshape.core.atomic import atomic_write_text
+from torqueshape.core.errors import OperatingPointError
 from torqueshape.core.provenance import provenance
 from torqueshape.core.settings import Settings
 from torqueshape.experiments.closed_loop import ClosedLoopResult, HarnessSettings, run_closed_loop
@@ -33,6 +35,7 @@ __all__ = [
     "TUNING_LEVELS",
     "Progress",
     "Row",
+    "RunFailure",
     "default_scenarios",
     "metrics_row",
     "overlay_figure",
@@ -53,21 +56,39 @@ HEADLINE = ("clunk_rad_s", "clunk_energy_j", "impacts", "jerk_peak_lp_m_s3",
             "response_delay_s", "vdv_dev_m_s175", "stalled", "fallbacks")
 
 
-def reference_acceleration(scenario: Scenario) -> tuple[float, float]:
+def reference_acceleration(scenario: Scenario,
+                           slipping: float | None = None) -> tuple[float, float]:
     """(t_change, a_final): when the request starts to change, and the quasi-steady vehicle
     acceleration the final request gives at the scenario's engine speed — one reference for
-    every controller."""
+    every controller. Where the lock-up clutch cannot hold that point, ``slipping`` (the ideal
+    truck's settled acceleration, which has the converter slipping) is a_final; without it
+    that is an :class:`~torqueshape.core.errors.OperatingPointError`."""
     params = scenario.params()
     final = float(scenario.request()(scenario.duration))
     e = params.engine
     top = params.si.full_load_torque_at(scenario.engine_speed)
     delivered = min(max(final, e.motoring_torque), top)
     contact = "positive" if delivered >= 0 else "negative"
-    op = solve_operating_point(params, scenario.gear, scenario.engine_speed, delivered,
-                               contact=contact, tcc_capacity=float(scenario.tcc_capacity()(0.0)),
-                               grade_percent=scenario.grade_percent,
-                               wind_speed=scenario.wind_speed)
+    try:
+        op = solve_operating_point(params, scenario.gear, scenario.engine_speed, delivered,
+                                   contact=contact,
+                                   tcc_capacity=float(scenario.tcc_capacity()(scenario.duration)),
+                                   grade_percent=scenario.grade_percent,
+                                   wind_speed=scenario.wind_speed)
+    except OperatingPointError:
+        if slipping is None:
+            raise
+        return scenario.request_change_time(), slipping
     return scenario.request_change_time(), op.acceleration
+
+
+@dataclass(frozen=True)
+class RunFailure:
+    """A run that raised: the others are still measured and written; the CLI exits 1."""
+
+    scenario: str
+    controller: str
+    error: str
 
 
 @dataclass
@@ -124,28 +145,40 @@ def run_comparison(scenarios: list[Scenario], controllers: list[str], *, tuning:
                    settings: HarnessSettings | None = None,
                    progress: Callable[[str], None] | None = None,
                    controller_settings: Mapping[str, Settings] | None = None):
-    """Runs, metric rows and tuning rows: every tunable controller at each of
-    :data:`TUNING_LEVELS` of its aggressiveness (only with ``tuning``)."""
+    """Runs, metric rows, tuning rows (every tunable controller at each of
+    :data:`TUNING_LEVELS` of its aggressiveness, only with ``tuning``) and the runs that
+    failed (:class:`RunFailure`)."""
     tunable = [c for c in controllers if registry.make_tuned(c, 1.0) is not None]
     total = len(scenarios) * (len(controllers) + (len(tunable) * len(TUNING_LEVELS) if tuning
                                                   else 0))
     progress = progress or Progress(total)
     results: dict[tuple[str, str], ClosedLoopResult] = {}
-    rows, tuning_rows = [], []
+    rows, tuning_rows, failures = [], [], []
+
+    def run(scn, controller, name, aggressiveness, ref, ideal, into):
+        try:
+            res = run_closed_loop(scn, controller, settings)
+            into.append(metrics_row(res, ref, aggressiveness, ideal))
+            return res
+        except Exception as exc:  # one failed run must not lose the others: reported, exit 1
+            failures.append(RunFailure(scn.name, name, f"{type(exc).__name__}: {exc}"))
+            return None
+        finally:
+            progress(f"{scn.name} × {name}" + ("" if aggressiveness is None
+                                               else f" @ {aggressiveness:.2f}"))
+
     for scn in scenarios:
-        ref, ideal = reference_acceleration(scn), ideal_reference(scn)
+        ideal = ideal_reference(scn)
+        ref = reference_acceleration(scn, slipping=ideal.window.final)
         for name in controllers:
-            res = run_closed_loop(scn, registry.make(name, controller_settings), settings)
-            results[(scn.name, name)] = res
-            rows.append(metrics_row(res, ref, ideal=ideal))
-            progress(f"{scn.name} × {name}")
+            res = run(scn, registry.make(name, controller_settings), name, None, ref, ideal, rows)
+            if res is not None:
+                results[(scn.name, name)] = res
         if tuning:
             for name in tunable:
                 for a in TUNING_LEVELS:
-                    res = run_closed_loop(scn, registry.make_tuned(name, a), settings)
-                    tuning_rows.append(metrics_row(res, ref, a, ideal))
-                    progress(f"{scn.name} × {name} @ {a:.2f}")
-    return results, rows, tuning_rows
+                    run(scn, registry.make_tuned(name, a), name, a, ref, ideal, tuning_rows)
+    return results, rows, tuning_rows, failures
 
 
 def _fmt(v: float) -> str:
@@ -171,7 +204,8 @@ def _cell(r: Row, base: Row | None, k: str) -> str:
     return cell
 
 
-def summary_markdown(rows: list[Row], command: str = "torqueshape compare") -> str:
+def summary_markdown(rows: list[Row], command: str = "torqueshape compare",
+                     failures: list[RunFailure] = ()) -> str:
     intro = ("Measured against the ideal lash-free truck (same engine, rigid shafts) in one "
              "window per scenario, the same for every controller; ranked per scenario with "
              "stalled runs last (marked **stalled**: a lash not closed on the request's side, "
@@ -181,6 +215,9 @@ def summary_markdown(rows: list[Row], command: str = "torqueshape compare") -> s
              "`none`; rows marked *reference* read the plant's full state. Definitions: "
              "`docs/metrics.md`; the older columns are in `metrics.csv`.")
     out = ["# Closed-loop comparison", "", provenance(command), "", intro, ""]
+    if failures:
+        out += ["## Failed runs", "", "| scenario | controller | error |", "|---|---|---|"]
+        out += [f"| {f.scenario} | {f.controller} | {f.error} |" for f in failures] + [""]
     for scn in dict.fromkeys(r.scenario for r in rows):
         rs = sorted((r for r in rows if r.scenario == scn), key=_rank_key)
         base = next((r for r in rs if r.controller == "none"), None)
@@ -265,11 +302,15 @@ def pareto_figure(rows: list[Row], tuning_rows: list[Row]):
 
 
 def write_outputs(out: Path, results, rows: list[Row], tuning_rows: list[Row],
-                  command: str = "torqueshape compare") -> None:
-    """Render everything first, then write each file atomically."""
-    summary = summary_markdown(rows, command)
-    metrics_json = json.dumps({"runs": [r.flat() for r in rows],
-                               "tuning": [r.flat() for r in tuning_rows]}, indent=2,
+                  command: str = "torqueshape compare",
+                  failures: list[RunFailure] = ()) -> None:
+    """Render everything first, then write each file atomically; failed runs are listed in
+    ``summary.md`` and ``metrics.json``."""
+    summary = summary_markdown(rows, command, failures)
+    doc = {"runs": [r.flat() for r in rows], "tuning": [r.flat() for r in tuning_rows]}
+    if failures:
+        doc["failures"] = [dataclasses.asdict(f) for f in failures]
+    metrics_json = json.dumps(doc, indent=2,
                               default=lambda v: None if isinstance(v, float) and math.isnan(v)
                               else float(v))
     metrics_csv = rows_csv(rows)

@@ -159,8 +159,9 @@ def test_bad_controller_options_fail_at_construction():
 
 
 def test_comparison_with_tuning_produces_rows(tip_in):
-    _, rows, tuning = run_comparison([tip_in], ["none", "lashzone"], tuning=True,
-                                    progress=lambda _: None)
+    _, rows, tuning, failures = run_comparison([tip_in], ["none", "lashzone"], tuning=True,
+                                              progress=lambda _: None)
+    assert failures == []
     assert [r.controller for r in rows] == ["none", "lashzone"]
     lz = sorted((r.aggressiveness, r.metrics["response_time_s"], r.metrics["clunk_rad_s"])
                 for r in tuning if r.controller == "lashzone")
@@ -209,3 +210,39 @@ def test_the_summary_ranks_stalled_runs_last_and_marks_them_and_reference_rows()
     lines = [ln for ln in text.splitlines() if ln.startswith("| ") and "rank" not in ln]
     assert [ln.split("|")[2].strip() for ln in lines] == ["oracle", "none", "stuck"]
     assert "**stalled**" in lines[-1] and "*reference*" in lines[0]
+
+
+def _slipping_clutch_scenario(tmp_path):
+    """The issue's case: capacity 150 N·m, tip-in to 220 N·m: the final point has the clutch
+    slipping, which the plant's steady-state solver refuses."""
+    path = tmp_path / "slip.toml"
+    path.write_text('name = "tip-in-slipping-clutch"\ngear = 5\nduration_s = 3.0\n'
+                    '[initial]\nengine_speed_rpm = 2090\ncontact = "negative"\n'
+                    '[request]\npoints = [[0.0, -30.0], [1.0, -30.0], [1.5, 220.0], '
+                    '[3.0, 220.0]]\n[tcc]\ncapacity_nm = 150.0\n')
+    return path
+
+
+def test_a_slipping_clutch_scenario_compares_and_a_failed_run_leaves_the_others(
+        tmp_path, capsys, monkeypatch):
+    from torqueshape.experiments import compare
+    from torqueshape.experiments.cli import main
+
+    scn = _slipping_clutch_scenario(tmp_path)
+    real = compare.run_closed_loop
+
+    def failing(scenario, controller, settings=None):
+        if controller.name == "ratelimit":
+            raise FloatingPointError("planted")
+        return real(scenario, controller, settings)
+
+    monkeypatch.setattr(compare, "run_closed_loop", failing)
+    out = tmp_path / "out"
+    assert main(["compare", str(scn), "--controllers", "none,ratelimit,pid",
+                 "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "tip-in-slipping-clutch × ratelimit failed: FloatingPointError: planted" in err
+    rows = (out / "metrics.csv").read_text().splitlines()[1:]
+    assert [r.split(",")[1] for r in rows] == ["none", "pid"]
+    assert "## Failed runs" in (out / "summary.md").read_text()
+    assert all(r.split(",")[-1] == "0" for r in rows)  # stalled: nobody, clutch slipping or not
