@@ -128,6 +128,11 @@ class MpcSettings(Settings):
     seed_departure: bool = flag(
         True, doc="at a departure from the start contact, take the first schedule from the "
                   "request itself when it leaves sooner than the previous plan's")
+    disturbance_time_constant: float = number(
+        0.25, 0.0, 10.0,
+        doc="time constant of the additive state disturbance estimated in contact from the "
+            "model's one-step prediction errors, added to every mode's affine term: what the "
+            "reduced model gets wrong at steady state no longer offsets the torque (0: off) [s]")
 
 
 def solver_options(solver: str) -> dict:
@@ -377,11 +382,18 @@ class LinearMpc(Controller):
         self._request_rates = deque([0.0] * max(1, round(1.0 / context.sample_time)),
                                     maxlen=max(1, round(1.0 / context.sample_time)))
         self._modes = np.full(st.horizon + 1, 0.0)  # the last solution's schedule
+        # d̂ per contact side, model units: a bias learned on one flank is not the other's
+        self.disturbance = {side: np.zeros(len(self.problem.pwa.state_names))
+                            for side in ("positive", "negative")}
+        self._previous: tuple[np.ndarray, float] | None = None  # (z, u) of the last step
+        self._pedal_moved = False
         self._step = Buffered(compiled_step(self.problem.shape, st.solver, st.max_solves,
                                             st.seed_departure))
         self._times = []
         self.solves: list[int] = []  # QPs per step
         self.recorded = []
+        # per recorded step, the (positive, negative) contact offsets the QP's model carried
+        self.recorded_offsets: list[tuple[np.ndarray, np.ndarray]] = []
         self.last_inputs: tuple | None = None
 
     def state(self, measurement: Measurement) -> np.ndarray:
@@ -435,8 +447,48 @@ class LinearMpc(Controller):
         ahead = self._modes[np.minimum(np.arange(N) + 2, N)] == side
         return rise_shaped(ref, ahead, elapsed, self.context.sample_time, rate)
 
+    def update_disturbance(self, z0: np.ndarray) -> None:
+        """d̂ ← d̂ + (T/τ_d)·(z0 − (A z + B u + f + d̂)) over the physical states, where the last
+        step and this one are in the same contact, one estimate per side (the affine contact
+        mode is the model there; across a gap the one-step error is the lashes', not a steady
+        bias, and the gaps' modes keep their own affine terms)."""
+        tau = self.settings.disturbance_time_constant
+        if tau <= 0 or self._previous is None:
+            return
+        z, u = self._previous
+        pwa, L = self.problem.pwa, self.problem.lumped
+        li = pwa.lash_index
+        code, now = (mode_code(float(x[li]), L.half_gap, L.sub_gap_flank) for x in (z, z0))
+        if code != now or abs(code) != 2:
+            return
+        side = "positive" if code > 0 else "negative"
+        m, d = pwa.modes[side], self.disturbance[side]
+        error = z0 - (m.A @ z + m.B.ravel() * u + m.f + d)
+        gain = min(1.0, self.context.sample_time / tau)
+        n = len(pwa.state_names) - pwa.delay_steps
+        d[:n] += gain * error[:n]
+
+    def model_with_disturbance(self) -> list[np.ndarray]:
+        """The QP's model arguments, with the contact's d̂ added to its affine term while the
+        pedal is held and the last schedule stays in that contact over the whole horizon: at
+        rest on a flank, not through a departure or a traversal, whose gap modes have no
+        estimate to match (and a departure starts from the nominal model). Only once the pedal
+        has moved: the start is settled as it is, and the run's first departure is then planned
+        on the nominal model alone."""
+        model = list(self.problem.model)
+        if self._request_rates[-1] > 1e-6:
+            self._pedal_moved = True
+        if not self._pedal_moved or self._request_rates[-1] > 1e-6:
+            return model
+        for side, code in (("positive", 2.0), ("negative", -2.0)):
+            if np.all(self._modes == code):
+                i = 2 * len(MODE_ORDER) + MODE_ORDER.index(side)
+                model[i] = model[i] + self.disturbance[side]
+        return model
+
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
         z0 = self.state(measurement)
+        self.update_disturbance(z0)
         plan = np.concatenate([self._plan[1:], self._plan[-1:]])
         self._request_rates.append(abs(driver_request - self._last_request)
                                    / self.context.sample_time)
@@ -444,17 +496,22 @@ class LinearMpc(Controller):
         self._last_request = driver_request
         self.last_inputs = (z0, plan, ref, self._last)
         start = time.perf_counter()
-        commands, modes, solves = self._step(z0, plan, ref, self._last, *self.problem.model,
-                                             self.problem.p)
+        model = self.model_with_disturbance()
+        commands, modes, solves = self._step(z0, plan, ref, self._last, *model, self.problem.p)
         self._times.append(1e3 * (time.perf_counter() - start))
         commands = commands.ravel()
         u = float(commands[0])
         self._plan = commands
+        self._previous = (z0, u)
         self._past.append(u)
         self._last = u
         self._modes = np.asarray(modes, float).ravel()
         self.mode = _MODE_NAMES[round(float(self._modes[0]))]
         self.solves.append(round(float(solves.ravel()[0])))
         if self.record:
+            k = 2 * len(MODE_ORDER)
             self.recorded.append((self.last_inputs, u))
+            self.recorded_offsets.append(tuple(
+                model[k + MODE_ORDER.index(side)] - self.problem.model[k + MODE_ORDER.index(side)]
+                for side in ("positive", "negative")))
         return u

@@ -43,6 +43,7 @@ from torqueshape.controllers.mpc import (
     daqp_files,
     step_function,
 )
+from torqueshape.controllers.mpc_qp import MODE_ORDER
 from torqueshape.core.errors import ParameterError
 from torqueshape.core.jit import c_compiler
 from torqueshape.plant.parameters import DrivelineParams, validate_gear
@@ -62,17 +63,25 @@ FUNCTION_NAME = "torqueshape_mpc_step"
 
 def step_for_gear(settings: MpcSettings, params: DrivelineParams, gear,
                   sample_time: float = 0.01) -> tuple[ca.Function, MpcProblem]:
-    """The step with the gear's model and the settings as constants (inputs: the state only)."""
+    """The step with the gear's model and the settings as constants. Inputs: the state, the
+    plan, the tracked request, the last command, and the offsets added to the positive and
+    negative contact modes' affine terms (the disturbance estimate the caller applies, zero
+    for the nominal model: ``LinearMpc.model_with_disturbance``, ``recorded_offsets``)."""
     problem = build_problem(settings, params, gear, sample_time)
     generic = step_function(problem.shape, settings.solver, False, settings.max_solves,
                             settings.seed_departure)
     N, nz = problem.shape.horizon, problem.shape.n_state
     z0, plan = ca.MX.sym("z0", nz), ca.MX.sym("plan", N)
     request, last = ca.MX.sym("request", N), ca.MX.sym("last")
-    consts = [ca.DM(m) for m in problem.model] + [ca.DM(problem.p)]
-    commands, modes, solves = generic(z0, plan, request, last, *consts)
-    fn = ca.Function(FUNCTION_NAME, [z0, plan, request, last], [commands, modes, solves],
-                     ["z0", "plan", "request", "last"], ["commands", "modes", "solves"])
+    offsets = {side: ca.MX.sym(f"offset_{side}", nz) for side in ("positive", "negative")}
+    consts = [ca.DM(m) for m in problem.model]
+    k = 2 * len(MODE_ORDER)
+    for side, off in offsets.items():
+        consts[k + MODE_ORDER.index(side)] = consts[k + MODE_ORDER.index(side)] + off
+    commands, modes, solves = generic(z0, plan, request, last, *consts, ca.DM(problem.p))
+    names = ["z0", "plan", "request", "last", "offset_positive", "offset_negative"]
+    fn = ca.Function(FUNCTION_NAME, [z0, plan, request, last, *offsets.values()],
+                     [commands, modes, solves], names, ["commands", "modes", "solves"])
     return fn, problem
 
 
@@ -116,12 +125,17 @@ def generate(out: Path, gear, *, solver: str = "daqp", settings: MpcSettings | N
             "solver": solver,
             "settings": asdict(settings),
             "inputs": {"z0": list(problem.pwa.state_names), "plan": problem.shape.horizon,
-                       "request": problem.shape.horizon, "last": 1},
+                       "request": problem.shape.horizon, "last": 1,
+                       "offset_positive": len(problem.pwa.state_names),
+                       "offset_negative": len(problem.pwa.state_names)},
             "outputs": {"commands": problem.shape.horizon, "modes": problem.shape.horizon + 1,
                         "solves": 1},
             "mode_codes": {"positive": 2, "gap_final_drive": 1, "gap_transmission": -1,
                            "negative": -2},
             "units": "SI: rad/s, rad, N·m (engine-side frame)",
+            "offsets": ("added to the positive / negative contact modes' affine terms: the "
+                        "disturbance estimate while the pedal is held at rest on that flank, "
+                        "else zero (torqueshape.controllers.mpc.LinearMpc.model_with_disturbance)"),
             "request": ("the tracked request: the driver's, extrapolated at its rate over the "
                         "horizon and clipped to the engine's range; from a closure on its side "
                         "a ramp from zero at settings.rise_per_request_rate x the fastest "

@@ -18,8 +18,9 @@ W = [t_c, T90 + 1.5 s] (or the scenario's ``[metrics]`` window); s is the change
   inertias that meet at the flank (:func:`impact_inertias`); ``impacts``: those closures.
 - ``jerk_peak_lp_m_s3``: max over W of abs(d/dt LP₂₀(a)), LP₂₀ the 20 Hz low-pass.
 - ``vdv_dev_m_s175``: the ISO 2631-1 Wd vibration dose value of a − a_ideal over W.
-- ``stalled`` (0/1): at T90 + 1 s some lash is not closed on the request's side, or on a
-  tip-in LP(a) has not covered 90% of Δa_ideal.
+- ``stalled`` (0/1): at T90 + 1 s some lash is not closed on the request's side (the flank
+  the ideal's final delivered torque presses: a tip-out to a positive torque stays on the
+  positive flank), or on a tip-in LP(a) has not covered 90% of Δa_ideal.
 """
 
 from __future__ import annotations
@@ -90,6 +91,7 @@ class Window:
     initial: float  # a_ideal at t_c [m/s²]
     change: float  # Δa_ideal [m/s²]
     final: float  # a_ideal's final value [m/s²]
+    flank: str  # the request's side at the end: the flank the lashes must rest on
 
     @property
     def sign(self) -> float:
@@ -109,7 +111,8 @@ def reference_window(ideal: IdealResponse, t_change: float,
                                                 >= 0.9 * abs(change)))
     t90 = float(t[reached[0]]) if reached.size else float(t[-1])
     start, end = override if override else (t_change, min(t90 + _SETTLE_S, float(t[-1])))
-    return Window(t_change, t90, start, end, a0, change, final)
+    flank = "positive" if ideal.delivered_torque[-1] >= 0 else "negative"
+    return Window(t_change, t90, start, end, a0, change, final, flank)
 
 
 @dataclass(frozen=True)
@@ -195,9 +198,8 @@ def deviation_metrics(trace: Trace, ideal: IdealResponse, window: Window, *,
     dev = band_pass(t, _shifted_deviation(t, a, ideal.acceleration, lp, lp_ideal, sel))[sel]
     closures = [e for e in trace.closures() if window.start <= e.time <= window.end]
     j_eff = impact_inertias(params, gear)
-    side = "positive" if s > 0 else "negative"
     at = window.t90 + _STALL_S
-    open_lash = not all(_lash_closed_on(trace, el, side, start_contact, at)
+    open_lash = not all(_lash_closed_on(trace, el, window.flank, start_contact, at)
                         for el in ("transmission", "final_drive"))
     short = s > 0 and s * (float(np.interp(at, t, lp)) - a0) < 0.9 * abs(window.change)
     jerk = np.gradient(low_pass(t, a, 20.0), t)

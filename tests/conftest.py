@@ -52,13 +52,19 @@ def layer_modules(with_init: bool = False) -> list[tuple[str, Path]]:
             if with_init or path.stem != "__init__"]
 
 
+_CLEARED_IN: list[int] = []  # the process that last emptied the caches for mutmut
+
+
 @pytest.fixture(autouse=True)
-def _fresh_caches_for_mutmuts_stats_run():
-    """Under mutmut's stats run (``tests/mutation/run.py``) every test starts with the
-    package's ``functools.cache`` builders empty, so each test that needs the symbolic plant
-    or a compiled step is recorded as calling the functions that build it (with the caches
-    warm, only the first such test would be, and mutants there would run too few tests)."""
-    if os.environ.get("MUTANT_UNDER_TEST") == "stats":
+def _fresh_caches_under_mutmut():
+    """Under mutmut (``tests/mutation/run.py``) the package's ``functools.cache`` builders start
+    empty: in its stats run before every test, so each test that needs the symbolic plant or a
+    compiled step is recorded as calling the functions that build them (warm, only the first
+    would be); in a mutant's process once, before its first test, since that process is forked
+    from one that ran the clean tests and would otherwise keep the unmutated builds."""
+    mode = os.environ.get("MUTANT_UNDER_TEST", "")
+    if mode == "stats" or (mode and _CLEARED_IN[-1:] != [os.getpid()]):
+        _CLEARED_IN.append(os.getpid())
         for name, module in list(sys.modules.items()):
             if name.startswith("torqueshape."):
                 for value in vars(module).values():

@@ -165,6 +165,16 @@ def test_a_run_that_never_crosses_is_stalled():
     assert m["stalled"] == 0.0
 
 
+def test_a_tip_out_that_stays_on_the_positive_flank_is_not_stalled():
+    """200 → 50 N·m: the acceleration falls, the torque stays positive, both lashes stay on
+    their positive flanks: nothing to cross, nothing stalled."""
+    rise = np.where(T > T_CHANGE, 1.0 - np.exp(-np.maximum(T - T_CHANGE, 0.0) / 0.15), 0.0)
+    z = np.zeros_like(T)
+    ideal = IdealResponse(T, -1.0 * rise, 200.0 - 150.0 * rise, z, z)
+    m, w = _metrics(ideal, ideal.acceleration, events=(), start="positive")
+    assert w.sign == -1.0 and w.flank == "positive" and m["stalled"] == 0.0
+
+
 def test_a_change_too_small_to_time_is_flagged_not_scored():
     ideal = _ideal(change=0.1)
     m, _ = _metrics(ideal, ideal.acceleration, events=_CLOSED)

@@ -13,7 +13,7 @@ from torqueshape.controllers.mpc_qp import MODE_ORDER
 from torqueshape.core.errors import ParameterError
 from torqueshape.core.units import REFERENCE_ENGINE_SPEED
 from torqueshape.experiments.closed_loop import run_closed_loop
-from torqueshape.experiments.scenario import scenario_by_name
+from torqueshape.experiments.scenario import scenario_by_name, scenario_from_dict
 from torqueshape.experiments.targets import ALL_METRICS, TARGETS
 from torqueshape.plant.model import build_model
 from torqueshape.plant.steady_state import solve_operating_point
@@ -477,3 +477,25 @@ def test_arrival_rows_put_the_lash_past_the_flank_it_lands_on(before, after, row
     assert bound == pytest.approx(a - off_phi if value == "lo" else -a - off_phi)
     other = float(out[9 if row == 8 else 8])
     assert other == (-math.inf if row == 9 else math.inf)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("gear", range(1, 11))
+def test_the_delivered_torque_settles_on_the_request_in_every_gear(gear):
+    """Offset-free: after a tip-in through both lashes, with the pedal held, the delivered
+    torque settles within max(1%, 2 N·m) of the request clipped to the engine's range (the
+    contact's disturbance estimate takes up what the reduced model gets wrong at rest); with
+    the estimate off, the offset the issue measured in 8th gear is back."""
+    rpm = 2090.0 if gear <= 5 else 1800.0
+    s = scenario_from_dict({
+        "name": f"settle-gear{gear}", "gear": gear, "duration_s": 4.0,
+        "initial": {"engine_speed_rpm": rpm, "contact": "negative"},
+        "request": {"points": [[0.0, -30.0], [1.0, -30.0], [1.5, 220.0], [4.0, 220.0]]}})
+    tr = run_closed_loop(s, LinearMpc()).trace
+    late = tr.time > 3.7
+    top = s.params().si.full_load_torque_at(float(np.mean(tr["engine_speed"][late])))
+    want = min(220.0, top)
+    assert abs(np.mean(tr["delivered_torque"][late]) - want) <= max(0.01 * want, 2.0)
+    if gear == 8:
+        off = run_closed_loop(s, LinearMpc(MpcSettings(disturbance_time_constant=0.0))).trace
+        assert abs(np.mean(off["delivered_torque"][late]) - want) > 0.05 * want

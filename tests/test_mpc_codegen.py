@@ -23,8 +23,9 @@ pytestmark = requires_c_compiler
 def recorded():
     ctrl = LinearMpc(record=True)
     run_closed_loop(scenario_by_name("tip-in-traversal-500"), ctrl)
-    # 200 periods from just before the tip-in through both closures and the settling
-    return ctrl.recorded[90:290]
+    # 200 periods from just before the tip-in through both closures and the settling, with
+    # the contact offsets the step's model carried (the disturbance estimate, once settled)
+    return list(zip(ctrl.recorded[90:290], ctrl.recorded_offsets[90:290], strict=True))
 
 
 def _build(tmp_path_factory, solver: str):
@@ -39,9 +40,9 @@ def _compare(fn, recorded, lo=-10.0, hi=473.6):
     """Relative command errors where the compiled solver reports success and stays within the
     torque bounds (what an ECU wrapper must check before applying it), and the other count."""
     errors, rejected = [], 0
-    for (z0, plan, ref, last), u in recorded:
+    for ((z0, plan, ref, last), u), (pos, neg) in recorded:
         try:
-            commands, _, _ = fn(z0, plan, ref, last)
+            commands, _, _ = fn(z0, plan, ref, last, pos, neg)
         except RuntimeError:  # the C solver reported failure: the caller falls back
             rejected += 1
             continue
@@ -58,6 +59,7 @@ def test_compiled_daqp_step_returns_the_python_command_on_every_recorded_state(
         tmp_path_factory, recorded):
     fn, meta = _build(tmp_path_factory, "daqp")
     assert len(recorded) == 200 and meta["inputs"]["plan"] == 30
+    assert any(np.any(pos) for _, (pos, _) in recorded)  # the offsets are exercised
     assert meta["solver"] == "daqp" and "libdaqpstat.a" in meta["build"]
     errors, rejected = _compare(fn, recorded)
     assert rejected == 0
