@@ -142,7 +142,8 @@ def converter_torques(
     TR falls linearly from TR_stall at SR = 0 to 1 at the coupling point, then stays 1:
     T_t = TR·T_p, with SR = ω_t/ω_p computed on a floored abs(ω_p) so standstill stays finite.
     """
-    op = _ops(impeller_speed, turbine_speed, pump_coefficient)
+    op = _ops(impeller_speed, turbine_speed, pump_coefficient, stall_torque_ratio,
+              coupling_speed_ratio)
     t_p = pump_coefficient * (
         impeller_speed * op.fabs(impeller_speed) - turbine_speed * op.fabs(turbine_speed)
     )

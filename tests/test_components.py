@@ -158,3 +158,116 @@ def test_road_load_uses_exact_grade_geometry():
     f1 = cp.road_load_force(20.0, m, g, 0.0, 0.0, 1.2, 3.0, 0.4, 0.0, 5.0)
     assert f0 == pytest.approx(0.5 * 1.2 * 3.0 * 0.4 * 400)
     assert f1 == pytest.approx(0.5 * 1.2 * 3.0 * 0.4 * 625)
+
+
+# Each law with arguments where every branch it has is away from a tie (inside/outside a gap as
+# named), for the dispatch test below.
+_SAMPLES = {
+    "dead_zone": (0.12, 0.05),
+    "backlash_position": (0.03, 0.05),
+    "elastic_backlash": (0.07, 2.0, 0.05, 1e4, 30.0),
+    "elastic_backlash_energy": (0.07, 0.05, 1e4),
+    "spring_damper": (0.01, 0.5, 1e4, 30.0),
+    "engine_torque_rate": (100.0, 300.0, 0.08, -10.0, 400.0),
+    "converter_torques": (220.0, 150.0, 2e-3, 2.0, 0.85),
+    "dahl_hysteresis_rate": (5.0, 0.3, 100.0, 20.0),
+    "lockup_clutch": (0.5, 100.0, 10.0, 150.0),
+    "road_load_force": (20.0, 2400.0, 9.81, 0.01, 1e-5, 1.2, 3.0, 0.4, 5.0, 3.0),
+    "smooth_sign": (0.05, 0.1),
+}
+
+
+def _parts(result):
+    return result if isinstance(result, tuple) else (result,)
+
+
+@pytest.mark.parametrize("name", sorted(_SAMPLES))
+def test_every_law_takes_any_one_argument_as_casadi_or_numpy(name):
+    """The module's promise: floats, NumPy arrays and CasADi values alike, whichever argument
+    carries the type. With one argument a ``casadi.DM`` the result is a DM (CasADi's ops were
+    chosen; NumPy's on a DM hand back an array), with one a NumPy array an array, and the
+    values are the floats' (reference: the same law on floats, round-off only)."""
+    law, args = getattr(cp, name), _SAMPLES[name]
+    want = _parts(law(*args))
+    for i in range(len(args)):
+        as_dm = list(args)
+        as_dm[i] = ca.DM(args[i])
+        got = _parts(law(*as_dm))
+        # a part that does not depend on that argument may stay a float; none is an array
+        assert any(isinstance(g, ca.DM) for g in got), (name, i)
+        assert not any(isinstance(g, np.ndarray) for g in got), (name, i)
+        np.testing.assert_allclose([float(g) for g in got], want, rtol=1e-12)
+        as_array = list(args)
+        as_array[i] = np.full(3, args[i])
+        got = _parts(law(*as_array))
+        assert any(np.shape(g) == (3,) for g in got), (name, i)
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_allclose(g, w, rtol=1e-12)
+
+
+def test_the_backlash_laws_return_plain_floats_for_floats():
+    assert type(cp.elastic_backlash(0.07, 2.0, 0.05, 1e4, 30.0)) is float
+    assert type(cp.elastic_backlash_energy(0.07, 0.05, 1e4)) is float
+
+
+def test_backlash_position_is_the_angle_inside_the_gap_and_the_flank_outside():
+    b = 0.05
+    assert [cp.backlash_position(p, b) for p in (-0.2, -0.05, -0.01, 0.0, 0.03, 0.05, 0.2)] == \
+        pytest.approx([-b, -b, -0.01, 0.0, 0.03, b, b])
+
+
+def test_contact_energy_is_half_k_times_the_penetration_squared():
+    b, k = 0.05, 2e4
+    assert cp.elastic_backlash_energy(0.03, b, k) == 0.0
+    assert cp.elastic_backlash_energy(0.08, b, k) == pytest.approx(0.5 * k * 0.03**2)
+    assert cp.elastic_backlash_energy(-0.09, b, k) == pytest.approx(0.5 * k * 0.04**2)
+    # it is the work of the contact torque: ∫ k·δ dφ over the penetration (undamped)
+    phis = np.linspace(b, 0.08, 2001)
+    work = np.trapezoid([cp.elastic_backlash(p, 0.0, b, k, 0.0) for p in phis], phis)
+    assert work == pytest.approx(cp.elastic_backlash_energy(0.08, b, k), rel=1e-6)
+
+
+_CURVE_RAD_S = [105.0, 200.0, 300.0, 450.0]
+_CURVE_NM = [300.0, 420.0, 470.0, 380.0]
+
+
+@pytest.mark.parametrize("speed", [50.0, 105.0, 150.0, 300.0, 400.0, 450.0, 600.0])
+def test_full_load_curve_interpolates_and_holds_at_its_ends_on_floats_and_symbols(speed):
+    """Reference: linear interpolation written out; below the first and above the last point
+    the curve holds its end values. The same on floats, on a CasADi engine speed with numeric
+    points, and on CasADi points."""
+    i = max(0, min(len(_CURVE_RAD_S) - 2, int(np.searchsorted(_CURVE_RAD_S, speed)) - 1))
+    s0, s1 = _CURVE_RAD_S[i], _CURVE_RAD_S[i + 1]
+    t0, t1 = _CURVE_NM[i], _CURVE_NM[i + 1]
+    clipped = min(max(speed, _CURVE_RAD_S[0]), _CURVE_RAD_S[-1])
+    want = t0 + (t1 - t0) * (clipped - s0) / (s1 - s0)
+    assert cp.full_load_torque(speed, _CURVE_RAD_S, _CURVE_NM) == pytest.approx(want)
+    w = ca.SX.sym("w")
+    f = ca.Function("f", [w], [cp.full_load_torque(w, _CURVE_RAD_S, _CURVE_NM)])
+    assert float(f(speed)) == pytest.approx(want)
+    pts = ca.SX.sym("pts", len(_CURVE_RAD_S))
+    g = ca.Function("g", [w, pts], [cp.full_load_torque(w, pts, _CURVE_NM)])
+    assert float(g(speed, _CURVE_RAD_S)) == pytest.approx(want)
+
+
+def test_converter_torque_ratio_falls_linearly_from_stall_to_coupling():
+    """TR(SR) = TR_stall − (TR_stall − 1)·SR/SR_c below the coupling point (seed eq. 5), with
+    SR = ω_t/abs(ω_p) for abs(ω_p) ≥ 1 rad/s, also at a low impeller speed."""
+    kappa, tr_stall, sr_c = 1e-3, 2.2, 0.85
+    for w_p, sr in ((200.0, 0.0), (200.0, 0.3), (200.0, 0.6), (1.5, 0.5), (-150.0, 0.4)):
+        tp, tt = cp.converter_torques(w_p, sr * abs(w_p), kappa, tr_stall, sr_c)
+        assert tt / tp == pytest.approx(tr_stall - (tr_stall - 1.0) * sr / sr_c)
+
+
+def test_dahl_rate_uses_its_own_bound_however_small():
+    """dH/dt = σ·ω − σ·abs(ω)·H/H_max, also for H_max below 1 N·m (the floor only guards 0)."""
+    assert cp.dahl_hysteresis_rate(0.2, -3.0, 50.0, 0.5) == pytest.approx(
+        50.0 * -3.0 - 50.0 * 3.0 * 0.2 / 0.5)
+    assert np.isfinite(cp.dahl_hysteresis_rate(0.0, 1.0, 50.0, 0.0))
+
+
+def test_a_slipping_clutch_with_a_light_damper_relaxes_at_its_own_rate():
+    """dφ/dt = ω_slip − (T_lock − C)/c with c = 0.5 N·m·s/rad (the floor only guards c = 0)."""
+    t, rate = cp.lockup_clutch(0.3, 800.0, 0.5, 700.0)
+    assert t == pytest.approx(700.0)
+    assert rate == pytest.approx(0.3 - (800.0 + 0.5 * 0.3 - 700.0) / 0.5)
