@@ -271,3 +271,19 @@ def test_a_slipping_clutch_with_a_light_damper_relaxes_at_its_own_rate():
     t, rate = cp.lockup_clutch(0.3, 800.0, 0.5, 700.0)
     assert t == pytest.approx(700.0)
     assert rate == pytest.approx(0.3 - (800.0 + 0.5 * 0.3 - 700.0) / 0.5)
+
+
+def test_rolling_resistance_acts_on_the_normal_force_on_a_grade():
+    """F_RR = m·g·cos α·(a + b·v²)·σ(v), α = atan(grade/100): on a 10% grade the normal force
+    is m·g/sqrt(1.01), not m·g (reference: the trigonometric form)."""
+    m, g, a, b, v = 2000.0, 9.81, 0.012, 2e-6, 15.0
+    f = cp.road_load_force(v, m, g, a, b, 1.2, 3.0, 0.0, 10.0, 0.0)
+    sigma = v / np.sqrt(v**2 + 0.1**2)
+    alpha = np.arctan(0.1)
+    assert f == pytest.approx(m * g * np.cos(alpha) * (a + b * v**2) * sigma
+                              + m * g * np.sin(alpha), rel=1e-12)
+
+
+def test_smooth_sign_is_one_over_root_two_at_its_scale():
+    assert cp.smooth_sign(0.1, 0.1) == pytest.approx(1 / np.sqrt(2))
+    assert cp.smooth_sign(-3.0, 0.5) == pytest.approx(-3.0 / np.sqrt(9.25))
