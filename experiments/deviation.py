@@ -52,7 +52,7 @@ __all__ = [
     "reference_window",
 ]
 
-#: Below this abs(Δa_ideal) [m/s²] the response is not measured (NaN with a flag).
+#: The smallest abs(Δa_ideal) [m/s²] a response is timed against; below it, NaN and a flag.
 MIN_CHANGE_M_S2 = 0.2
 _SETTLE_S, _STALL_S, _MAX_SHIFT_S = 1.5, 1.0, 0.5
 
