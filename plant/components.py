@@ -48,6 +48,11 @@ class _CasadiOps:
 
 
 def _ops(*args: Any) -> type:
+    """CasADi's functions if any argument is a CasADi value, else NumPy's.
+
+    A law passes exactly the arguments that reach one of these functions; the others only meet
+    ``+ − × ÷``, which works on either type.
+    """
     return _CasadiOps if any(isinstance(a, _CASADI_TYPES) for a in args) else _NumpyOps
 
 
@@ -115,7 +120,7 @@ def engine_torque_rate(
     ``demand`` is the request after the transport delay; saturating the lag's input keeps the
     delivered torque inside [motoring, full load] whenever it starts there.
     """
-    op = _ops(delivered, demand, lower, upper)
+    op = _ops(demand, lower, upper)
     target = op.fmin(op.fmax(demand, lower), upper)
     return (target - delivered) / time_constant
 
@@ -142,8 +147,7 @@ def converter_torques(
     TR falls linearly from TR_stall at SR = 0 to 1 at the coupling point, then stays 1:
     T_t = TR·T_p, with SR = ω_t/ω_p computed on a floored abs(ω_p) so standstill stays finite.
     """
-    op = _ops(impeller_speed, turbine_speed, pump_coefficient, stall_torque_ratio,
-              coupling_speed_ratio)
+    op = _ops(impeller_speed, turbine_speed, coupling_speed_ratio)
     t_p = pump_coefficient * (
         impeller_speed * op.fabs(impeller_speed) - turbine_speed * op.fabs(turbine_speed)
     )
@@ -161,7 +165,7 @@ def dahl_hysteresis_rate(torque: Any, twist_rate: Any, stiffness: Any, max_torqu
     H stays in [−H_max, H_max] and traces a loop against the twist whose slope at reversal is
     σ: the friction of the damper springs on their seats. σ = 0 switches it off.
     """
-    op = _ops(torque, twist_rate, stiffness, max_torque)
+    op = _ops(twist_rate, max_torque)
     return stiffness * twist_rate - stiffness * op.fabs(twist_rate) * torque / op.fmax(
         max_torque, 1e-9
     )
@@ -208,7 +212,7 @@ def road_load_force(
     written algebraically (g/sqrt(1 + g²), 1/sqrt(1 + g²)): exact, and far cheaper to evaluate
     than the trigonometric functions inside an integrator.
     """
-    op = _ops(speed, grade_percent, wind_speed, mass)
+    op = _ops(speed, grade_percent, wind_speed)
     slope = grade_percent / 100.0
     secant = op.sqrt(1.0 + slope**2)
     cos_a, sin_a = 1.0 / secant, slope / secant
