@@ -29,10 +29,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import butter, filtfilt
 
 from torqueshape.experiments.ideal import IdealResponse, ideal_response
-from torqueshape.experiments.metrics import vdv
+from torqueshape.experiments.metrics import vdv, zero_phase_butterworth
 from torqueshape.experiments.scenario import Scenario
 from torqueshape.plant.model import parameter_values
 from torqueshape.plant.parameters import DrivelineParams
@@ -63,21 +62,15 @@ DEVIATION_METRICS = (
 )
 
 
-def _rate(time: np.ndarray) -> float:
-    return 1.0 / float(time[1] - time[0])
-
-
 def low_pass(time: np.ndarray, y: np.ndarray, cutoff_hz: float = 2.0) -> np.ndarray:
     """2nd-order Butterworth low-pass at ``cutoff_hz`` run forwards and backwards (zero phase,
-    gain abs(H(f))²: 0.5 at the cut-off)."""
-    b, a = butter(2, cutoff_hz, fs=_rate(time))
-    return filtfilt(b, a, y)
+    gain abs(H(f))²: 0.5 at the cut-off), as every filtered metric: ``zero_phase_butterworth``."""
+    return zero_phase_butterworth(time, y, cutoff_hz)
 
 
 def band_pass(time: np.ndarray, y: np.ndarray, band_hz: tuple[float, float] = (1.0, 15.0)):
     """2nd-order Butterworth band-pass over ``band_hz``, forwards and backwards (zero phase)."""
-    b, a = butter(2, band_hz, btype="band", fs=_rate(time))
-    return filtfilt(b, a, y)
+    return zero_phase_butterworth(time, y, band_hz, btype="band")
 
 
 @dataclass(frozen=True)

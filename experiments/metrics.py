@@ -4,6 +4,8 @@ Signals are sampled uniformly (the trace's output interval). The oscillating par
 is what a zero-phase low-pass leaves out: ``osc(y) = y − filtfilt(butter₂(f_c), y)`` with
 f_c = 2 Hz by default, well below the 3-13 Hz shuffle band and above the slow rise of speed
 during a tip-in; filtering the whole trace keeps the filter's edge effects out of the windows.
+The same zero-phase Butterworth (:func:`zero_phase_butterworth`) serves every filtered
+metric, here and in :mod:`torqueshape.experiments.deviation`.
 """
 
 from __future__ import annotations
@@ -31,20 +33,35 @@ __all__ = [
     "settling_time",
     "shuffle_p2p",
     "vdv",
+    "zero_phase_butterworth",
 ]
 
 DEFAULT_CUTOFF_HZ = 2.0
 
 
+def zero_phase_butterworth(time: np.ndarray, values: np.ndarray, cutoff_hz: float | tuple,
+                           btype: str = "lowpass") -> np.ndarray:
+    """A 2nd-order Butterworth at ``cutoff_hz`` [Hz] (a (low, high) pair for ``btype="band"``)
+    run forwards and backwards: zero phase, gain abs(H(f))², 0.5 at a cut-off.
+
+    The ends take Gustafsson's initial conditions (SciPy's ``filtfilt(method="gust")``), which
+    make the forward-backward and the backward-forward passes agree: no padding length to
+    choose, and a trend that runs to the end of the trace is not bent there.
+    """
+    time = np.asarray(time, dtype=float)
+    rate = 1.0 / float(time[1] - time[0])
+    nyquist = 0.5 * rate
+    for edge in np.atleast_1d(cutoff_hz):
+        if not 0.0 < edge < nyquist:
+            raise ValueError(f"cutoff_hz = {edge} must be in (0, {nyquist:g}) Hz")
+    b, a = butter(2, cutoff_hz, btype=btype, fs=rate)
+    return filtfilt(b, a, values, method="gust")
+
+
 def oscillation(time: np.ndarray, values: np.ndarray, cutoff_hz: float = DEFAULT_CUTOFF_HZ):
-    """The oscillating part y − lowpass(y): 2nd-order Butterworth run forwards and backwards."""
-    dt = float(time[1] - time[0])
-    nyquist = 0.5 / dt
-    if not 0 < cutoff_hz < nyquist:
-        raise ValueError(f"cutoff_hz = {cutoff_hz} must be in (0, {nyquist:g}) Hz")
-    b, a = butter(2, cutoff_hz / nyquist)
-    pad = min(3 * max(len(a), len(b)) * 50, len(values) - 1)
-    return values - filtfilt(b, a, values, padlen=pad)
+    """The oscillating part y − lowpass(y) of ``values``, the low-pass
+    :func:`zero_phase_butterworth` at ``cutoff_hz``."""
+    return values - zero_phase_butterworth(time, values, cutoff_hz)
 
 
 def _window(time: np.ndarray, t0: float, t1: float) -> np.ndarray:
@@ -69,6 +86,14 @@ def dominant_frequency(time: np.ndarray, osc: np.ndarray, t0: float, t1: float) 
 def peak_to_peak(time: np.ndarray, values: np.ndarray, t0: float, t1: float) -> float:
     """max − min of ``values`` over [t0, t1]."""
     return float(np.ptp(values[_window(time, t0, t1)]))
+
+
+def _peak_to_peak_or_zero(time: np.ndarray, values: np.ndarray, t0: float, t1: float) -> float:
+    """:func:`peak_to_peak` over [t0, t1], or 0 where the window holds fewer than 3 samples (a
+    closure at the end of the run leaves no time to ring in)."""
+    if np.count_nonzero((time >= t0) & (time <= t1)) < 3:
+        return 0.0
+    return peak_to_peak(time, values, t0, t1)
 
 
 def after_last_closure(trace: Trace) -> float | None:
@@ -187,9 +212,8 @@ def drivability_metrics(trace: Trace, *, t_change: float, a_final: float, gear_r
     osc = oscillation(t, accel)
     last = closures[-1].time if closures else t0
     end = min(last + SHUFFLE_WINDOW_S, t1)
-    p2p = peak_to_peak(t, osc, last, end) if end - last > 3 * (t[1] - t[0]) else 0.0
-    rest = last + RESIDUAL_DELAY_S
-    residual = peak_to_peak(t, osc, rest, end) if end - rest > 3 * (t[1] - t[0]) else 0.0
+    p2p = _peak_to_peak_or_zero(t, osc, last, end)
+    residual = _peak_to_peak_or_zero(t, osc, last + RESIDUAL_DELAY_S, end)
     openings = [e.time for e in trace.events if e.kind == "opening" and t0 <= e.time <= t1]
     traversal = (closures[-1].time - openings[0]) if (closures and openings
                                                        and openings[0] < closures[-1].time) else 0.0

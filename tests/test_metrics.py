@@ -8,12 +8,16 @@ import numpy as np
 import pytest
 
 from torqueshape.experiments.metrics import (
+    after_last_closure,
     dominant_frequency,
     drivability_metrics,
     oscillation,
+    peak_to_peak,
     response_time,
     settling_time,
+    shuffle_p2p,
     vdv,
+    zero_phase_butterworth,
 )
 from torqueshape.plant.trace import BacklashEvent, Trace
 
@@ -132,6 +136,26 @@ def test_the_shuffle_window_opens_at_the_last_closure_of_several():
     # the 2 Hz high-pass passes 7.5 Hz at > 0.97 of its amplitude: 2·0.05 within 5%
     assert m["shuffle_p2p_m_s2"] == pytest.approx(0.1, rel=0.05)
     assert m["traversal_time_s"] == pytest.approx(2.0 - 1.2)
+    # the reproduction's shuffle (a whole trace, no window): the same from the last closure
+    trace = _trace(a, events=events)
+    assert after_last_closure(trace) == 2.0
+    assert shuffle_p2p(trace) == pytest.approx(0.1, rel=0.05)
+    # over a shorter window, and with a cut-off above the ring, which then is no oscillation
+    assert shuffle_p2p(trace, window_s=0.2) == pytest.approx(0.1, rel=0.05)
+    assert shuffle_p2p(trace, cutoff_hz=30.0) < 0.01
+
+
+def test_the_reproductions_shuffle_reads_from_the_trace_start_when_nothing_closed():
+    """No closure: the window is the trace's first second, [0, 1] s, which holds only the small
+    ring (2·0.05 m/s² peak to peak); the big one (2·0.3) comes after 1.6 s."""
+    ring = np.where(T < 1.6, 0.05, 0.3) * np.sin(2 * np.pi * 7.5 * T)
+    trace = _trace(1.0 + ring)
+    assert after_last_closure(trace) is None
+    # reference: 2·0.05; the 2 Hz high-pass passes 7.5 Hz at > 0.97, and its start-up at the
+    # trace's first sample adds under a tenth of the ring there: 10%
+    assert shuffle_p2p(trace) == pytest.approx(0.1, rel=0.1)
+    # reference: 2·0.3, the big ring inside a longer window (5%: the high-pass's gain)
+    assert shuffle_p2p(trace, window_s=2.5) == pytest.approx(0.6, rel=0.05)
 
 
 def _wd_analog(f: float) -> float:
@@ -173,3 +197,228 @@ def test_the_wd_weighting_has_the_standards_value_at_its_reference_frequency():
     b, a = iso2631_wd_filter(1000.0)
     _, h = freqz(b, a, worN=[100.0 / 1000.0])
     assert abs(h[0]) == pytest.approx(0.1261, rel=5e-3)
+
+
+@pytest.mark.parametrize("f", [1.0, 2.0, 4.0])
+def test_the_low_pass_is_zero_phase_with_the_butterworths_squared_gain(f):
+    """filtfilt of a sine: the same sine times abs(H(f))² = 1/(1 + (f/f_c)⁴), in phase, away
+    from the ends. Reference: the analogue 2nd-order Butterworth; the bilinear transform's
+    frequency warping at 1 kHz moves the gain by under 1e-4, hence 5e-4."""
+    y = np.sin(2 * np.pi * f * T)
+    inner = (T > 1.0) & (T < 3.0)
+    want = y / (1 + (f / 2.0) ** 4)
+    np.testing.assert_allclose(zero_phase_butterworth(T, y, 2.0)[inner], want[inner], atol=5e-4)
+    np.testing.assert_allclose(oscillation(T, y)[inner], (y - want)[inner], atol=5e-4)
+
+
+def test_the_band_pass_passes_its_centre_whole_and_its_edges_at_half():
+    """2nd-order band-pass over (5, 11.25) Hz, forwards and backwards: gain 1 at the geometric
+    centre 7.5 Hz and abs(H)² = 1/2 at each edge, the −3 dB points, squared by the two passes.
+    Reference: the analogue prototype; SciPy's ``butter`` pre-warps the edges to these digital
+    frequencies, so what is left is the ends' start-up, decayed after 1 s: 1e-4."""
+    inner = (T > 1.0) & (T < 3.0)
+    for f, gain in ((7.5, 1.0), (5.0, 0.5), (11.25, 0.5)):
+        y = np.sin(2 * np.pi * f * T)
+        got = zero_phase_butterworth(T, y, (5.0, 11.25), btype="band")
+        np.testing.assert_allclose(got[inner], gain * y[inner], atol=1e-4)
+
+
+def test_the_oscillation_does_not_depend_on_when_the_trace_starts():
+    """The sample rate comes from the spacing of the samples, not from their times: the trace
+    shifted by 10 s gives the same oscillation. Reference: the unshifted run; 10.001 − 10.000
+    is 1 ms to 6e-16 s, a relative 6e-13 in the cut-off, which moves the result by ~1e-12:
+    1e-10."""
+    y = 1.0 + 0.3 * np.sin(2 * np.pi * 7.5 * T) + 0.2 * T
+    np.testing.assert_allclose(oscillation(T + 10.0, y), oscillation(T, y), atol=1e-10)
+
+
+@pytest.mark.parametrize("cutoff", [0.0, -1.0, 500.0, 800.0, (0.0, 5.0), (5.0, 500.0)])
+def test_a_cutoff_outside_the_open_band_to_nyquist_is_refused_by_name(cutoff):
+    btype = "band" if isinstance(cutoff, tuple) else "lowpass"
+    with pytest.raises(ValueError, match=r"cutoff_hz = .* must be in \(0, 500\) Hz"):
+        zero_phase_butterworth(T, np.sin(T), cutoff, btype=btype)
+
+
+def test_a_cutoff_below_one_hertz_is_accepted():
+    y = np.sin(2 * np.pi * 0.1 * T)
+    assert np.all(np.isfinite(oscillation(T, y, cutoff_hz=0.5)))
+
+
+@pytest.mark.parametrize("f,phase", [(7.5, 0.3), (7.3, 1.0), (5.1, 2.0)])
+def test_the_dominant_frequency_locates_each_crossing_by_interpolation(f, phase):
+    """A sine whose crossings fall between samples, over a window that is no whole number of
+    periods. Reference: its frequency; linear interpolation across a zero of a sine sampled at
+    1 ms misplaces a crossing by O((ω·dt)²·dt), under 1e-6 s, hence 1e-5 Hz."""
+    y = np.sin(2 * np.pi * f * T + phase)
+    assert dominant_frequency(T, y, 0.5, 3.5) == pytest.approx(f, abs=1e-5)
+
+
+def test_a_sample_exactly_at_zero_is_one_crossing_not_two():
+    """A triangle wave through exact zeros (−1, 0, 1 on three samples): each upward crossing is
+    counted once, at the zero sample, at 10 Hz (reference: the wave's period, 100 samples)."""
+    n = np.arange(T.size)
+    y = np.abs((n % 100) - 50.0) - 25.0  # rising through zero at n ≡ 75 (mod 100)
+    assert y[75] == 0.0 and y[74] < 0 < y[76]
+    assert dominant_frequency(T, y, 0.5, 3.5) == pytest.approx(10.0, abs=1e-9)
+
+
+def test_three_crossings_give_a_frequency_and_two_give_nan():
+    """The mean spacing needs two intervals: three upward crossings of a 1 Hz sine in a window
+    of 2.5 s give 1 Hz; two, in a window of 1.5 s, give NaN."""
+    y = np.sin(2 * np.pi * 1.0 * T - 0.5)
+    assert dominant_frequency(T, y, 0.0, 2.5) == pytest.approx(1.0, abs=1e-5)
+    assert math.isnan(dominant_frequency(T, y, 0.0, 1.5))
+
+
+def test_a_window_needs_three_samples_its_ends_included():
+    """[t0, t0 + 2·dt] holds exactly three samples, its ends included, and is accepted; one
+    sample shorter is refused with the window named."""
+    y = np.arange(T.size, dtype=float)
+    assert peak_to_peak(T, y, T[10], T[12]) == 2.0
+    with pytest.raises(ValueError, match=r"window \[0\.01, 0\.011\] s holds fewer than 3"):
+        peak_to_peak(T, y, T[10], T[11])
+
+
+# ---- every window's ends, on a trace that starts at 10 s (times of samples, not indices) ----
+
+T10 = 10.0 + np.arange(3001) * 1e-3  # 10 … 13 s
+DT = 1e-3
+
+
+def _trace10(accel=None, jerk=None, torque=None, events=()):
+    z = np.zeros_like(T10)
+    sig = {"vehicle_acceleration": z if accel is None else accel,
+           "vehicle_jerk": z if jerk is None else jerk,
+           "driveshaft_torque": z if torque is None else torque}
+    units = {"vehicle_acceleration": "m/s²", "vehicle_jerk": "m/s³", "driveshaft_torque": "N·m"}
+    return Trace(T10, sig, units, list(events))
+
+
+def _close(time, element="final_drive", speed=1.0):
+    return BacklashEvent(time, element, "closing", "positive", speed)
+
+
+def _m(trace, **kw):
+    kw.setdefault("t_change", float(T10[1000]))
+    return drivability_metrics(trace, a_final=0.0, gear_ratio=2.0, **kw)
+
+
+def test_the_window_holds_both_its_end_samples_and_nothing_beyond():
+    """Jerk at exactly t0 and t1 counts; one sample outside either end does not."""
+    i0, i1 = 1000, 2000
+    window = (float(T10[i0]), float(T10[i1]))
+    for i, seen in ((i0, True), (i1, True), (i0 - 1, False), (i1 + 1, False)):
+        jerk = np.zeros_like(T10)
+        jerk[i] = 7.0
+        m = _m(_trace10(jerk=jerk), window=window)
+        assert m["jerk_peak_m_s3"] == (7.0 if seen else 0.0), i
+
+
+def test_closures_on_the_windows_ends_count_and_outside_do_not():
+    i0, i1 = 1000, 2000
+    window = (float(T10[i0]), float(T10[i1]))
+    for t, seen in ((T10[i0], True), (T10[i1], True), (T10[i0] - DT / 2, False),
+                    (T10[i1] + DT / 2, False)):
+        m = _m(_trace10(events=[_close(float(t), speed=3.0)]), window=window)
+        assert m["clunk_rad_s"] == (3.0 if seen else 0.0), t
+
+
+def test_the_default_window_runs_from_the_request_change_to_the_last_sample():
+    """No window: [t_change, t[-1]]: a closure on the last sample counts, one before the
+    change does not; jerk on the last sample counts."""
+    last = float(T10[-1])
+    m = _m(_trace10(events=[_close(last, speed=2.0), _close(float(T10[999]), speed=5.0)]))
+    assert m["clunk_rad_s"] == 2.0
+    jerk = np.zeros_like(T10)
+    jerk[-1] = 4.0
+    assert _m(_trace10(jerk=jerk))["jerk_peak_m_s3"] == 4.0
+
+
+def _torque_step_between(i):
+    """A torque step of 1 N·m between samples i − 1 and i: np.gradient puts 1/(2·dt) at
+    samples i − 1 and i, and zero everywhere else (central differences)."""
+    return np.where(np.arange(T10.size) >= i, 1.0, 0.0)
+
+
+def test_the_impact_window_is_the_closure_sample_to_fifty_ms_after_it_inclusive():
+    """Reference: the central difference of a unit step, 1/(2·dt) = 500 N·m/s, at the two
+    samples beside it (round-off only)."""
+    k = 1200
+    closure = _close(float(T10[k]))
+    # the step's rate on the closure's own sample (and the one before it)
+    m = _m(_trace10(torque=_torque_step_between(k), events=[closure]))
+    assert m["impact_torque_rate_nm_s"] == pytest.approx(500.0, rel=1e-9)
+    # the step's rate on the sample 50 ms after the closure (T10 holds it exactly) and after it
+    assert T10[k + 50] == T10[k] + 0.05
+    m = _m(_trace10(torque=_torque_step_between(k + 51), events=[closure]))
+    assert m["impact_torque_rate_nm_s"] == pytest.approx(500.0, rel=1e-9)
+    # one sample later, and rates before the closure, are outside its window
+    # (reference: zero; np.gradient weighs the round-off in the times near 10 s: 1e-9)
+    for i in (k + 52, k - 1, 500):
+        m = _m(_trace10(torque=_torque_step_between(i), events=[closure]))
+        assert m["impact_torque_rate_nm_s"] == pytest.approx(0.0, abs=1e-9), i
+    # no closure, no impact, whatever the torque does
+    assert _m(_trace10(torque=_torque_step_between(k)))["impact_torque_rate_nm_s"] == 0.0
+
+
+def test_a_shuffle_window_of_fewer_than_three_samples_reads_zero():
+    """The shuffle window runs from the last closure for 1 s or to t1, its ends included (the
+    residual likewise from 250 ms on): with two samples in it the shuffle reads 0, with three
+    their peak to peak."""
+    ring = 0.3 * np.sin(2 * np.pi * 7.5 * (T10 - 10.0) + 0.4)
+    osc = oscillation(T10, 1.0 + ring)
+    t1 = float(T10[2000])
+    window = (float(T10[1000]), t1)
+    for closure_at, read in ((1999, False), (1998, True)):
+        m = _m(_trace10(accel=1.0 + ring, events=[_close(float(T10[closure_at]))]),
+               window=window)
+        want = float(np.ptp(osc[closure_at:2001])) if read else 0.0
+        assert m["shuffle_p2p_m_s2"] == pytest.approx(want, rel=1e-12), closure_at
+    # the residual's window opens 250 ms after the closure: a closure at sample i leaves
+    # samples from i + 250 (to round-off in the times) to 2000
+    for closure_at in (1749, 1748, 1700):
+        m = _m(_trace10(accel=1.0 + ring, events=[_close(float(T10[closure_at]))]),
+               window=window)
+        rest = T10 >= T10[closure_at] + 0.25
+        held = rest & (T10 <= t1)
+        want = float(np.ptp(osc[held])) if np.count_nonzero(held) >= 3 else 0.0
+        assert m["shuffle_residual_p2p_m_s2"] == pytest.approx(want, rel=1e-12), closure_at
+        assert (want > 0.0) == (closure_at <= 1748)
+
+
+def test_traversal_counts_openings_inside_the_window_before_the_last_closure():
+    i0 = 1000
+    window = (float(T10[i0]), float(T10[2500]))
+
+    def opening(t):
+        return BacklashEvent(t, "final_drive", "opening", "positive", 0.5)
+
+    def traversal(events):
+        return _m(_trace10(events=events), window=window)["traversal_time_s"]
+
+    t0 = float(T10[i0])
+    assert traversal([opening(t0), _close(t0 + 0.3)]) == pytest.approx(0.3)
+    assert traversal([opening(t0 - DT / 2), _close(t0 + 0.3)]) == 0.0  # opened before t0
+    assert traversal([_close(t0 + 0.3), opening(t0 + 0.4)]) == 0.0  # opened after the closure
+    assert traversal([opening(t0 + 0.1)]) == 0.0  # never closed
+
+
+def test_fallbacks_and_solve_times_are_passed_through():
+    m = _m(_trace10())
+    assert m["fallbacks"] == 0.0
+    assert math.isnan(m["solve_ms_median"]) and math.isnan(m["solve_ms_p99"])
+    m = _m(_trace10(), fallbacks=3, solve_ms=[float(x) for x in range(1, 101)])
+    assert m["fallbacks"] == 3.0
+    # reference: NumPy's linear-interpolation percentiles of 1 … 100
+    assert m["solve_ms_median"] == 50.5
+    assert m["solve_ms_p99"] == pytest.approx(99.01)
+
+
+def test_the_response_starts_from_the_acceleration_at_the_change():
+    """a_start is a(t_change), interpolated: from 1 m/s² at the change to 3 m/s², 90% of the
+    way is 2.8 m/s², which a ramp of 10 m/s³ from the change reaches after 0.18 s."""
+    tc = float(T10[1000]) + DT / 2
+    a = np.where(T10 < tc, 1.0, np.minimum(1.0 + 10.0 * (T10 - tc), 3.0))
+    m = drivability_metrics(_trace10(accel=a), t_change=tc, a_final=3.0, gear_ratio=2.0)
+    # reference: the ramp's 0.18 s, found on the 1 ms grid (±1 sample)
+    assert m["response_time_s"] == pytest.approx(0.18, abs=1.5e-3)
