@@ -194,3 +194,138 @@ def test_every_boundary_of_every_validated_number(path, lo, hi, open_lo):
     for v in refused:
         with pytest.raises(ScenarioError, match=_key(path).replace(".", r"\.")):
             scenario_from_dict(_with(path, v))
+
+
+# Each refusal in full: the file, the dotted key, and a reason that says what is allowed.
+_MESSAGES = [
+    (("gear",), True, "'gear': True is not a gear: use 1..10 or 'R'"),
+    (("duration_s",), True, "'duration_s': expected a number, got True"),
+    (("duration_s",), 0.0, "'duration_s': 0 is outside (0, 600]"),
+    (("duration_s",), 700, "'duration_s': 700 is outside (0, 600]"),
+    (("duration_s",), math.inf, "'duration_s': must be finite, got inf"),
+    (("initial", "engine_speed_rpm"), 200.0,
+     "'initial.engine_speed_rpm': 200 is outside [300, 7000]"),
+    (("request", "points"), "x",
+     "'request.points': expected a non-empty list of [time_s, value] pairs"),
+    (("request", "points"), [[0.0, 1.0, 2.0]],
+     "'request.points[0]': expected [time_s, value], got [0.0, 1.0, 2.0]"),
+    (("request", "points"), [(0.0, 1.0)],
+     "'request.points[0]': expected [time_s, value], got (0.0, 1.0)"),
+    (("request", "points"), [[-1.0, 1.0]], "'request.points[0][0]': -1 is outside [0, inf]"),
+    (("request", "points"), [[0.0, 2e5]],
+     "'request.points[0][1]': 200000 is outside [-100000, 100000]"),
+    (("request", "points"), [[1.0, 0.0], [0.5, 1.0]],
+     "'request.points[1]': time 0.5 s goes back from 1 s: times must not decrease"),
+    (("request",), {}, "'request.points': missing required key"),
+    (("initial",), 5, "'initial': expected a table"),
+    (("initial", "contact"), "up", "'initial.contact': 'up': use 'positive' or 'negative'"),
+    (("initial", "colour"), 1,
+     "'initial.colour': unknown key; allowed: contact, engine_speed_rpm"),
+    (("initial", "contact"), _DELETE, "'initial.contact': missing required key"),
+    (("colour",), 1, ("'colour': unknown key; allowed: description, duration_s, gear, initial, "
+                      "metrics, name, parameters, request, road, tcc")),
+    (("duration_s",), _DELETE, "'duration_s': missing required key"),
+    (("name",), 3, "'name': expected a non-empty string"),
+    (("name",), "  ", "'name': expected a non-empty string"),
+    (("description",), 3, "'description': expected a string"),
+    (("gear",), 11, "'gear': 11 is not a gear: use 1..10 or 'R'"),
+    (("tcc", "points"), [[0.0, 10.0]], "'tcc': give either capacity_nm or points, not both"),
+    (("tcc",), {"points": [[0.0, -1.0]]}, "'tcc.points': capacities must be ≥ 0 N·m"),
+    (("tcc",), {"points": [[0.0, 1.0], [1.0, -1e-9]]},
+     "'tcc.points': capacities must be ≥ 0 N·m"),
+    (("parameters",), 5, "'parameters': expected a table of \"group.field\" = value"),
+    (("parameters",), {"vehicle.mass": -1.0},
+     "'parameters.\"vehicle.mass\"': -1.0 is invalid: expected a number in (0, inf)"),
+    (("metrics",), {"start_s": 1.5, "end_s": 1.0},
+     "'metrics.end_s': 1 s must be after metrics.start_s = 1.5 s"),
+    (("metrics",), {"start_s": 2.0}, "'metrics.end_s': 2 s must be after metrics.start_s = 2 s"),
+    (("metrics",), {"end_s": 0.0}, "'metrics.end_s': 0 s must be after metrics.start_s = 0 s"),
+    (("metrics",), [1.0], "'metrics': expected a table"),
+]
+
+
+@pytest.mark.parametrize(("path", "value", "message"), _MESSAGES, ids=str)
+def test_every_refusal_reads_in_full(path, value, message):
+    with pytest.raises(ScenarioError) as err:
+        scenario_from_dict(_mutate(path, value), "s.toml")
+    assert str(err.value) == f"s.toml: {message}"
+    key, _, reason = message.partition(": ")
+    assert (err.value.key, err.value.reason, err.value.source) == (key.strip("'"), reason,
+                                                                   "s.toml")
+    # without a file the message is the key and the reason alone
+    with pytest.raises(ScenarioError) as err:
+        scenario_from_dict(_mutate(path, value))
+    assert str(err.value) == message and err.value.source == ""
+
+
+def test_a_root_that_is_not_a_table_is_refused():
+    with pytest.raises(ScenarioError) as err:
+        scenario_from_dict([GOOD], "s.toml")
+    assert str(err.value) == "s.toml: '<root>': expected a table"
+
+
+def test_what_a_file_leaves_out_takes_its_documented_default():
+    """No [tcc], [road], [metrics], description or [parameters]: the clutch holds 700 N·m from
+    t = 0, flat road, no wind, no window, no overrides; the name is stripped; 'R' is reverse."""
+    d = copy.deepcopy(GOOD)
+    for k in ("tcc", "road"):
+        del d[k]
+    d["name"] = "  padded  "
+    s = scenario_from_dict(d, "s.toml")
+    assert s.tcc_points == ((0.0, 700.0),)
+    assert (s.grade_percent, s.wind_speed) == (0.0, 0.0)
+    assert s.metrics_window is None and s.parameter_overrides == {} and s.description == ""
+    assert s.name == "padded" and s.source == "s.toml" and s.gear == 5
+    assert s.duration == 2.0 and s.contact == "negative"
+    # reference: 2090 rpm · 2π/60
+    assert s.engine_speed == pytest.approx(2090 * 2 * math.pi / 60, rel=1e-15)
+    assert s.request_points == tuple(tuple(p) for p in GOOD["request"]["points"])
+    assert scenario_from_dict(_mutate(("gear",), "R")).gear == "R"
+    # a window with one end given runs to the other end of the run
+    assert scenario_from_dict(_mutate(("metrics",), {"start_s": 0.5})).metrics_window == \
+        (0.5, 2.0)
+    assert scenario_from_dict(_mutate(("metrics",), {"end_s": 1.5})).metrics_window == \
+        (0.0, 1.5)
+
+
+def test_what_a_file_gives_is_kept():
+    d = _mutate(("tcc",), {"points": [[0.0, 700.0], [1.0, 0.0]]})
+    d["road"] = {"grade_percent": -4.5, "wind_mps": 3.0}
+    d["description"] = "a test"
+    d["parameters"] = {"vehicle.mass": 3000.0}
+    s = scenario_from_dict(d)
+    assert s.tcc_points == ((0.0, 700.0), (1.0, 0.0))
+    assert (s.grade_percent, s.wind_speed, s.description) == (-4.5, 3.0, "a test")
+    assert s.parameter_overrides == {"vehicle.mass": 3000.0}
+    assert scenario_from_dict(_mutate(("tcc",), {"capacity_nm": 0.0})).tcc_points == \
+        ((0.0, 0.0),)
+
+
+def test_a_file_that_is_missing_or_not_toml_names_itself(tmp_path):
+    p = tmp_path / "x.toml"
+    p.write_text("name = \n")
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(p)
+    assert (err.value.key, err.value.source) == ("<file>", str(p))
+    assert err.value.reason.startswith("not valid TOML: ")
+    missing = tmp_path / "missing.toml"
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(missing)
+    assert str(err.value) == f"{missing}: '<file>': no such file"
+    good = tmp_path / "good.toml"
+    good.write_text('name = "g"\ngear = 5\nduration_s = 2.0\n[initial]\nengine_speed_rpm = 2090\n'
+                    'contact = "negative"\n[request]\npoints = [[0.0, -30.0]]\n')
+    assert load_scenario(good).source == str(good)
+
+
+def test_a_shipped_scenario_is_found_by_its_name_or_its_file_and_nothing_else():
+    from torqueshape.experiments.scenario import SCENARIO_DIR, scenario_by_name
+
+    by_name = scenario_by_name("tip-in-traversal-500")
+    assert by_name.name == "tip-in-traversal-500"
+    stem = next(p.stem for p in SCENARIO_DIR.glob("*.toml")
+                if load_scenario(p).name == "tip-in-traversal-500")
+    assert scenario_by_name(stem).name == by_name.name
+    with pytest.raises(ScenarioError) as err:
+        scenario_by_name("no-such-run")
+    assert str(err.value) == "'<name>': no shipped scenario named 'no-such-run'"
