@@ -244,7 +244,10 @@ _MESSAGES = [
 ]
 
 
-@pytest.mark.parametrize(("path", "value", "message"), _MESSAGES, ids=str)
+# (ids by position and key: a value's repr may hold a memory address, which would change the
+# test's id between collections)
+@pytest.mark.parametrize(("path", "value", "message"), _MESSAGES,
+                         ids=[f"{i}-{m.partition(':')[0]}" for i, (*_, m) in enumerate(_MESSAGES)])
 def test_every_refusal_reads_in_full(path, value, message):
     with pytest.raises(ScenarioError) as err:
         scenario_from_dict(_mutate(path, value), "s.toml")
