@@ -48,7 +48,6 @@ def zero_phase_butterworth(time: np.ndarray, values: np.ndarray, cutoff_hz: floa
     make the forward-backward and the backward-forward passes agree: no padding length to
     choose, and a trend that runs to the end of the trace is not bent there.
     """
-    time = np.asarray(time, dtype=float)
     rate = 1.0 / float(time[1] - time[0])
     nyquist = 0.5 * rate
     for edge in np.atleast_1d(cutoff_hz):
@@ -130,43 +129,48 @@ SETTLING_FRACTION = 0.1
 RESPONSE_FRACTION = 0.9
 
 
-def iso2631_wd_filter(fs: float):
-    """ISO 2631-1 Wd weighting (horizontal whole-body) as a digital filter (b, a) at ``fs``.
+def iso2631_wd_filter(fs: float) -> np.ndarray:
+    """ISO 2631-1 Wd weighting (horizontal whole-body) as second-order sections at ``fs``.
 
     Band limiting: 2nd-order high-pass at 0.4 Hz and low-pass at 100 Hz (Butterworth, Q=1/√2);
     acceleration-velocity transition H(s) = (1 + s/ω₃)/(1 + s/(Q₄ω₄) + s²/ω₄²) with
-    f₃ = f₄ = 2 Hz, Q₄ = 0.63. Bilinear transform with the 100 Hz corner pre-warped.
+    f₃ = f₄ = 2 Hz, Q₄ = 0.63. Bilinear transform of the poles and zeros, with the 100 Hz
+    corner pre-warped; sections rather than one polynomial, whose coefficients would lose the
+    0.4 Hz poles to round-off at a high ``fs``.
     """
-    from scipy.signal import bilinear
+    from scipy.signal import bilinear_zpk, zpk2sos
 
     w1, w2, w3, w4 = (2 * np.pi * f for f in (0.4, 100.0, 2.0, 2.0))
     q4 = 0.63
     w2 = 2 * fs * np.tan(w2 / (2 * fs))
     q = 1 / np.sqrt(2)
-    num = np.polymul(np.polymul([1, 0, 0], [w2**2]), [1 / w3, 1])
-    den = np.polymul(np.polymul([1, w1 / q, w1**2], [1, w2 / q, w2**2]),
-                     [1 / w4**2, 1 / (q4 * w4), 1])
-    return bilinear(num, den, fs)
+    # H(s) = s²/(s² + w1/q·s + w1²) · w2²/(s² + w2/q·s + w2²) · w4²/w3·(s + w3)/(s² + w4/q4·s + w4²)
+    zeros = np.array([0.0, 0.0, -w3])
+    poles = np.concatenate([np.roots([1, w1 / q, w1**2]), np.roots([1, w2 / q, w2**2]),
+                            np.roots([1, w4 / q4, w4**2])])
+    gain = w2**2 * w4**2 / w3
+    return zpk2sos(*bilinear_zpk(zeros, poles, gain, fs))
 
 
 def vdv(time: np.ndarray, acceleration: np.ndarray) -> float:
-    """Vibration dose value (∫ a_w⁴ dt)^¼ [m/s^1.75], a_w the Wd-weighted acceleration."""
-    from scipy.signal import lfilter
+    """Vibration dose value (∫ a_w⁴ dt)^¼ [m/s^1.75], a_w the Wd-weighted a − a(t₀) (the
+    filter starts from rest on the first sample)."""
+    from scipy.signal import sosfilt
 
     dt = float(time[1] - time[0])
-    b, a = iso2631_wd_filter(1.0 / dt)
-    aw = lfilter(b, a, acceleration - acceleration[0])
+    aw = sosfilt(iso2631_wd_filter(1.0 / dt), acceleration - acceleration[0])
     return float((np.sum(aw**4) * dt) ** 0.25)
 
 
 def response_time(time: np.ndarray, acceleration: np.ndarray, t_change: float,
                   a_start: float, a_final: float) -> float:
-    """First time after ``t_change`` that a has covered 90% of (a_final − a_start), minus
-    ``t_change`` [s]; NaN if it never does."""
-    target = a_start + RESPONSE_FRACTION * (a_final - a_start)
-    after = time >= t_change
-    sign = 1.0 if a_final >= a_start else -1.0
-    hit = np.flatnonzero(after & (sign * (acceleration - target) >= 0))
+    """First time from ``t_change`` on that a has covered 90% of (a_final − a_start), minus
+    ``t_change`` [s]; 0 when nothing is to change, NaN if it never does."""
+    change = a_final - a_start
+    if change == 0:
+        return 0.0
+    target = a_start + RESPONSE_FRACTION * change
+    hit = np.flatnonzero((time >= t_change) & (np.sign(change) * (acceleration - target) >= 0))
     return float(time[hit[0]] - t_change) if hit.size else float("nan")
 
 
@@ -214,9 +218,9 @@ def drivability_metrics(trace: Trace, *, t_change: float, a_final: float, gear_r
     end = min(last + SHUFFLE_WINDOW_S, t1)
     p2p = _peak_to_peak_or_zero(t, osc, last, end)
     residual = _peak_to_peak_or_zero(t, osc, last + RESIDUAL_DELAY_S, end)
-    openings = [e.time for e in trace.events if e.kind == "opening" and t0 <= e.time <= t1]
-    traversal = (closures[-1].time - openings[0]) if (closures and openings
-                                                       and openings[0] < closures[-1].time) else 0.0
+    # (an opening after the window's last closure, or after t1, opens no traversal in it)
+    openings = [e.time for e in trace.events if e.kind == "opening" and e.time >= t0]
+    traversal = max(closures[-1].time - openings[0], 0.0) if closures and openings else 0.0
     a_start = float(np.interp(t_change, t, accel))
     solve = np.asarray(solve_ms or [], dtype=float)
     return {

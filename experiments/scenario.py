@@ -160,7 +160,7 @@ def _points(value: Any, key: str, source: str, duration: float) -> tuple[tuple[f
     for i, pair in enumerate(value):
         if not isinstance(pair, list) or len(pair) != 2:
             raise ScenarioError(f"{key}[{i}]", f"expected [time_s, value], got {pair!r}", source)
-        t = _number(pair[0], f"{key}[{i}][0]", source, 0.0)
+        t = _number(pair[0], f"{key}[{i}][0]", source, 0.0, duration)
         v = _number(pair[1], f"{key}[{i}][1]", source, -1e5, 1e5)
         if pts and t < pts[-1][0]:
             raise ScenarioError(

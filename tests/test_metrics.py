@@ -175,27 +175,26 @@ def _wd_analog(f: float) -> float:
 def test_the_wd_filter_follows_the_iso_8041_weighting(f):
     """At 1 kHz sampling the digital Wd (bilinear) is within 1% of the analog weighting over the
     band the shuffle and jerk live in (the bilinear's warping grows towards the 100 Hz corner)."""
-    from scipy.signal import freqz
+    from scipy.signal import sosfreqz
 
     from torqueshape.experiments.metrics import iso2631_wd_filter
 
     fs = 1000.0
-    b, a = iso2631_wd_filter(fs)
-    _, h = freqz(b, a, worN=[2 * math.pi * f / fs])
+    _, h = sosfreqz(iso2631_wd_filter(fs), worN=[2 * math.pi * f / fs])
     assert abs(h[0]) == pytest.approx(_wd_analog(f), rel=0.01)
 
 
 def test_the_wd_weighting_has_the_standards_value_at_its_reference_frequency():
     """Wd at 100 rad/s (15.915 Hz) is 0.1261, as tabulated for ISO 2631-1 Wd; the analog form
     within 0.1% (the table's four digits), the digital filter within 0.5%."""
-    from scipy.signal import freqz
+    from scipy.signal import sosfreqz
 
     from torqueshape.experiments.metrics import iso2631_wd_filter
 
     f = 100.0 / (2 * math.pi)
     assert _wd_analog(f) == pytest.approx(0.1261, rel=1e-3)
-    b, a = iso2631_wd_filter(1000.0)
-    _, h = freqz(b, a, worN=[100.0 / 1000.0])
+    sos = iso2631_wd_filter(1000.0)
+    _, h = sosfreqz(sos, worN=[100.0 / 1000.0])
     assert abs(h[0]) == pytest.approx(0.1261, rel=5e-3)
 
 
@@ -422,3 +421,124 @@ def test_the_response_starts_from_the_acceleration_at_the_change():
     m = drivability_metrics(_trace10(accel=a), t_change=tc, a_final=3.0, gear_ratio=2.0)
     # reference: the ramp's 0.18 s, found on the 1 ms grid (±1 sample)
     assert m["response_time_s"] == pytest.approx(0.18, abs=1.5e-3)
+
+
+def test_the_first_sample_of_a_whole_trace_window_is_in_it_and_so_is_the_last():
+    """No closure: the reproduction's shuffle window opens on the trace's first sample, and a
+    long one ends on its last. A spike of 10 m/s² on one end sample passes the 2 Hz high-pass
+    nearly whole (reference: the low-pass's impulse response peaks at ~ω_c·dt, 1%; 5%)."""
+    for end in (0, -1):
+        a = np.ones_like(T)
+        a[end] = 11.0
+        got = shuffle_p2p(_trace(a), window_s=10.0 if end == -1 else 1.0)
+        assert got == pytest.approx(10.0, rel=0.05), end
+
+
+def test_the_last_of_three_closures_opens_the_window():
+    events = [_close_at(1.0), _close_at(1.5), _close_at(2.0)]
+    assert after_last_closure(_trace(np.zeros_like(T), events=events)) == 2.0
+
+
+def _close_at(t):
+    return BacklashEvent(t, "final_drive", "closing", "positive", 1.0)
+
+
+def test_the_filters_forward_backward_and_backward_forward_passes_agree():
+    """Gustafsson's end conditions: the filter of the time-reversed signal is the reversed
+    filter of the signal (reference: the signal itself, round-off; a padded filtfilt misses by
+    its ends' transients, 1e-3 of this step)."""
+    y = np.where(T < 0.2, 0.0, 1.0) + 0.3 * np.sin(2 * np.pi * 0.7 * T)
+    forward = zero_phase_butterworth(T, y, 2.0)
+    backward = zero_phase_butterworth(T, y[::-1], 2.0)[::-1]
+    np.testing.assert_allclose(backward, forward, atol=1e-9)
+
+
+def _wd_prototype(s: complex, corner_rad_s: float) -> complex:
+    """Wd(s) of ISO 8041 (as ``_wd_analog``) with the band-limiting low-pass at
+    ``corner_rad_s``."""
+    w1, w3, w4 = (2 * math.pi * x for x in (0.4, 2.0, 2.0))
+    q, q4, w2 = 1 / math.sqrt(2), 0.63, corner_rad_s
+    return (s**2 / (s**2 + w1 / q * s + w1**2) * w2**2 / (s**2 + w2 / q * s + w2**2)
+            * (1 + s / w3) / (1 + s / (q4 * w4) + s**2 / w4**2))
+
+
+@pytest.mark.parametrize("fs", [500.0, 1000.0, 4000.0])
+@pytest.mark.parametrize("f", [1.0, 16.0, 63.0, 100.0, 200.0])
+def test_the_digital_wd_is_the_bilinear_map_of_wd_with_its_100_hz_corner_prewarped(f, fs):
+    """H_d(e^{jω}) = H_a(j·2fs·tan(ω/2)) for the bilinear transform, exactly; the design
+    pre-warps the 100 Hz corner, w₂ = 2fs·tan(π·100/fs), so the digital corner is at 100 Hz.
+    Reference: the analogue prototype evaluated directly; round-off of the polynomial
+    products, 1e-9."""
+    from scipy.signal import sosfreqz
+
+    from torqueshape.experiments.metrics import iso2631_wd_filter
+
+    if f >= fs / 2:
+        pytest.skip("above Nyquist")
+    _, h = sosfreqz(iso2631_wd_filter(fs), worN=[2 * math.pi * f / fs])
+    warped = 2 * fs * math.tan(math.pi * f / fs)
+    corner = 2 * fs * math.tan(math.pi * 100.0 / fs)
+    assert abs(h[0]) == pytest.approx(abs(_wd_prototype(1j * warped, corner)), rel=1e-9)
+
+
+def test_the_vdv_does_not_depend_on_when_the_trace_starts_or_on_a_constant_offset():
+    """VDV weighs a − a(t₀): a constant on top changes nothing (reference: the same signal
+    without it, round-off), nor does the trace's start time (the sample rate comes from the
+    spacing of the samples: 6e-13 relative round-off at 10 s, 1e-9)."""
+    a = 0.5 * np.sin(2 * np.pi * 2.0 * T)  # a(0) = 0, a(dt) ≠ 0
+    assert vdv(T, 3.0 + a) == pytest.approx(vdv(T, a), rel=1e-9)
+    assert vdv(T + 10.0, a) == pytest.approx(vdv(T, a), rel=1e-9)
+
+
+def test_the_response_counts_a_sample_on_the_change_and_one_exactly_on_the_target():
+    """Already past 90% on the sample of the change: 0 s. A downward step landing exactly on
+    its 90% target (−1.8 of −2 m/s²) on sample k counts there. No change asked: 0 s."""
+    a = np.full_like(T, 2.0)
+    assert response_time(T, a, T[1000], 0.0, 2.0) == 0.0
+    k = 1300
+    a = np.where(np.arange(T.size) >= k, -1.8, 0.0)
+    assert -1.8 == 0.0 + 0.9 * (-2.0 - 0.0)  # the target, exactly
+    assert response_time(T, a, T[1000], 0.0, -2.0) == pytest.approx(T[k] - T[1000], abs=1e-12)
+    # and upwards the same (the mirror)
+    assert response_time(T, -a, T[1000], 0.0, 2.0) == pytest.approx(T[k] - T[1000], abs=1e-12)
+    assert response_time(T, np.sin(T), T[1000], 0.5, 0.5) == 0.0
+
+
+def test_settling_is_the_last_sample_above_a_tenth_of_the_peak_inside_the_window():
+    """|osc| peaks at 1 on t0's own sample, is 0.5 at +0.1 s and exactly 0.1 (not above a
+    tenth) at +0.2 s: settled 0.1 s after t0. Values outside [t0, t_end] do not count, the
+    sample on t_end does."""
+    i0, i1 = 1000, 2000
+    osc = np.zeros_like(T)
+    osc[i0], osc[i0 + 100], osc[i0 + 200] = 1.0, -0.5, 0.1
+    assert settling_time(T, osc, T[i0], T[i1]) == pytest.approx(0.1, abs=1e-12)
+    osc[i0 - 1] = osc[i1 + 1] = 50.0  # outside: neither the peak nor above a tenth of it
+    assert settling_time(T, osc, T[i0], T[i1]) == pytest.approx(0.1, abs=1e-12)
+    osc[i1] = 0.2  # on t_end: above a tenth, so the oscillation never settled inside
+    assert settling_time(T, osc, T[i0], T[i1]) == pytest.approx(T[i1] - T[i0], abs=1e-12)
+    assert settling_time(T, np.zeros_like(T), T[i0], T[i1]) == 0.0  # nothing rings
+    assert settling_time(T, osc, T[i1], T[i0]) == 0.0  # an empty window
+
+
+def test_the_metrics_are_every_named_one_from_its_own_helper():
+    """The keys are METRIC_NAMES; VDV and settling are their helpers' over the window; an
+    element that does not close in the window has clunk 0 (a closure of the other counts for
+    the other only); an empty solve-time list gives NaN without a warning."""
+    import warnings
+
+    from torqueshape.experiments.metrics import METRIC_NAMES
+
+    a = 1.0 + 0.2 * np.sin(2 * np.pi * 7.5 * T) * np.exp(-np.clip(T - 1.2, 0, None))
+    ev = [BacklashEvent(1.2, "final_drive", "closing", "positive", 2.5)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        m = drivability_metrics(_trace(a, events=ev), t_change=1.0, a_final=1.0,
+                                gear_ratio=2.0, window=(1.0, 3.0))
+    assert tuple(m) == METRIC_NAMES
+    sel = (T >= 1.0) & (T <= 3.0)
+    assert m["vdv_m_s175"] == vdv(T[sel], a[sel])
+    assert m["shuffle_settling_s"] == settling_time(T, oscillation(T, a), 1.2, 3.0)
+    assert (m["clunk_final_drive_rad_s"], m["clunk_transmission_rad_s"]) == (2.5, 0.0)
+    ev = [BacklashEvent(1.2, "transmission", "closing", "positive", 3.0)]
+    m = drivability_metrics(_trace(a, events=ev), t_change=1.0, a_final=1.0, gear_ratio=2.0)
+    assert (m["clunk_final_drive_rad_s"], m["clunk_transmission_rad_s"]) == (0.0, 1.5)

@@ -92,7 +92,8 @@ def test_bad_scenarios_name_the_key(path, value, key):
 def test_request_points_fuzz(pts):
     d = _mutate(("request", "points"), [list(p) for p in pts])
     times = [p[0] for p in pts]
-    valid = all(t >= 0 for t in times) and all(b >= a for a, b in itertools.pairwise(times))
+    valid = all(0 <= t <= GOOD["duration_s"] for t in times) and all(
+        b >= a for a, b in itertools.pairwise(times))
     if valid:
         assert scenario_from_dict(d).request_points == tuple(pts)
     else:
@@ -211,7 +212,19 @@ _MESSAGES = [
      "'request.points[0]': expected [time_s, value], got [0.0, 1.0, 2.0]"),
     (("request", "points"), [(0.0, 1.0)],
      "'request.points[0]': expected [time_s, value], got (0.0, 1.0)"),
-    (("request", "points"), [[-1.0, 1.0]], "'request.points[0][0]': -1 is outside [0, inf]"),
+    (("request", "points"), [[-1.0, 1.0]], "'request.points[0][0]': -1 is outside [0, 2]"),
+    (("request", "points"), [[0.0, 1.0], [2.5, 1.0]],
+     "'request.points[1][0]': 2.5 is outside [0, 2]"),
+    (("tcc",), {"points": [[0.0, 1.0], [3.0, 1.0]]}, "'tcc.points[1][0]': 3 is outside [0, 2]"),
+    (("tcc",), {"points": [[0.0]]}, "'tcc.points[0]': expected [time_s, value], got [0.0]"),
+    (("tcc",), {"points": []},
+     "'tcc.points': expected a non-empty list of [time_s, value] pairs"),
+    (("tcc", "colour"), 1, "'tcc.colour': unknown key; allowed: capacity_nm, points"),
+    (("road", "wind_mps"), 60.0, "'road.wind_mps': 60 is outside [-50, 50]"),
+    (("road", "grade_percent"), -31.0, "'road.grade_percent': -31 is outside [-30, 30]"),
+    (("metrics",), {"start_s": 3.0}, "'metrics.start_s': 3 is outside [0, 2]"),
+    (("metrics",), {"start_s": -1.0}, "'metrics.start_s': -1 is outside [0, 2]"),
+    (("metrics",), {"end_s": 2.5}, "'metrics.end_s': 2.5 is outside [0, 2]"),
     (("request", "points"), [[0.0, 2e5]],
      "'request.points[0][1]': 200000 is outside [-100000, 100000]"),
     (("request", "points"), [[1.0, 0.0], [0.5, 1.0]],
@@ -332,3 +345,16 @@ def test_a_shipped_scenario_is_found_by_its_name_or_its_file_and_nothing_else():
     with pytest.raises(ScenarioError) as err:
         scenario_by_name("no-such-run")
     assert str(err.value) == "'<name>': no shipped scenario named 'no-such-run'"
+
+
+def test_a_scenario_changed_is_a_new_scenario_and_the_old_one_stands():
+    from torqueshape.plant.parameters import DrivelineParams
+
+    s = scenario_from_dict(GOOD)
+    t = s.with_request([[0.0, 10.0], [2.0, 10.0]], name="other")
+    assert (t.name, t.request_points) == ("other", ((0.0, 10.0), (2.0, 10.0)))
+    assert (s.name, s.request_points) == ("t", tuple(tuple(p) for p in GOOD["request"]["points"]))
+    assert t.gear == s.gear and t.duration == s.duration
+    base = DrivelineParams().with_overrides({"vehicle.mass": 3000.0})
+    u = s.with_parameters(base)
+    assert u.params().vehicle.mass == 3000.0 and s.params().vehicle.mass != 3000.0
