@@ -542,3 +542,25 @@ def test_the_metrics_are_every_named_one_from_its_own_helper():
     ev = [BacklashEvent(1.2, "transmission", "closing", "positive", 3.0)]
     m = drivability_metrics(_trace(a, events=ev), t_change=1.0, a_final=1.0, gear_ratio=2.0)
     assert (m["clunk_final_drive_rad_s"], m["clunk_transmission_rad_s"]) == (0.0, 1.5)
+
+
+def test_the_wd_filter_starts_from_rest_on_the_first_sample():
+    """VDV of a unit step right after the first sample equals that of the same step 1 s later
+    on a trace 1 s longer: the filter is time-invariant and sees a − a(t₀), so the step is
+    seen whole either way (reference: the later step, round-off)."""
+    n = 3000
+    early = np.zeros(n)
+    early[1:] = 1.0
+    late = np.zeros(n + 1000)
+    late[1001:] = 1.0
+    t = np.arange(n + 1000) * 1e-3
+    assert vdv(t[:n], early) == pytest.approx(vdv(t, late), rel=1e-9)
+    assert vdv(t[:n], early) > 0.1
+
+
+def test_a_change_of_exactly_one_is_measured_and_none_is_instant():
+    """0 → 1 m/s² by a 2 m/s³ ramp from 1 s: 90% after 0.45 s (±1 sample). No change asked,
+    with the change between samples: 0 s, not the wait for the next sample."""
+    a = np.clip((T - 1.0) * 2.0, 0.0, 1.0)
+    assert response_time(T, a, 1.0, 0.0, 1.0) == pytest.approx(0.45, abs=1.5e-3)
+    assert response_time(T, a, 1.0 + 0.5e-3, 0.3, 0.3) == 0.0
