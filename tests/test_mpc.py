@@ -499,3 +499,35 @@ def test_the_delivered_torque_settles_on_the_request_in_every_gear(gear):
     if gear == 8:
         off = run_closed_loop(s, LinearMpc(MpcSettings(disturbance_time_constant=0.0))).trace
         assert abs(np.mean(off["delivered_torque"][late]) - want) > 0.05 * want
+
+
+@pytest.mark.parametrize(("phi", "mode"), [
+    (-0.2, "negative"), (-0.1 - 1e-12, "negative"), (-0.1, "gap_transmission"),
+    (-0.05, "gap_transmission"), (0.02 - 1e-12, "gap_transmission"), (0.02, "gap_final_drive"),
+    (0.05, "gap_final_drive"), (0.1, "gap_final_drive"), (0.1 + 1e-12, "positive"),
+    (0.3, "positive")])
+def test_the_mode_code_of_each_lash_angle_and_of_each_flank_itself(phi, mode):
+    """Half gap a = 0.1 rad, sub-gap flank φ_f = 0.02 rad: contact only past ±a (the contact
+    law is zero on the flank itself, as ``plant.components.dead_zone``), the transmission's
+    sub-gap below φ_f, the final drive's from φ_f on. Each code is MODE_CODES' value of its
+    mode, on floats and as CasADi evaluates it."""
+    import casadi as ca
+
+    want = mpc_qp.MODE_CODES[MODE_ORDER.index(mode)]
+    assert float(mpc_qp.mode_code(phi, 0.1, 0.02)) == want
+    x = ca.SX.sym("phi")
+    f = ca.Function("code", [x], [mpc_qp.mode_code(x, 0.1, 0.02)])
+    assert float(f(phi)) == want
+
+
+@pytest.mark.parametrize(("request_end", "direction"), [
+    (250.0, 1), (0.5, 1), (0.0, 1), (-1e-9, -1), (-30.0, -1)])
+def test_the_drivers_direction_is_the_sign_of_the_request_at_the_horizons_end(request_end,
+                                                                               direction):
+    """+1 towards positive contact, −1 towards negative; a request of exactly 0 N·m counts as
+    positive (the ratchet then moves only up). Only the last stage counts."""
+    import casadi as ca
+
+    earlier = -request_end if request_end else 10.0
+    r = ca.DM([earlier, earlier, request_end])
+    assert float(mpc_qp.driver_direction(r)) == direction
