@@ -531,3 +531,49 @@ def test_the_drivers_direction_is_the_sign_of_the_request_at_the_horizons_end(re
     earlier = -request_end if request_end else 10.0
     r = ca.DM([earlier, earlier, request_end])
     assert float(mpc_qp.driver_direction(r)) == direction
+
+
+_W = {m: [1.0 if i == j else 0.0 for j in range(4)] for i, m in enumerate(MODE_ORDER)}
+
+
+@pytest.mark.parametrize(("mode", "phi", "dw", "toward", "landing"), [
+    ("gap_transmission", -0.05, 2.0, 0.02, "transmission"),   # up, to the sub-gap flank
+    ("gap_transmission", -0.05, -1.5, -0.1, "transmission"),  # down, to the −a flank
+    ("gap_final_drive", 0.06, 1.0, 0.1, "final_drive"),       # up, to the +a flank
+    ("gap_final_drive", 0.06, -1.5, 0.02, "final_drive"),     # down, to the sub-gap flank
+])
+def test_between_closures_the_speed_bound_is_the_tangent_of_the_braking_curve(
+        mode, phi, dw, toward, landing):
+    """Inside a sub-gap and not closing, moving towards the flank ahead at distance d̄: the
+    bound is s̄ = √(v_e² + 2·a_b·d̄) (v_e the landing speed of the lash that sub-gap ends on),
+    linearized at φ̄ with slope c = a_b/s̄, on the side of travel, shifted by the offsets:
+    Δω + c·φ ≤ s̄ + c·φ̄ − off_Δω − c·off_φ moving up (≥ −s̄ + … moving down). Far from it
+    (``near`` = 0) there is no bound. Reference: the formula, written out; round-off."""
+    a, flank, v_tx, v_fd, a_b, off_dw, off_phi = 0.1, 0.02, 0.5, 0.8, 30.0, 0.3, 0.01
+    f = mpc_qp._flag_function()
+
+    def flags(near):
+        out = f(phi, dw, _W[mode], _W[mode], off_dw, off_phi, 1.0, near, a, flank, 1.3,
+                v_tx, v_fd, a_b)
+        return [float(o) for o in out]
+
+    contact, on, coef, sign, arr_lo, arr_hi, hi, lo, _, _ = flags(1.0)
+    d = abs(toward - phi)
+    s = math.sqrt((v_tx if landing == "transmission" else v_fd) ** 2 + 2 * a_b * d)
+    c = a_b / s
+    bound = (s if dw > 0 else -s) + c * phi - off_dw - c * off_phi
+    assert (contact, on, arr_lo, arr_hi) == (0.0, 1.0, 0.0, 0.0)
+    assert coef == pytest.approx(c, rel=1e-12)
+    if dw > 0:
+        assert (hi, lo, sign) == (pytest.approx(bound, rel=1e-12), -math.inf, -1.0)
+    else:
+        assert (hi, lo, sign) == (math.inf, pytest.approx(bound, rel=1e-12), 1.0)
+    contact, on, coef, sign, _, _, hi, lo, _, _ = flags(0.0)
+    assert (on, coef, sign, hi, lo) == (0.0, 0.0, 0.0, math.inf, -math.inf)
+
+
+@pytest.mark.parametrize("mode", MODE_ORDER)
+def test_the_contact_flag_is_the_next_stages_contact_on_either_flank(mode):
+    f = mpc_qp._flag_function()
+    out = f(0.0, 0.0, _W[mode], _W[mode], 0.0, 0.0, 1.0, 1.0, 0.1, 0.02, 1.3, 0.5, 0.8, 30.0)
+    assert float(out[0]) == (1.0 if mode in ("positive", "negative") else 0.0)
