@@ -539,8 +539,8 @@ _W = {m: [1.0 if i == j else 0.0 for j in range(4)] for i, m in enumerate(MODE_O
 @pytest.mark.parametrize(("mode", "phi", "dw", "toward", "landing"), [
     ("gap_transmission", -0.05, 2.0, 0.02, "transmission"),   # up, to the sub-gap flank
     ("gap_transmission", -0.05, -1.5, -0.1, "transmission"),  # down, to the −a flank
-    ("gap_final_drive", 0.06, 1.0, 0.1, "final_drive"),       # up, to the +a flank
-    ("gap_final_drive", 0.06, -1.5, 0.02, "final_drive"),     # down, to the sub-gap flank
+    ("gap_final_drive", 0.07, 0.5, 0.1, "final_drive"),       # up, to the +a flank
+    ("gap_final_drive", 0.07, -1.5, 0.02, "final_drive"),     # down, to the sub-gap flank
 ])
 def test_between_closures_the_speed_bound_is_the_tangent_of_the_braking_curve(
         mode, phi, dw, toward, landing):
@@ -570,6 +570,10 @@ def test_between_closures_the_speed_bound_is_the_tangent_of_the_braking_curve(
         assert (hi, lo, sign) == (math.inf, pytest.approx(bound, rel=1e-12), 1.0)
     contact, on, coef, sign, _, _, hi, lo, _, _ = flags(0.0)
     assert (on, coef, sign, hi, lo) == (0.0, 0.0, 0.0, math.inf, -math.inf)
+    # a stage that closes takes the closure's bound, with no tangent term
+    closing = f(0.09, 1.0, _W["gap_final_drive"], _W["positive"], off_dw, off_phi, 1.0, 1.0, a,
+                flank, 1.3, v_tx, v_fd, a_b)
+    assert float(closing[1]) == 1.0 and float(closing[2]) == 0.0
 
 
 @pytest.mark.parametrize("mode", MODE_ORDER)
