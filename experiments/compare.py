@@ -113,11 +113,12 @@ def metrics_row(res: ClosedLoopResult, ref: tuple[float, float],
     (:func:`~torqueshape.experiments.deviation.ideal_reference`) the metrics against the ideal
     lash-free truck too."""
     s = res.scenario
+    params = s.params()
     m = drivability_metrics(res.trace, t_change=ref[0], a_final=ref[1],
-                            gear_ratio=s.params().gear_ratio(s.gear), window=s.metrics_window,
+                            gear_ratio=params.gear_ratio(s.gear), window=s.metrics_window,
                             fallbacks=res.fallbacks, solve_ms=res.solve_times_ms)
     if ideal is not None:
-        m |= deviation_metrics(res.trace, ideal.ideal, ideal.window, params=s.params(),
+        m |= deviation_metrics(res.trace, ideal.ideal, ideal.window, params=params,
                                gear=s.gear, start_contact=s.contact)
     return Row(s.name, res.controller, res.description,
                "oracle (full state)" if res.uses_oracle else "production sensors",

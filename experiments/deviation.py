@@ -31,7 +31,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from torqueshape.experiments.ideal import IdealResponse, ideal_response
-from torqueshape.experiments.metrics import vdv, zero_phase_butterworth
+from torqueshape.experiments.metrics import (
+    DEFAULT_CUTOFF_HZ,
+    RESPONSE_FRACTION,
+    response_time,
+    vdv,
+    zero_phase_butterworth,
+)
 from torqueshape.experiments.scenario import Scenario
 from torqueshape.plant.model import parameter_values
 from torqueshape.plant.parameters import DrivelineParams
@@ -62,7 +68,7 @@ DEVIATION_METRICS = (
 )
 
 
-def low_pass(time: np.ndarray, y: np.ndarray, cutoff_hz: float = 2.0) -> np.ndarray:
+def low_pass(time: np.ndarray, y: np.ndarray, cutoff_hz: float = DEFAULT_CUTOFF_HZ) -> np.ndarray:
     """2nd-order Butterworth low-pass at ``cutoff_hz`` run forwards and backwards (zero phase,
     gain abs(H(f))²: 0.5 at the cut-off), as every filtered metric: ``zero_phase_butterworth``."""
     return zero_phase_butterworth(time, y, cutoff_hz)
@@ -101,7 +107,7 @@ def reference_window(ideal: IdealResponse, t_change: float,
     final = float(ideal.acceleration[-1])
     change = final - a0
     reached = np.flatnonzero((t >= t_change) & ((lp - a0) * math.copysign(1.0, change or 1.0)
-                                                >= 0.9 * abs(change)))
+                                                >= RESPONSE_FRACTION * abs(change)))
     t90 = float(t[reached[0]]) if reached.size else float(t[-1])
     start, end = override if override else (t_change, min(t90 + _SETTLE_S, float(t[-1])))
     flank = "positive" if ideal.delivered_torque[-1] >= 0 else "negative"
@@ -186,15 +192,17 @@ def deviation_metrics(trace: Trace, ideal: IdealResponse, window: Window, *,
     small = abs(window.change) < MIN_CHANGE_M_S2
     loss = float(np.sum(np.maximum(0.0, s * (lp_ideal - lp))[sel]) * dt / abs(window.change))
     a0 = window.initial
-    reached = np.flatnonzero((t >= window.t_change) & (s * (lp - a0) >= 0.9 * abs(window.change)))
-    delay = float(t[reached[0]]) - window.t90 if reached.size else math.nan
+    # (NaN when it never gets there)
+    delay = window.t_change + response_time(t, lp, window.t_change, a0,
+                                            a0 + window.change) - window.t90
     dev = band_pass(t, _shifted_deviation(t, a, ideal.acceleration, lp, lp_ideal, sel))[sel]
     closures = [e for e in trace.closures() if window.start <= e.time <= window.end]
     j_eff = impact_inertias(params, gear)
     at = window.t90 + _STALL_S
     open_lash = not all(_lash_closed_on(trace, el, window.flank, start_contact, at)
                         for el in ("transmission", "final_drive"))
-    short = s > 0 and s * (float(np.interp(at, t, lp)) - a0) < 0.9 * abs(window.change)
+    short = s > 0 and s * (float(np.interp(at, t, lp)) - a0) < RESPONSE_FRACTION * abs(
+        window.change)
     jerk = np.gradient(low_pass(t, a, 20.0), t)
     return {
         "response_loss_s": math.nan if small else loss,

@@ -3,7 +3,8 @@
 Signals are sampled uniformly (the trace's output interval). The oscillating part of a signal
 is what a zero-phase low-pass leaves out: ``osc(y) = y − filtfilt(butter₂(f_c), y)`` with
 f_c = 2 Hz by default, well below the 3-13 Hz shuffle band and above the slow rise of speed
-during a tip-in; filtering the whole trace keeps the filter's edge effects out of the windows.
+during a tip-in; filtering the whole trace keeps the filter's edge effects out of windows that
+end before the trace does (a window that reaches the last sample still sees them).
 The same zero-phase Butterworth (:func:`zero_phase_butterworth`) serves every filtered
 metric, here and in :mod:`torqueshape.experiments.deviation`.
 """
@@ -63,8 +64,13 @@ def oscillation(time: np.ndarray, values: np.ndarray, cutoff_hz: float = DEFAULT
     return values - zero_phase_butterworth(time, values, cutoff_hz)
 
 
+def _inside(time: np.ndarray, t0: float, t1: float) -> np.ndarray:
+    """The samples in [t0, t1], both ends included: every window here."""
+    return (time >= t0) & (time <= t1)
+
+
 def _window(time: np.ndarray, t0: float, t1: float) -> np.ndarray:
-    sel = (time >= t0) & (time <= t1)
+    sel = _inside(time, t0, t1)
     if np.count_nonzero(sel) < 3:
         raise ValueError(f"window [{t0:g}, {t1:g}] s holds fewer than 3 samples")
     return sel
@@ -90,9 +96,8 @@ def peak_to_peak(time: np.ndarray, values: np.ndarray, t0: float, t1: float) -> 
 def _peak_to_peak_or_zero(time: np.ndarray, values: np.ndarray, t0: float, t1: float) -> float:
     """:func:`peak_to_peak` over [t0, t1], or 0 where the window holds fewer than 3 samples (a
     closure at the end of the run leaves no time to ring in)."""
-    if np.count_nonzero((time >= t0) & (time <= t1)) < 3:
-        return 0.0
-    return peak_to_peak(time, values, t0, t1)
+    sel = _inside(time, t0, t1)
+    return float(np.ptp(values[sel])) if np.count_nonzero(sel) >= 3 else 0.0
 
 
 def after_last_closure(trace: Trace) -> float | None:
@@ -176,7 +181,7 @@ def response_time(time: np.ndarray, acceleration: np.ndarray, t_change: float,
 
 def settling_time(time: np.ndarray, osc: np.ndarray, t0: float, t_end: float) -> float:
     """Time from t0 until abs(osc) stays below 10% of its peak after t0 [s]."""
-    sel = (time >= t0) & (time <= t_end)
+    sel = _inside(time, t0, t_end)
     if not np.any(sel):
         return 0.0
     t, y = time[sel], np.abs(osc[sel])
@@ -203,7 +208,7 @@ def drivability_metrics(trace: Trace, *, t_change: float, a_final: float, gear_r
     """
     t = trace.time
     t0, t1 = window if window is not None else (t_change, float(t[-1]))
-    sel = (t >= t0) & (t <= t1)
+    sel = _inside(t, t0, t1)
     closures = [e for e in trace.closures() if t0 <= e.time <= t1]
     tx = [abs(e.rel_speed) / abs(gear_ratio) for e in closures if e.element == "transmission"]
     fd = [abs(e.rel_speed) for e in closures if e.element == "final_drive"]

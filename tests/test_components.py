@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
-
 import casadi as ca
 import numpy as np
 import pytest
@@ -190,16 +188,14 @@ def test_every_law_takes_any_one_argument_as_casadi_or_numpy(name):
     chosen; NumPy's on a DM hand back an array), with one a NumPy array an array, and the
     values are the floats' (reference: the same law on floats, round-off only). No NumPy
     function is ever called on the CasADi value: CasADi answers those only in a legacy mode it
-    announces it will drop, with a FutureWarning, which is an error here."""
+    announces it will drop, with a FutureWarning, which the suite's ``filterwarnings`` makes an
+    error."""
     law, args = getattr(cp, name), _SAMPLES[name]
     want = _parts(law(*args))
     for i in range(len(args)):
         as_dm = list(args)
         as_dm[i] = ca.DM(args[i])
-        with warnings.catch_warnings():
-            warnings.filterwarnings("error", message=r"\s*casadi: a numpy function",
-                                    category=FutureWarning)
-            got = _parts(law(*as_dm))
+        got = _parts(law(*as_dm))  # a NumPy call on it would raise (pyproject's filterwarnings)
         # a part that does not depend on that argument may stay a float; none is an array
         assert any(isinstance(g, ca.DM) for g in got), (name, i)
         assert not any(isinstance(g, np.ndarray) for g in got), (name, i)

@@ -24,12 +24,13 @@ from torqueshape.plant.trace import BacklashEvent, Trace
 T = np.arange(0.0, 4.0 + 1e-12, 1e-3)
 
 
-def _trace(accel, jerk=None, torque=None, events=()):
-    z = np.zeros_like(T)
-    sig = {"vehicle_acceleration": accel, "vehicle_jerk": z if jerk is None else jerk,
+def _trace(accel=None, jerk=None, torque=None, events=(), time=T):
+    z = np.zeros_like(time)
+    sig = {"vehicle_acceleration": z if accel is None else accel,
+           "vehicle_jerk": z if jerk is None else jerk,
            "driveshaft_torque": z if torque is None else torque}
     units = {"vehicle_acceleration": "m/s²", "vehicle_jerk": "m/s³", "driveshaft_torque": "N·m"}
-    return Trace(T, sig, units, list(events))
+    return Trace(time, sig, units, list(events))
 
 
 def test_shuffle_of_a_pure_sine_is_twice_its_amplitude_at_its_frequency():
@@ -284,13 +285,8 @@ T10 = 10.0 + np.arange(3001) * 1e-3  # 10 … 13 s
 DT = 1e-3
 
 
-def _trace10(accel=None, jerk=None, torque=None, events=()):
-    z = np.zeros_like(T10)
-    sig = {"vehicle_acceleration": z if accel is None else accel,
-           "vehicle_jerk": z if jerk is None else jerk,
-           "driveshaft_torque": z if torque is None else torque}
-    units = {"vehicle_acceleration": "m/s²", "vehicle_jerk": "m/s³", "driveshaft_torque": "N·m"}
-    return Trace(T10, sig, units, list(events))
+def _trace10(**signals):
+    return _trace(time=T10, **signals)
 
 
 def _close(time, element="final_drive", speed=1.0):
@@ -435,12 +431,8 @@ def test_the_first_sample_of_a_whole_trace_window_is_in_it_and_so_is_the_last():
 
 
 def test_the_last_of_three_closures_opens_the_window():
-    events = [_close_at(1.0), _close_at(1.5), _close_at(2.0)]
+    events = [_close(1.0), _close(1.5), _close(2.0)]
     assert after_last_closure(_trace(np.zeros_like(T), events=events)) == 2.0
-
-
-def _close_at(t):
-    return BacklashEvent(t, "final_drive", "closing", "positive", 1.0)
 
 
 def test_the_filters_forward_backward_and_backward_forward_passes_agree():

@@ -112,15 +112,6 @@ def test_overrides_and_metrics_window(tmp_path):
         scenario_from_dict(d)
 
 
-def test_broken_toml_and_missing_file(tmp_path):
-    p = tmp_path / "x.toml"
-    p.write_text("name = \n")
-    with pytest.raises(ScenarioError, match="not valid TOML"):
-        load_scenario(p)
-    with pytest.raises(ScenarioError, match="no such file"):
-        load_scenario(tmp_path / "missing.toml")
-
-
 def test_cli_simulate_scenario_file_and_bad_file(tmp_path, capsys):
     import tomli_w
 

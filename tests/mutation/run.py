@@ -34,6 +34,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 __all__ = ["main", "stage"]
@@ -90,10 +91,7 @@ def _statuses(target: Path = STAGE) -> dict[str, str]:
 
 
 def _selection(project: str) -> list[str]:
-    key = "pytest_add_cli_args_test_selection = ["
-    start = project.index(key) + len(key)
-    listed = project[start:project.index("]", start)]
-    return [t.strip().strip('"') for t in listed.split(",") if t.strip()]
+    return tomllib.loads(project)["tool"]["mutmut"]["pytest_add_cli_args_test_selection"]
 
 
 def recheck(names: list[str], tests: list[str] | None, target: Path = STAGE) -> dict[str, str]:
