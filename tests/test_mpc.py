@@ -446,6 +446,8 @@ _MODES = {name: [1.0 if n == name else 0.0 for n in MODE_ORDER] for name in MODE
     ("gap_final_drive", "positive", "hi", "final_drive"),  # tip-in: the final drive at +α
     ("gap_final_drive", "gap_transmission", "lo", "final_drive"),  # tip-out: the final drive at φ_f
     ("gap_transmission", "negative", "lo", "transmission"),  # tip-out: the transmission at −α
+    # both close within the stage: the transmission's closure at φ_f comes first
+    ("gap_transmission", "positive", "hi", "up"),
 ])
 def test_each_closure_is_bound_by_the_closing_lashs_own_landing_speed(before, after, side,
                                                                        landing):
@@ -457,6 +459,7 @@ def test_each_closure_is_bound_by_the_closing_lashs_own_landing_speed(before, af
     out = flags(0.0, 0.0, _MODES[before], _MODES[after], 0.0, 0.0, 1.0, 1.0, a, flank, ratio,
                 v_tx, v_fd, 8.0)
     hi, lo = float(out[6]), float(out[7])
+    assert float(out[2]) == 0.0  # a closure's row has no braking-curve tangent term
     want = {"up": ratio * v_tx, "final_drive": v_fd, "transmission": v_tx}[landing]
     if side == "hi":
         assert hi == pytest.approx(want) and lo == -math.inf
@@ -541,6 +544,8 @@ _W = {m: [1.0 if i == j else 0.0 for j in range(4)] for i, m in enumerate(MODE_O
     ("gap_transmission", -0.05, -1.5, -0.1, "transmission"),  # down, to the −a flank
     ("gap_final_drive", 0.07, 0.5, 0.1, "final_drive"),       # up, to the +a flank
     ("gap_final_drive", 0.07, -1.5, 0.02, "final_drive"),     # down, to the sub-gap flank
+    # at rest in the gap the bound is the downward one, towards the flank below, throughout
+    ("gap_final_drive", 0.07, 0.0, 0.02, "final_drive"),
 ])
 def test_between_closures_the_speed_bound_is_the_tangent_of_the_braking_curve(
         mode, phi, dw, toward, landing):
