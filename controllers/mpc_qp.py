@@ -150,8 +150,9 @@ def _stage_symbols(shape: QpShape):
 
 def _mode_step(shape: QpShape, z, m, u, A_m, B_m, f_m, a, flank, ratio, direction):
     """One step of the four-mode model from z in mode m: the mode's (A, B, f), the next mode
-    (:func:`_ratchet`) and the impact map J = I + (r − 1)·e₀(e₀ − e₁)ᵀ where the step leaves
-    the transmission's sub-gap upwards (ω₁⁺ = ω₂ + r(ω₁ − ω₂)); z⁺ = J (A z + B u + f)."""
+    (:func:`_ratchet`) and the impact map J = I + (r − 1)·e₀(e₀ − e₁)ᵀ where the step crosses
+    φ_f upwards (ω₁⁺ = ω₂ + r(ω₁ − ω₂)), from the transmission's sub-gap or, in one step, from
+    negative contact: either way the engine group meets the gear set; z⁺ = J (A z + B u + f)."""
     nz, li = shape.n_state, shape.lash_index
     w = _weights(m)
     Ak = sum(wi * Ai for wi, Ai in zip(w, A_m, strict=True))
@@ -159,7 +160,7 @@ def _mode_step(shape: QpShape, z, m, u, A_m, B_m, f_m, a, flank, ratio, directio
     fk = sum(wi * fi for wi, fi in zip(w, f_m, strict=True))
     z_pre = ca.mtimes(Ak, z) + Bk * u + fk
     m_next = _ratchet(m, z_pre[li], a, flank, direction)
-    up = ca.logic_and(m < 0, m > -1.5) * (m_next > 0)
+    up = (m < 0) * (m_next > 0)
     e0 = ca.DM.zeros(nz)
     e0[0] = 1.0
     J = ca.DM.eye(nz) + up * (ratio - 1) * ca.mtimes(e0, _delta_omega_row(nz))

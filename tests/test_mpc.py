@@ -121,7 +121,7 @@ def test_mpc_cuts_clunk_60_percent_on_a_changed_plant(params, backlash, stiffnes
 
 def _pwa_rollout(pr, z0, plan, direction):
     """An independent NumPy roll-out of the four-mode model: modes by φ, never back against
-    ``direction``, the plastic impact where the transmission's sub-gap is left upwards."""
+    ``direction``, the plastic impact where a step crosses φ_f upwards."""
     pwa = pr.pwa
     a, flank = pwa.half_gap, pwa.sub_gap_flank
     order = {"negative": -2, "gap_transmission": -1, "gap_final_drive": 1, "positive": 2}
@@ -140,7 +140,7 @@ def _pwa_rollout(pr, z0, plan, direction):
         z = mode.A @ z + mode.B.ravel() * u + mode.f
         raw = code(z[pwa.lash_index])
         m_next = max(m, raw) if direction > 0 else min(m, raw)
-        if m == -1 and m_next > 0:
+        if m < 0 and m_next > 0:
             z[0] = z[1] + ratio * (z[0] - z[1])
         m = m_next
         modes.append(m)
@@ -171,6 +171,33 @@ def test_condensed_prediction_equals_rolling_the_pwa_model(params):
     np.testing.assert_allclose(dw, states[:, 0] - states[:, 1], rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(phi, states[:, pr.pwa.lash_index], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(T, states[:, 3], rtol=1e-9, atol=1e-9)
+
+
+def test_a_step_from_negative_contact_past_the_flank_is_the_transmissions_impact(params):
+    """A stage that leaves negative contact and passes φ_f in one step crosses the
+    transmission's flank too: its Δω after the step is r·Δω (the plastic impact of the engine
+    group on the gear set, docs/mpc.md), as the NumPy roll-out says, not the contact mode's."""
+    from torqueshape.controllers.mpc import build_problem
+    from torqueshape.controllers.mpc_qp import prediction_function
+
+    pr = build_problem(MpcSettings(), params, 5, 0.01)
+    pwa, N = pr.pwa, pr.shape.horizon
+    # 40 rad/s of Δω at the engine carries φ from just inside negative contact past φ_f
+    z0 = np.concatenate([[260.0, 220.0, -pwa.half_gap - 1e-3, -10.0],
+                         np.full(pwa.delay_steps, -10.0)])
+    plan = np.full(N, -10.0)
+    dw = np.array(prediction_function(pr.shape)(z0, plan, plan, np.full(N, 100.0), -10.0,
+                                                *pr.model, pr.p)[0]).ravel()
+    modes, states = _pwa_rollout(pr, z0, plan, +1)
+    assert modes[0] == -2 and modes[1] > 0  # the case: one step from contact past φ_f
+    m = pwa.modes["negative"]
+    z1 = m.A @ z0 + m.B.ravel() * plan[0] + m.f
+    L = pr.lumped
+    ratio = L.inertia_upstream_transmission / L.inertia_upstream_final_drive
+    assert ratio < 0.9  # the impact changes Δω: the two cases differ
+    # reference: the impact map on the contact mode's own step, evaluated in NumPy (round-off)
+    assert dw[0] == pytest.approx(ratio * (z1[0] - z1[1]), rel=1e-9)
+    np.testing.assert_allclose(dw, states[:, 0] - states[:, 1], rtol=1e-9, atol=1e-9)
 
 
 def test_speed_bounds_sit_where_the_schedule_closes_a_lash(params):
