@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import re
 import subprocess
 
 import casadi as ca
@@ -154,12 +155,12 @@ def _against_solve_ivp(model, mode: str, ts: float) -> None:
     by piece between the instants the delayed input switches: an independent integrator, fast
     enough for the fast suite."""
     d = discretize(model, ts)
-    m = model.modes[mode]
+    m = {**model.modes, **model.sub_gap_modes()}[mode]
     u_seq = np.random.default_rng(5).uniform(-50, 300, 12)
     tau = model.lumped.delay
     x = np.array([220.0, 219.0, 0.1, 20.0])
     z = np.concatenate([x, np.zeros(d.delay_steps)])
-    dm = d.modes[mode]
+    dm = (d.modes | d.sub_gap_modes)[mode]
     for k, u_now in enumerate(u_seq):
         # over [kT, (k+1)T) the plant sees u_{k−j} from kT on, j = the whole samples of τ
         switches = sorted({k * ts, min(max(k * ts + (tau % ts or ts), k * ts), (k + 1) * ts),
@@ -172,6 +173,17 @@ def _against_solve_ivp(model, mode: str, ts: float) -> None:
         z = dm.A @ z + dm.B.ravel() * u_now + dm.f
         # reference: RK45 at rtol 1e-11 per smooth piece: ~1e-9 relative after 12 samples
         np.testing.assert_allclose(z[:4], x, rtol=1e-7, atol=1e-7)
+
+
+@pytest.mark.parametrize("mode", ["gap_transmission", "gap_final_drive"])
+def test_the_sub_gap_modes_discretize_exactly_and_keep_their_flank(reduced5, mode):
+    """The gap's two halves (the engine group alone; everything up to the pinion) are
+    discretized like the contact modes, against the same independent integrator, and the
+    discrete model keeps the flank between them and the half gap."""
+    _against_solve_ivp(reduced5, mode, 0.01)
+    d = discretize(reduced5, 0.01)
+    assert d.sub_gap_flank == reduced5.lumped.sub_gap_flank != 0.0
+    assert d.half_gap == reduced5.lumped.half_gap
 
 
 @pytest.mark.parametrize(("delay", "steps"), [(0.0, 0), (0.004, 1), (0.01, 1), (0.013, 2),
@@ -188,8 +200,9 @@ def test_delays_of_none_under_one_sample_and_whole_samples_discretize_exactly(pa
 
 @pytest.mark.parametrize("ts", [0.0, -0.01, 0.5, math.nan])
 def test_bad_sample_time_is_refused(reduced5, ts):
-    with pytest.raises(ParameterError, match=r"sample_time = .* expected \(0, .*\) s: below the "
-                                             "Nyquist limit of the fastest kept mode"):
+    with pytest.raises(ParameterError, match=rf"sample_time = {re.escape(repr(ts))} is invalid: "
+                                             r"expected \(0, .*\) s: below the Nyquist limit "
+                                             "of the fastest kept mode"):
         discretize(reduced5, ts)
 
 
