@@ -3,7 +3,11 @@
 Every run of a scenario is measured in the same window, set by the ideal alone: with t_c the
 request change, LP the 2 Hz low-pass (2nd-order Butterworth run forwards and backwards, so zero
 phase and gain abs(H(f))²) and T90 when LP(a_ideal) first covers 90% of its change Δa_ideal,
-W = [t_c, T90 + 1.5 s] (or the scenario's ``[metrics]`` window); s is the change's sign.
+W = [t_c, T_s + 1.5 s] (or the scenario's ``[metrics]`` window); s is the change's sign. T_s is
+T90 for a request that changes once. Where the request turns back (a pedal tap, a series of
+tip-ins), T_s is the later of T90 and the ideal's settling after the request's last run of
+change: the last time LP(a_ideal) is still 10% of its largest excursion then away from its
+final value.
 
 - ``response_loss_s`` = ∫_W max(0, s·(LP(a_ideal) − LP(a))) dt / abs(Δa_ideal): time spent behind
   the ideal; a later spike does not pay it back. NaN (``response_flag`` 1) when
@@ -18,13 +22,17 @@ W = [t_c, T90 + 1.5 s] (or the scenario's ``[metrics]`` window); s is the change
   inertias that meet at the flank (:func:`impact_inertias`); ``impacts``: those closures.
 - ``jerk_peak_lp_m_s3``: max over W of abs(d/dt LP₂₀(a)), LP₂₀ the 20 Hz low-pass.
 - ``vdv_dev_m_s175``: the ISO 2631-1 Wd vibration dose value of a − a_ideal over W.
-- ``stalled`` (0/1): at T90 + 1 s some lash is not closed on the request's side (the flank
+- ``stalled`` (0/1): by T_s + 1 s some lash has not closed on the request's side (the flank
   the ideal's final delivered torque presses: a tip-out to a positive torque stays on the
-  positive flank), or on a tip-in LP(a) has not covered 90% of Δa_ideal.
+  positive flank) since the request's last run of change began, nor rested there then; or on
+  a tip-in LP(a) has not covered 90% of Δa_ideal at T_s + 1 s (not asked where abs(Δa_ideal)
+  is under 0.2 m/s²: a pedal tap ends where it began). A lash that crossed and rattles
+  afterwards has not stalled: ``impacts`` and clunk score the rattle.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -91,15 +99,29 @@ class Window:
     change: float  # Δa_ideal [m/s²]
     final: float  # a_ideal's final value [m/s²]
     flank: str  # the request's side at the end: the flank the lashes must rest on
+    settled: float = math.nan  # T_s [s] (module docstring); NaN: T90
+    t_final_change: float = math.nan  # the request's last run of change begins [s]; NaN: t_c
+
+    @property
+    def final_change(self) -> float:
+        return self.t_change if math.isnan(self.t_final_change) else self.t_final_change
 
     @property
     def sign(self) -> float:
         return 1.0 if self.change >= 0 else -1.0
 
 
+    @property
+    def settle_time(self) -> float:
+        """T_s [s]: T90, or after a later change of the request the ideal's settling then."""
+        return self.t90 if math.isnan(self.settled) else max(self.t90, self.settled)
+
+
 def reference_window(ideal: IdealResponse, t_change: float,
-                     override: tuple[float, float] | None = None) -> Window:
-    """T90 and W from the ideal alone, the same for every controller."""
+                     override: tuple[float, float] | None = None,
+                     t_final_change: float | None = None) -> Window:
+    """T90, T_s and W from the ideal alone, the same for every controller; ``t_final_change``
+    is where the request's last run of change begins (``Scenario.final_change_time``)."""
     t = ideal.time
     lp = low_pass(t, ideal.acceleration)
     # the settled values, unfiltered: a zero-phase filter already moves before t_c
@@ -109,9 +131,19 @@ def reference_window(ideal: IdealResponse, t_change: float,
     reached = np.flatnonzero((t >= t_change) & ((lp - a0) * math.copysign(1.0, change or 1.0)
                                                 >= RESPONSE_FRACTION * abs(change)))
     t90 = float(t[reached[0]]) if reached.size else float(t[-1])
-    start, end = override if override else (t_change, min(t90 + _SETTLE_S, float(t[-1])))
-    flank = "positive" if ideal.delivered_torque[-1] >= 0 else "negative"
-    return Window(t_change, t90, start, end, a0, change, final, flank)
+    settled = math.nan
+    if t_final_change is not None and t_final_change > t_change:
+        after = t >= t_final_change
+        off = np.abs(lp - final)[after]
+        # the last sample still (1 − RESPONSE_FRACTION) of the largest excursion away
+        late = np.flatnonzero(off >= (1.0 - RESPONSE_FRACTION) * off.max())
+        settled = float(t[after][late[-1]])
+    window = Window(t_change, t90, t_change, t_change, a0, change, final,
+                    "positive" if ideal.delivered_torque[-1] >= 0 else "negative", settled,
+                    t_change if t_final_change is None else t_final_change)
+    start, end = override if override else (
+        t_change, min(window.settle_time + _SETTLE_S, float(t[-1])))
+    return dataclasses.replace(window, start=start, end=end)
 
 
 @dataclass(frozen=True)
@@ -127,7 +159,8 @@ def ideal_reference(scenario: Scenario) -> IdealReference:
     scenario's ``[metrics]`` window when it has one."""
     ideal = ideal_response(scenario)
     return IdealReference(ideal, reference_window(ideal, scenario.request_change_time(),
-                                                  scenario.metrics_window))
+                                                  scenario.metrics_window,
+                                                  scenario.final_change_time()))
 
 
 def impact_inertias(params: DrivelineParams, gear: int | str) -> dict[str, float]:
@@ -165,12 +198,21 @@ def _shifted_deviation(t: np.ndarray, a: np.ndarray, ideal_a: np.ndarray, lp: np
     return a - np.interp(t - best * step, t, ideal_a)
 
 
-def _lash_closed_on(trace: Trace, element: str, side: str, start_side: str, when: float) -> bool:
-    state = start_side
+def _lash_reached(trace: Trace, element: str, side: str, start_side: str, since: float,
+                  when: float) -> bool:
+    """Whether ``element`` has closed on ``side`` in [since, when], or rested there at
+    ``since`` (its last closure before, or its start): a lash that crossed and rattles
+    afterwards, even back across the gap, has reached the flank (the rattle is scored by
+    ``impacts`` and clunk); one that never crossed has not."""
+    state, reached = start_side, False
     for e in trace.events:
-        if e.element == element and e.time <= when:
-            state = e.flank if e.kind == "closing" else "open"
-    return state == side
+        if e.element != element or e.kind != "closing" or e.time > when:
+            continue
+        if e.time < since:
+            state = e.flank
+        elif e.flank == side:
+            reached = True
+    return reached or state == side
 
 
 def deviation_metrics(trace: Trace, ideal: IdealResponse, window: Window, *,
@@ -198,11 +240,12 @@ def deviation_metrics(trace: Trace, ideal: IdealResponse, window: Window, *,
     dev = band_pass(t, _shifted_deviation(t, a, ideal.acceleration, lp, lp_ideal, sel))[sel]
     closures = [e for e in trace.closures() if window.start <= e.time <= window.end]
     j_eff = impact_inertias(params, gear)
-    at = window.t90 + _STALL_S
-    open_lash = not all(_lash_closed_on(trace, el, window.flank, start_contact, at)
+    at = window.settle_time + _STALL_S
+    open_lash = not all(_lash_reached(trace, el, window.flank, start_contact,
+                                      window.final_change, at)
                         for el in ("transmission", "final_drive"))
-    short = s > 0 and s * (float(np.interp(at, t, lp)) - a0) < RESPONSE_FRACTION * abs(
-        window.change)
+    short = not small and s > 0 and s * (float(np.interp(at, t, lp)) - a0) < (
+        RESPONSE_FRACTION * abs(window.change))
     jerk = np.gradient(low_pass(t, a, 20.0), t)
     return {
         "response_loss_s": math.nan if small else loss,

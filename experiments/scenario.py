@@ -44,9 +44,11 @@ from torqueshape.plant.parameters import DrivelineParams, validate_gear
 from torqueshape.plant.simulate import PiecewiseLinear
 
 __all__ = [
+    "LIBRARY_DIR",
     "SCENARIO_DIR",
     "Scenario",
     "ScenarioError",
+    "library_scenarios",
     "load_scenario",
     "scenario_by_name",
     "scenario_from_dict",
@@ -54,6 +56,7 @@ __all__ = [
 ]
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
+LIBRARY_DIR = SCENARIO_DIR / "library"
 
 _ALLOWED = {
     "": {"name", "description", "gear", "duration_s", "initial", "request", "tcc", "road",
@@ -121,6 +124,18 @@ class Scenario:
         t, v = np.array(self.request_points).T
         moved = np.flatnonzero(np.abs(v - v[0]) > 1e-12)
         return float(t[moved[0] - 1]) if moved.size else 0.0
+
+    def final_change_time(self) -> float:
+        """Where the request's last monotone run of change begins [s]: the last tip of a pedal
+        tap or of a series of tip-ins; :meth:`request_change_time` when it changes once."""
+        t, v = np.array(self.request_points).T
+        steps = np.sign(np.diff(v))  # per segment: +1 rising, −1 falling, 0 held
+        moving = np.flatnonzero(steps != 0)
+        if not moving.size:
+            return 0.0
+        against = np.flatnonzero(steps == -steps[moving[-1]])
+        after = moving[moving > against[-1]] if against.size else moving
+        return float(t[after[0]])
 
     def with_parameters(self, base: DrivelineParams) -> Scenario:
         """The same scenario on another base parameter set (its own overrides still win)."""
@@ -270,8 +285,15 @@ def seed_scenarios() -> list[Scenario]:
     return [load_scenario(p) for p in sorted(SCENARIO_DIR.glob("seed-*.toml"))]
 
 
+def library_scenarios() -> list[Scenario]:
+    """The scenario library (``scenarios/library/``): tip-outs in 3rd and 8th, a pedal tap,
+    three tip-ins in a row, a towing truck, a slipping lock-up clutch."""
+    return [load_scenario(p) for p in sorted(LIBRARY_DIR.glob("*.toml"))]
+
+
 def scenario_by_name(name: str) -> Scenario:
-    for p in sorted(SCENARIO_DIR.glob("*.toml")):
+    """A shipped scenario (the seed's, ours, the library's) by its ``name`` or file stem."""
+    for p in [*sorted(SCENARIO_DIR.glob("*.toml")), *sorted(LIBRARY_DIR.glob("*.toml"))]:
         s = load_scenario(p)
         if s.name == name or p.stem == name:
             return s

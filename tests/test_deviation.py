@@ -165,6 +165,79 @@ def test_a_run_that_never_crosses_is_stalled():
     assert m["stalled"] == 0.0
 
 
+def test_a_lash_that_crossed_and_rattles_has_not_stalled_one_that_closes_too_late_has():
+    """Stalled asks whether each lash has closed on the request's side by T_s + 1 s, not
+    whether it is touching then: open between two touches of the flank, or rattled back across
+    the gap, it has crossed (``impacts`` scores the rattle); closing after T_s + 1 s is a
+    stall."""
+    ideal = _ideal()
+    at = reference_window(ideal, T_CHANGE).t90 + 1.0
+    rattle = [*_CLOSED, BacklashEvent(at - 0.004, "final_drive", "opening", "positive", 0.0),
+              BacklashEvent(at + 0.004, "final_drive", "closing", "positive", 0.05)]
+    assert _metrics(ideal, ideal.acceleration, events=rattle)[0]["stalled"] == 0.0
+    back = [*_CLOSED, BacklashEvent(at - 0.2, "final_drive", "opening", "positive", 0.0),
+            BacklashEvent(at - 0.1, "final_drive", "closing", "negative", -0.3)]
+    assert _metrics(ideal, ideal.acceleration, events=back)[0]["stalled"] == 0.0
+    late = [*_CLOSED[:3], BacklashEvent(at + 0.01, "final_drive", "closing", "positive", 0.3)]
+    assert _metrics(ideal, ideal.acceleration, events=late)[0]["stalled"] == 1.0
+
+
+def test_in_a_series_the_lashes_must_cross_again_after_the_last_change():
+    """Tip-in, lift, tip-in: crossing on the first tip-in does not count for the last one. A
+    lash that went back on the lift and has not closed on the request's side since the last
+    run of change began (here 2.0 s) is stalled."""
+    ideal = _ideal()
+    w = reference_window(ideal, T_CHANGE, t_final_change=2.0)
+    assert w.final_change == 2.0 and w.settle_time > 2.0
+    lift = [*_CLOSED, BacklashEvent(1.4, "final_drive", "opening", "positive", 0.0),
+            BacklashEvent(1.5, "final_drive", "closing", "negative", -0.3),
+            BacklashEvent(2.05, "final_drive", "opening", "negative", 0.0)]
+
+    def stalled(events):
+        tr = _trace(ideal.acceleration, ideal.delivered_torque, events)
+        return deviation_metrics(tr, ideal, w, params=DrivelineParams(), gear=5,
+                                 start_contact="negative")["stalled"]
+
+    assert stalled(lift) == 1.0
+    again = BacklashEvent(w.settle_time + 0.5, "final_drive", "closing", "positive", 0.3)
+    assert stalled([*lift, again]) == 0.0
+
+
+def _tap_ideal():
+    """A pedal tap's ideal: the acceleration rises by 1 m/s² from 1.0 s and falls back from
+    1.2 s (two 150 ms exponentials), the torque from −10 N·m and back."""
+    def rise(t0):
+        return np.where(T > t0, 1.0 - np.exp(-np.maximum(T - t0, 0.0) / 0.15), 0.0)
+    shape = rise(T_CHANGE) - rise(1.2)
+    z = np.zeros_like(T)
+    return IdealResponse(T, shape, -10.0 + 100.0 * shape, z, z)
+
+
+def test_a_request_that_turns_back_is_windowed_to_the_ideals_settling_after_its_last_change():
+    """A tap ends where it began: T90 of its tiny net change is met at once, so the window and
+    the stall check run to T_s, when LP(a_ideal) is last 10% of its excursion after the last
+    change away from its final value; a request that changes once keeps T_s = T90."""
+    ideal = _tap_ideal()
+    once = reference_window(ideal, T_CHANGE)
+    tap = reference_window(ideal, T_CHANGE, t_final_change=1.2)
+    assert once.settle_time == once.t90 < 1.1  # the net change is ~0: met at t_c
+    # reference: the fall's own 10% point, 1.2 + 0.15·ln(peak/(0.1·peak)) ≈ 1.55 s past the
+    # peak near 1.2 s; the 2 Hz zero-phase low-pass smears it by about its 0.1 s half-width
+    assert tap.settle_time == pytest.approx(1.2 + 0.15 * math.log(10), abs=0.15)
+    assert tap.end == pytest.approx(tap.settle_time + 1.5)
+    assert tap.t90 == once.t90 and tap.start == T_CHANGE
+    # a stall is not judged on the tiny net change (it is never "covered"), only on the lashes
+    back = [BacklashEvent(1.1, "transmission", "opening", "negative", 0.0),
+            BacklashEvent(1.5, "transmission", "closing", "negative", -0.2)]
+    tr = _trace(np.zeros_like(T), ideal.delivered_torque, back)
+    m = deviation_metrics(tr, ideal, tap, params=DrivelineParams(), gear=5,
+                          start_contact="negative")
+    assert m["response_flag"] == 1.0 and m["stalled"] == 0.0
+    single = _ideal()
+    assert reference_window(single, T_CHANGE, t_final_change=T_CHANGE) == reference_window(
+        single, T_CHANGE)
+
+
 def test_a_tip_out_that_stays_on_the_positive_flank_is_not_stalled():
     """200 → 50 N·m: the acceleration falls, the torque stays positive, both lashes stay on
     their positive flanks: nothing to cross, nothing stalled."""

@@ -1,5 +1,6 @@
 """The golden outputs (``tests/golden/``): every shipped scenario through ``compare`` with its
-tuning levels, ``limits``, ``reproduce`` and ``pid-design``, against what was recorded.
+tuning levels, the scenario library through ``compare``, ``limits``, ``reproduce`` and
+``pid-design``, against what was recorded.
 
 A refactoring leaves every figure identical; a change that moves one re-records the files
 (``python tests/golden/record.py``) in the same commit and says why in ``CHANGELOG.md``.
@@ -18,12 +19,13 @@ import math
 from pathlib import Path
 
 import pytest
-from golden.record import LIMITS_SCENARIOS, SCENARIOS
+from golden.record import LIBRARY, LIMITS_SCENARIOS, SCENARIOS
 
 from torqueshape.experiments.cli import main
 
 GOLDEN = Path(__file__).parent / "golden"
 SCENARIO_FILES = sorted(p.name for p in SCENARIOS.glob("*.toml"))
+LIBRARY_FILES = sorted(p.name for p in LIBRARY.glob("*.toml"))
 WALL_CLOCK = {"solve_ms_median", "solve_ms_p99"}
 
 pytestmark = pytest.mark.slow
@@ -34,10 +36,10 @@ def _rows(path: Path) -> list[dict[str, str]]:
         return [{k: v for k, v in r.items() if k not in WALL_CLOCK} for r in csv.DictReader(fh)]
 
 
-def _scenario_name(file: str) -> str:
+def _scenario_name(file: str, folder: Path = SCENARIOS) -> str:
     import tomllib
 
-    return tomllib.loads((SCENARIOS / file).read_text())["name"]
+    return tomllib.loads((folder / file).read_text())["name"]
 
 
 def _same_json(a, b, where: str = "") -> None:
@@ -72,6 +74,26 @@ def test_compare_matches_the_golden_rows(file, tmp_path):
         want = [{k: v for k, v in r.items() if k not in WALL_CLOCK}
                 for r in golden[golden_key] if r["scenario"] == name]
         _same_json([{k: v for k, v in r.items() if k not in WALL_CLOCK} for r in ours[key]], want)
+
+
+@pytest.mark.parametrize("file", LIBRARY_FILES)
+def test_every_controller_runs_every_library_case_without_a_stall_as_recorded(file, tmp_path):
+    """The scenario library: every registered controller runs it (exit 0: no run failed),
+    none stalls, and every figure is the recorded one."""
+    out = tmp_path / "library"
+    assert main(["compare", str(LIBRARY / file), "--out", str(out)]) == 0
+    rows = _rows(out / "metrics.csv")
+    from torqueshape.controllers.registry import names
+
+    assert [r["controller"] for r in rows] == names()
+    assert all(float(r["stalled"]) == 0.0 for r in rows)
+    name = _scenario_name(file, LIBRARY)
+    assert rows == [r for r in _rows(GOLDEN / "library-metrics.csv") if r["scenario"] == name]
+    golden = json.loads((GOLDEN / "library-metrics.json").read_text())
+    _same_json([{k: v for k, v in r.items() if k not in WALL_CLOCK}
+                for r in json.loads((out / "metrics.json").read_text())["runs"]],
+               [{k: v for k, v in r.items() if k not in WALL_CLOCK}
+                for r in golden["runs"] if r["scenario"] == name])
 
 
 @pytest.mark.parametrize("file", LIMITS_SCENARIOS)

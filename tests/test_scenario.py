@@ -101,6 +101,22 @@ def test_request_points_fuzz(pts):
             scenario_from_dict(d)
 
 
+@pytest.mark.parametrize(("points", "first", "last"), [
+    ([[0.0, -30.0], [1.0, -30.0], [1.5, 220.0], [2.0, 220.0]], 1.0, 1.0),  # one tip-in
+    ([[0.0, 5.0], [2.0, 5.0]], 0.0, 0.0),  # no change
+    # a staircase rises throughout: one run, holds and all
+    ([[0.0, -30.0], [0.5, -30.0], [0.8, 50.0], [1.2, 50.0], [1.5, 220.0], [2.0, 220.0]], 0.5,
+     0.5),
+    ([[0.0, -30.0], [1.0, -30.0], [1.2, 70.0], [1.4, -30.0], [2.0, -30.0]], 1.0, 1.2),  # a tap
+    # tip-in, lift, tip-in: the last run begins where the second rise does
+    ([[0.0, -30.0], [0.4, -30.0], [0.6, 220.0], [0.9, 220.0], [1.1, -30.0], [1.3, -30.0],
+      [1.5, 100.0], [1.6, 100.0], [1.8, 220.0], [2.0, 220.0]], 0.4, 1.3),
+])
+def test_the_requests_first_and_last_changes(points, first, last):
+    s = scenario_from_dict(_mutate(("request", "points"), points))
+    assert (s.request_change_time(), s.final_change_time()) == (first, last)
+
+
 def test_overrides_and_metrics_window(tmp_path):
     d = _mutate(("parameters",), {"final_drive.backlash_deg": 3.0})
     d["metrics"] = {"start_s": 0.5, "end_s": 2.0}
