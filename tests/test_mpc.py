@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -171,6 +172,154 @@ def test_condensed_prediction_equals_rolling_the_pwa_model(params):
     np.testing.assert_allclose(dw, states[:, 0] - states[:, 1], rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(phi, states[:, pr.pwa.lash_index], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(T, states[:, 3], rtol=1e-9, atol=1e-9)
+
+
+def _along(pr, z0, U, modes):
+    """z_1 … z_N under commands U along a fixed schedule ``modes`` (stages 0 … N), the impact
+    where a stage crosses φ_f upwards: the model the condensed QP is affine in."""
+    pwa, L = pr.pwa, pr.lumped
+    ratio = L.inertia_upstream_transmission / L.inertia_upstream_final_drive
+    names = {2: "positive", 1: "gap_final_drive", -1: "gap_transmission", -2: "negative"}
+    z, out = np.array(z0, float), []
+    for k, u in enumerate(U):
+        name = names[modes[k]]
+        mode = pwa.modes[name] if name in pwa.modes else pwa.sub_gap_modes[name]
+        z = mode.A @ z + mode.B.ravel() * u + mode.f
+        if modes[k] < 0 and modes[k + 1] > 0:
+            z[0] = z[1] + ratio * (z[0] - z[1])
+        out.append(z.copy())
+    return np.array(out)
+
+
+def _numpy_qp(pr, z0, plan, r, last):
+    """The MPC's QP written out again in NumPy from the module docstring, for one (z0, plan,
+    r, u₋₁): the cost J(U, S) and, per stage, the bound rows as callables of (U, S) with their
+    bounds. Flags are decided on the plan's roll-out, as the QP does."""
+    from torqueshape.controllers.mpc_qp import PARAMETERS
+
+    P = dict(zip(PARAMETERS, np.asarray(pr.p, float), strict=True))
+    pwa, N = pr.pwa, pr.shape.horizon
+    d, li = pwa.delay_steps, pwa.lash_index
+    a, flank, ratio = P["half_gap"], P["flank"], P["impact_ratio"]
+    v_tx, v_fd, a_b = (P["landing_speed_transmission"], P["landing_speed_final_drive"],
+                       P["approach_deceleration"])
+    direction = 1 if r[-1] >= 0 else -1
+    modes, rolled = _pwa_rollout(pr, z0, plan, direction)
+    rows = []  # (stage, kind, lhs(U, S), lower, upper)
+    for k in range(N):
+        m0, m1 = modes[k], modes[k + 1]
+        phi_bar, dw_bar = rolled[k, li], rolled[k, 0] - rolled[k, 1]
+        reach = k >= d
+        near = reach and k < d + P["approach_stages"]
+        in_gap = m0 in (1, -1)
+        land_pos, land_neg = reach and in_gap and m1 == 2, reach and in_gap and m1 == -2
+        up = reach and m0 == -1 and m1 in (1, 2)
+        down = reach and m0 == 1 and m1 in (-1, -2)
+        closes = land_pos or land_neg or up or down
+        low_next = m1 == -1
+        approach = m1 in (1, -1) and near and not closes
+        if closes:
+            rising, c = land_pos or up, 0.0
+            bound = ratio * v_tx if up else v_tx if land_neg else v_fd
+        elif approach:
+            rising = dw_bar > 0
+            ahead = ((flank if low_next else a) - phi_bar if rising
+                     else phi_bar - (-a if low_next else flank))
+            bound = math.sqrt((v_tx if low_next else v_fd) ** 2 + 2 * a_b * max(ahead, 0.0))
+            c = a_b / bound
+        if closes or approach:
+            sign = 1.0 if rising else -1.0
+            value = sign * bound + c * phi_bar
+
+            def lhs(U, S, k=k, c=c, sign=sign):
+                z = _along(pr, z0, U, modes)[k]
+                return (z[0] - z[1]) + c * z[li] - sign * S[k]
+
+            rows.append((k, "speed", lhs, -math.inf if rising else value,
+                         value if rising else math.inf))
+        if land_pos:
+            rows.append((k, "arrival", lambda U, S, k=k: _along(pr, z0, U, modes)[k][li] + S[k],
+                         a, math.inf))
+        if land_neg:
+            rows.append((k, "arrival", lambda U, S, k=k: _along(pr, z0, U, modes)[k][li] - S[k],
+                         -math.inf, -a))
+    contact = np.isin(modes[1:], (2, -2))
+
+    def cost(U, S):
+        z = _along(pr, z0, U, modes)
+        du = np.diff(np.concatenate([[last], U]))
+        return float(np.sum(P["w_request"] * (U - r) ** 2 + P["w_delivered"] * (z[:, 3] - r) ** 2
+                            + P["w_rate"] * du**2
+                            + contact * P["w_twist_rate"] * (z[:, 0] - z[:, 1]) ** 2
+                            + P["slack_penalty"] * S + S**2))
+
+    return modes, rows, cost, P
+
+
+@pytest.mark.parametrize("direction", [+1, -1])
+def test_the_qp_is_the_mpc_problem_written_out_in_numpy(params, direction):
+    """H, g, A and every bound of the condensed QP against an independent NumPy statement of the
+    same problem (cost, rate rows, landing, braking-curve and arrival rows, bounds on U and S),
+    on a tip-in and its tip-out mirror that pass every mode: the QP's cost differences and each
+    row's value at random (U, S) agree with the NumPy ones (round-off only)."""
+    from torqueshape.controllers.mpc import build_problem
+    from torqueshape.controllers.mpc_qp import qp_data_function
+
+    pr = build_problem(MpcSettings(), params, 5, 0.01)
+    N = pr.shape.horizon
+    rng = np.random.default_rng(11)
+    s = float(direction)
+    z0 = np.concatenate([[220.0 + s, 220.0, -s * 0.29, -10.0 * s],
+                         np.full(pr.pwa.delay_steps, -10.0 * s)])
+    plan = s * np.clip(np.cumsum(rng.uniform(-5, 30, N)), -10, 400)
+    r = np.full(N, 100.0 * s)
+    last = -10.0 * s
+    H, g, A, lba, uba, lbx, ubx, modes = (np.array(x) for x in qp_data_function(pr.shape)(
+        z0, plan, r, last, *pr.model, pr.p))
+    want_modes, rows, cost, P = _numpy_qp(pr, z0, plan, r, last)
+    assert modes.ravel().tolist() == want_modes.tolist()
+    kinds = {kind for _, kind, *_ in rows}
+    assert kinds == {"speed", "arrival"}  # a real test: closures, approach and arrival rows
+    # the bounds act in the direction of travel: upper bounds going up, lower going down
+    assert any((lo == -math.inf) == (direction > 0) for _, kind, _, lo, _ in rows
+               if kind == "speed")
+
+    def qp_cost(x):
+        return 0.5 * x @ H @ x + g.ravel() @ x
+
+    xs = [np.concatenate([plan + rng.normal(0, 20, N), rng.uniform(0, 3, N)]) for _ in range(4)]
+    for x1, x2 in itertools.pairwise(xs):
+        # reference: the NumPy cost; the QP drops only the constant, so differences agree to
+        # round-off of sums of ~1e6 (the torque terms at 100–400 N·m)
+        assert qp_cost(x1) - qp_cost(x2) == pytest.approx(
+            cost(x1[:N], x1[N:]) - cost(x2[:N], x2[N:]), rel=1e-8, abs=1e-6)
+    # the hard bounds and the rate rows
+    np.testing.assert_array_equal(lbx.ravel(), np.r_[np.full(N, P["torque_min"]), np.zeros(N)])
+    np.testing.assert_array_equal(ubx.ravel(), np.r_[np.full(N, P["torque_max"]),
+                                                     np.full(N, np.inf)])
+    step = P["rate_step"]
+    for x in xs:
+        du = np.diff(np.concatenate([[0.0], x[:N]]))
+        np.testing.assert_allclose((A @ x)[:N], du, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(lba.ravel()[:N], -step + last * (np.arange(N) == 0))
+    np.testing.assert_allclose(uba.ravel()[:N], step + last * (np.arange(N) == 0))
+    # every speed and arrival row: the QP's row minus its bound is the NumPy row minus its bound
+    blocks = {"speed": N, "arrival": 2 * N}
+    bounded = {(kind, k) for k, kind, *_ in rows}
+    for k, kind, lhs, lo, hi in rows:
+        i = blocks[kind] + k
+        assert (lba.ravel()[i] == -np.inf) == (lo == -math.inf)
+        assert (uba.ravel()[i] == np.inf) == (hi == math.inf)
+        for x in xs:
+            got, want = (A @ x)[i], lhs(x[:N], x[N:])
+            bound_qp, bound = (uba.ravel()[i], hi) if hi < math.inf else (lba.ravel()[i], lo)
+            # reference: the NumPy roll-out; speeds of ~10 rad/s, round-off over N stages
+            assert got - bound_qp == pytest.approx(want - bound, rel=1e-9, abs=1e-9), (kind, k)
+    for kind, base in blocks.items():
+        for k in range(N):
+            if (kind, k) not in bounded:  # no bound: an empty row, both sides open
+                assert not np.any(A[base + k]) and lba.ravel()[base + k] == -np.inf
+                assert uba.ravel()[base + k] == np.inf
 
 
 def test_a_step_from_negative_contact_past_the_flank_is_the_transmissions_impact(params):
