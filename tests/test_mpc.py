@@ -174,6 +174,41 @@ def test_condensed_prediction_equals_rolling_the_pwa_model(params):
     np.testing.assert_allclose(T, states[:, 3], rtol=1e-9, atol=1e-9)
 
 
+def _synthetic_pwa(sub_gap: bool):
+    """A 3-state model whose modes each have their own non-zero (mode i at (i, 0)), with or
+    without the gap's sub-gap split."""
+    from torqueshape.reduced.discretize import DiscreteMode, DiscretePWA
+
+    def mode(name, i):
+        A = np.eye(3)
+        A[i, 0] += 0.5
+        return DiscreteMode(name, A, np.full((3, 1), float(i)), np.full(3, float(i)))
+
+    modes = {"positive": mode("positive", 1), "gap": mode("gap", 2),
+             "negative": mode("negative", 0)}
+    sub = {"gap_final_drive": mode("gap_final_drive", 2),
+           "gap_transmission": mode("gap_transmission", 1)} if sub_gap else {}
+    return DiscretePWA(0.01, 1, modes, ("omega_1", "lash_angle", "delivered_torque"),
+                       ("u",), 0.1, 1, sub, -0.05)
+
+
+def test_the_qp_sparsity_is_every_modes_pattern_and_a_model_without_sub_gaps_uses_the_gap():
+    """A's sparsity is the union over the four modes (a non-zero of any one mode is kept); a
+    model without the sub-gap split feeds its lumped gap mode to both halves."""
+    pwa = _synthetic_pwa(sub_gap=False)
+    shape = mpc_qp.shape_of(pwa, 4)
+    want = {(i, i) for i in range(3)} | {(1, 0), (2, 0)}  # the diagonal, positive's, gap's
+    assert set(shape.a_pattern) == want
+    assert shape.sparsity().nnz() == len(want)
+    args = mpc_qp.model_arguments(pwa)  # A per MODE_ORDER, then B, then f
+    order = dict(zip(MODE_ORDER, range(4), strict=True))
+    for half in ("gap_final_drive", "gap_transmission"):
+        np.testing.assert_array_equal(args[order[half]], pwa.modes["gap"].A)
+        np.testing.assert_array_equal(args[8 + order[half]], pwa.modes["gap"].f)
+    split = mpc_qp.model_arguments(_synthetic_pwa(sub_gap=True))
+    assert split[4 + order["gap_transmission"]][0] == 1.0  # its own B, not the gap's
+
+
 def _along(pr, z0, U, modes):
     """z_1 … z_N under commands U along a fixed schedule ``modes`` (stages 0 … N), the impact
     where a stage crosses φ_f upwards: the model the condensed QP is affine in."""
