@@ -77,22 +77,34 @@ class RateLimit(_Tuned):
 
 @dataclass(frozen=True)
 class LashZoneSettings(Settings):
+    """One band and slow rate per direction. A tip-out's traversal is quasi-static where a
+    tip-in's is driven, so its band is narrower and its rate slower: on a 150 N·m/s tip-out the
+    lashes cross while the delivered torque passes about ±10 N·m, and a slow rate at or above
+    the pedal's own does nothing (docs/controllers.md, "lashzone")."""
+
     group = "lashzone"
-    band: float = positive(40.0, "half width of the band around zero torque [N·m]")
-    slow_rate: float = positive(150.0, "rate limit inside the band [N·m/s]")
-    fast_rate: float = positive(3000.0, "rate limit outside it [N·m/s]")
+    band: float = positive(40.0, "half width of the band around zero torque, rising [N·m]")
+    slow_rate: float = positive(150.0, "rate limit inside the band, rising [N·m/s]")
+    band_tip_out: float = positive(15.0, "half width of the band, falling [N·m]")
+    slow_rate_tip_out: float = positive(30.0, "rate limit inside the band, falling [N·m/s]")
+    fast_rate: float = positive(3000.0, "rate limit outside the band [N·m/s]")
 
 
 class LashZone(_Tuned):
-    """``lashzone``: the production approach. Full rate outside a band around zero torque,
-    a slow rate inside it (where the gap is crossed) [N·m, N·m/s]."""
+    """``lashzone``: the production approach, in both directions. Full rate outside a band
+    around zero torque, a slow rate inside it (where the gap is crossed), each per direction of
+    travel: rising (tip-in) ``band``/``slow_rate``, falling (tip-out)
+    ``band_tip_out``/``slow_rate_tip_out`` [N·m, N·m/s]. A command about to jump over the band
+    stops at its edge first."""
 
     name = "lashzone"
     settings_class = LashZoneSettings
 
     @classmethod
     def with_aggressiveness(cls, a: float) -> LashZone:
-        return cls(slow_rate=20.0 + 980.0 * a**2)  # 20 … 1000 N·m/s inside the band
+        # 20 … 1000 N·m/s inside the band rising, a fifth of that falling (as the defaults)
+        rate = 20.0 + 980.0 * a**2
+        return cls(slow_rate=rate, slow_rate_tip_out=0.2 * rate)
 
     def reset(self, context: ControllerContext) -> None:
         super().reset(context)
@@ -100,20 +112,24 @@ class LashZone(_Tuned):
 
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
         s = self.settings
-        inside = -s.band <= self._last <= s.band
-        crossing = (self._last < -s.band and driver_request > -s.band) or (
-            self._last > s.band and driver_request < s.band)
-        rate = s.slow_rate if inside else s.fast_rate
+        rising = driver_request >= self._last
+        band, slow = (s.band, s.slow_rate) if rising else (s.band_tip_out, s.slow_rate_tip_out)
+        inside = -band <= self._last <= band
+        crossing = (self._last < -band and driver_request > -band) or (
+            self._last > band and driver_request < band)
+        rate = slow if inside else s.fast_rate
         target = driver_request
         if crossing and not inside:  # arrive at the band edge, then go slow
-            edge = -s.band if self._last < 0 else s.band
+            edge = -band if self._last < 0 else band
             target = edge if abs(driver_request - self._last) > abs(edge - self._last) else target
         self.mode = "slow" if inside else "fast"
         self._last = rate_limit(self._last, target, rate, self.context.sample_time)
         return self._last
 
     def describe(self) -> str:
-        return f"lashzone (±{self.settings.band:.0f} N·m at {self.settings.slow_rate:.0f} N·m/s)"
+        s = self.settings
+        return (f"lashzone (±{s.band:.0f} N·m at {s.slow_rate:.0f} N·m/s rising, "
+                f"±{s.band_tip_out:.0f} N·m at {s.slow_rate_tip_out:.0f} N·m/s falling)")
 
 
 @dataclass(frozen=True)
