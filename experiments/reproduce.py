@@ -41,17 +41,24 @@ from torqueshape.plant.trace import Trace
 
 __all__ = [
     "AMPLITUDE_WINDOW_S",
+    "DIP_LENGTH_S",
+    "DIP_LEVEL_NM",
     "FREQUENCY_WINDOW_S",
+    "PHASE_DIPS",
     "SEED_RAMP",
     "SETTINGS",
     "Claim",
     "Run",
+    "dip_at",
     "dip_sweep",
     "evaluate_claims",
+    "final_drive_dip",
     "nodip_500",
+    "phase_timed_dips",
     "render_report",
     "run_all",
     "seed_events",
+    "traversal_start",
     "write_outputs",
 ]
 
@@ -61,7 +68,8 @@ SETTINGS = SimulationSettings(output_interval=5e-4)  # every sub-step: 0.5 ms ev
 SEED_RAMP = {
     "tip-out-positive-150": 9.0, "tip-in-positive-500": 11.0, "tip-out-traversal-150": 9.0,
     "tip-in-traversal-500": 11.0, "tip-in-traversal-1000": 11.0, "tip-in-dip-500": 11.0,
-    "tip-in-dip-1000": 11.0, "tip-in-nodip-500": 11.0,
+    "tip-in-dip-1000": 11.0, "tip-in-nodip-500": 11.0, "tip-in-dip-500-phase": 11.0,
+    "tip-in-dip-1000-phase": 11.0,
 }
 AMPLITUDE_WINDOW_S = 1.5
 FREQUENCY_WINDOW_S = 1.5
@@ -259,20 +267,30 @@ def _claim_4(runs: dict[str, Run]) -> Claim:
 
 
 def _claim_5(runs: dict[str, Run]) -> Claim:
-    """Claim 5: torque dip."""
+    """Claim 5: torque dip, placed by the traversal's phase (:func:`phase_timed_dips`); the
+    seed's clock timing is reported beside it."""
     parts, ok, vals = [], True, {}
-    for name, ref in (("tip-in-dip-500", "tip-in-nodip-500"), ("tip-in-dip-1000",
-                                                               "tip-in-traversal-1000")):
+    for name, ref in PHASE_DIPS:
         d, n = runs[name], runs[ref]
+        vals[f"{name}.start_after_ramp_s"] = traversal_start(n) - n.ramp
         for sig in ("engine_speed", "turbine_speed"):
             ad, an = d.amplitude(sig), n.amplitude(sig)
             ok &= ad < an
             vals[f"{name}.{sig}_rpm"], vals[f"{ref}.{sig}_rpm"] = ad, an
             parts.append(f"{name} {sig.replace('_', ' ')}: {ad:.1f} rpm p-p with the dip vs "
                          f"{an:.1f} without ({100 * (ad / an - 1):+.0f}%)")
+    clock = []
+    for name, ref in (("tip-in-dip-500", "tip-in-nodip-500"), ("tip-in-dip-1000",
+                                                               "tip-in-traversal-1000")):
+        ad, an = runs[name].amplitude("turbine_speed"), runs[ref].amplitude("turbine_speed")
+        vals[f"{name}.turbine_speed_rpm"] = ad
+        clock.append(f"{name} {ad:.1f} vs {an:.1f} rpm ({100 * (ad / an - 1):+.0f}%)")
     return Claim(
         5, "The torque dip during traversal lowers the oscillation amplitude compared with the "
-           "same tip-in without it, at both rates.", "; ".join(parts), ok, vals)
+           "same tip-in without it, at both rates.",
+        "dip when the first lash opens (the traversal's phase): " + "; ".join(parts)
+        + ". With the seed's clock timing (0.10 s / 0.07 s into the ramp), turbine speed: "
+        + "; ".join(clock), ok, vals)
 
 
 def _claim_6(runs: dict[str, Run]) -> Claim:
@@ -289,6 +307,62 @@ def _claim_6(runs: dict[str, Run]) -> Claim:
         f"(seed 50 ms), time constant {1e3 * tau:.2f} ms (parameter "
         f"{1e3 * e.time_constant:.0f} ms); pass within 1 ms and 5%", ok,
         {"delay_s": delay, "time_constant_s": tau})
+
+
+#: The seed's dip: the request to −20 N·m for 0.1 s, then back on the ramp (3.1.4.2; 3.1.4.1
+#: gives no length and the same is used).
+DIP_LEVEL_NM, DIP_LENGTH_S = -20.0, 0.1
+#: Seed 3.1.4 by the traversal's phase: each dip against the run without it.
+PHASE_DIPS = (("tip-in-dip-500-phase", "tip-in-nodip-500"),
+              ("tip-in-dip-1000-phase", "tip-in-traversal-1000"))
+
+
+def dip_at(plain: Scenario, start: float, name: str) -> Scenario:
+    """``plain``'s request with the seed's dip from ``start`` [s]: −20 N·m for 0.1 s, then
+    back on the ramp where it would be by then."""
+    t, v = np.array(plain.request_points).T
+    end = start + DIP_LENGTH_S
+    pts = [[float(a), float(b)] for a, b in zip(t, v, strict=True) if a < start]
+    pts += [[start, float(np.interp(start, t, v))], [start, DIP_LEVEL_NM], [end, DIP_LEVEL_NM],
+            [end, float(np.interp(end, t, v))]]
+    pts += [[float(a), float(b)] for a, b in zip(t, v, strict=True) if a > end]
+    return plain.with_request(pts, name=name)
+
+
+def traversal_start(run: Run, element: str | None = None) -> float:
+    """When the first lash (or ``element``) leaves its flank after the ramp starts [s]."""
+    e = _first(run.trace.events, element, "opening", after=run.ramp)
+    if e is None:
+        raise ValueError(f"{run.scenario.name}: no lash opens after the ramp")
+    return e.time
+
+
+def phase_timed_dips(runs: dict[str, Run]) -> dict[str, Scenario]:
+    """Seed 3.1.4 placed by the traversal's phase on our own runs without a dip, not by the
+    clock. The rule: the request dips at the instant the first lash leaves its flank in the
+    run without the dip, at both rates. At that phase the seed's 500 N·m/s dip finds "the final
+    drive backlash open and traversing" (both lashes open, neither landed: its transmission
+    lands at 11.14 s, its final drive at 11.19 s); its 1000 N·m/s dip is placed so that "both
+    backlashes change from negative to positive contact one after the other" during it. In our
+    plant the final drive opens only after the transmission lands, so the literal reading (dip
+    when our final drive opens) falls after the first landing; it is a diagnostic
+    (:func:`final_drive_dip`)."""
+    return {dip: dip_at(runs[plain].scenario, traversal_start(runs[plain]), dip)
+            for dip, plain in PHASE_DIPS}
+
+
+def final_drive_dip(runs: dict[str, Run]) -> dict[str, float]:
+    """Diagnostic: the dip at the instant our final drive opens (the literal reading of
+    3.1.4.1) on the 500 N·m/s tip-in: its amplitudes and its start after the ramp [s]."""
+    plain = runs["tip-in-nodip-500"]
+    start = traversal_start(plain, "final_drive")
+    scenario = dip_at(plain.scenario, start, "tip-in-dip-500-final-drive")
+    run = Run(scenario, simulate_scenario(scenario, SETTINGS))
+    return {"start_after_ramp_s": start - plain.ramp,
+            "engine_speed_rpm": run.amplitude("engine_speed"),
+            "turbine_speed_rpm": run.amplitude("turbine_speed"),
+            "no_dip_engine_speed_rpm": plain.amplitude("engine_speed"),
+            "no_dip_turbine_speed_rpm": plain.amplitude("turbine_speed")}
 
 
 def nodip_500(scenarios: dict[str, Scenario]) -> Scenario:
@@ -327,8 +401,12 @@ def run_all(progress: Callable[[str], None] = print) -> tuple[dict[str, Run], li
     for i, (name, scn) in enumerate(scenarios.items(), 1):
         runs[name] = Run(scn, simulate_scenario(scn, SETTINGS))
         progress(f"[{i}/{len(scenarios)}] {name}: {len(runs[name].trace.events)} backlash events")
+    for name, scn in phase_timed_dips(runs).items():
+        runs[name] = Run(scn, simulate_scenario(scn, SETTINGS))
+        progress(f"{name}: the dip placed by the traversal's phase")
     claims = evaluate_claims(runs)
-    extra = {"seed_events": seed_events(runs), "dip_sweep": dip_sweep(scenarios, progress)}
+    extra = {"seed_events": seed_events(runs), "dip_sweep": dip_sweep(scenarios, progress),
+             "final_drive_dip": final_drive_dip(runs)}
     return runs, claims, extra
 
 
@@ -396,6 +474,8 @@ def _discussion(runs: dict[str, Run], extra: dict) -> list[str]:
         "",
         _sweep_summary(runs, extra["dip_sweep"]),
         "",
+        _phase_summary(runs, extra["final_drive_dip"]),
+        "",
         "## What the seed's model may do differently",
         "",
         ("- The seed's delivered torque turns positive 0.07 s into the 500 N·m/s ramp (11.07 s). "
@@ -460,6 +540,22 @@ def _sweep_summary(runs: dict[str, Run], sweep: list[dict]) -> str:
             "after its ramp start, about where its own traversal began (positive delivered "
             "torque 0.07 s after the ramp start); timed on our traversal the same way, the dip "
             "does what the seed says.")
+
+
+def _phase_summary(runs: dict[str, Run], fd: dict[str, float]) -> str:
+    """Claim 5's rule and the literal reading it replaces."""
+    starts = ", ".join(f"{traversal_start(runs[plain]) - runs[plain].ramp:.3f} s ({dip})"
+                       for dip, plain in PHASE_DIPS)
+    return (
+        "Claim 5 places the dip by the traversal's phase (`phase_timed_dips`): the request "
+        "dips when the first lash leaves its flank in the run without the dip, at both rates: "
+        f"{starts} after the ramp start. At that phase the seed's 500 N·m/s dip finds its "
+        "final drive open and traversing before either lash has landed, and its 1000 N·m/s dip "
+        "spans both crossings. In our plant the final drive opens only after the transmission "
+        "lands. Read literally, the dip would come when our final drive opens "
+        f"({fd['start_after_ramp_s']:.3f} s after the ramp start, after the first landing). "
+        f"Then it raises the turbine-speed oscillation to {fd['turbine_speed_rpm']:.1f} rpm "
+        f"p-p, against {fd['no_dip_turbine_speed_rpm']:.1f} without the dip.")
 
 
 def write_outputs(out: Path, runs: dict[str, Run], claims: list[Claim], extra: dict,

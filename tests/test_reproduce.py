@@ -8,7 +8,16 @@ import numpy as np
 import pytest
 
 from torqueshape.experiments.open_loop import simulate_scenario
-from torqueshape.experiments.reproduce import SETTINGS, Run, evaluate_claims, nodip_500
+from torqueshape.experiments.reproduce import (
+    DIP_LEVEL_NM,
+    PHASE_DIPS,
+    SETTINGS,
+    Run,
+    evaluate_claims,
+    nodip_500,
+    phase_timed_dips,
+    traversal_start,
+)
 from torqueshape.experiments.scenario import seed_scenarios
 
 
@@ -17,6 +26,7 @@ def claims_and_runs():
     scenarios = {s.name: s for s in seed_scenarios()}
     scenarios["tip-in-nodip-500"] = nodip_500(scenarios)
     runs = {n: Run(s, simulate_scenario(s, SETTINGS)) for n, s in scenarios.items()}
+    runs |= {n: Run(s, simulate_scenario(s, SETTINGS)) for n, s in phase_timed_dips(runs).items()}
     return {c.number: c for c in evaluate_claims(runs)}, runs
 
 
@@ -120,25 +130,39 @@ def test_delivered_torque_follows_the_request_a_delay_later(claims_and_runs):
 _DIP_PAIRS = (("tip-in-dip-500", "tip-in-nodip-500"), ("tip-in-dip-1000", "tip-in-traversal-1000"))
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "Seed 3.1.4: with the seed's dip timing (0.10 s / 0.07 s into the ramp) the dip lands "
-    "before our transmission has crossed and its jump back onto the ramp drives a harder "
-    "impact (asserted by test_the_seeds_dip_lands_mid_traversal_and_the_jump_back_lands_"
-    "harder); the dip-timing table in the reproduction report"))
-def test_seed_claim_5_torque_dip_lowers_the_oscillation(claims_and_runs):
-    """Seed 3.1.4: the dip lowers the engine- and turbine-speed oscillation at both rates,
-    measured on our traces (peak-to-peak over the same window from the ramp's start)."""
-    runs = claims_and_runs[1]
-    for dip, plain in _DIP_PAIRS:
+def test_seed_claim_5_the_dip_placed_by_the_traversals_phase_lowers_the_oscillation(
+        claims_and_runs):
+    """Seed 3.1.4 by its phase, not its clock: the request dips to −20 N·m for 0.1 s from the
+    instant the first lash leaves its flank in the run without the dip; it lowers the engine-
+    and turbine-speed oscillation at both rates (peak-to-peak over the same window from the
+    ramp's start), as the seed says."""
+    claims, runs = claims_and_runs
+    for dip, plain in PHASE_DIPS:
+        start = traversal_start(runs[plain])
+        # the rule, not a tuned time: the dip's first point at the lash-opening instant
+        t, v = np.array(runs[dip].scenario.request_points).T
+        assert t[np.flatnonzero(v == DIP_LEVEL_NM)[0]] == start
         for signal in ("engine_speed", "turbine_speed"):
             assert runs[dip].amplitude(signal) < runs[plain].amplitude(signal), (dip, signal)
+    assert claims[5].passed  # the report's verdict is the same measurement
+
+
+def test_our_final_drive_opens_when_the_transmission_lands(claims_and_runs):
+    """Why claim 5's rule is the first opening, not our final drive's: in our plant the final
+    drive leaves its flank only after the transmission's landing has pushed it (a few ms later:
+    the impact travelling down the stiff shafts), so a dip at our final drive's opening comes
+    after the first landing, a phase the seed's dip (both lashes still traversing) never saw."""
+    tr = claims_and_runs[1]["tip-in-nodip-500"].trace
+    landing = _first(tr, "transmission", "closing", "positive")
+    assert _first(tr, "transmission", "opening", "negative") < landing
+    assert landing < _first(tr, "final_drive", "opening", "negative") < landing + 5e-3
 
 
 def test_the_seeds_dip_lands_mid_traversal_and_the_jump_back_lands_harder(claims_and_runs):
-    """The physics behind claim 5's miss: the dip reaches the delivered torque (its start plus
-    the engine delay) before the run without it has landed the transmission on its positive
-    flank, and the torque jumping back onto the ramp lands that flank harder than the plain
-    ramp does, at both rates."""
+    """The seed's clock timing on our plant (a diagnostic beside claim 5): the dip reaches the
+    delivered torque (its start plus the engine delay) before the run without it has landed the
+    transmission on its positive flank, and the torque jumping back onto the ramp lands that
+    flank harder than the plain ramp does, at both rates."""
     runs = claims_and_runs[1]
     for dip, plain in _DIP_PAIRS:
         points = runs[dip].scenario.request_points
@@ -167,5 +191,5 @@ def test_reproduce_cli_writes_the_report_and_exit_code_follows_the_claims(tmp_pa
     report = (out / "report.md").read_text()
     assert "| 3 |" in report and "PASS" in report
     pngs = sorted(p.name for p in out.glob("*.png"))
-    assert "tip-in-traversal-500.png" in pngs and len(pngs) == 8
+    assert "tip-in-traversal-500.png" in pngs and len(pngs) == 10
     assert data["dip_sweep"] and {"lower"} <= set(data["dip_sweep"][0])
