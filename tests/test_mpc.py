@@ -300,7 +300,9 @@ def test_the_qp_is_the_mpc_problem_written_out_in_numpy(params, direction):
     from torqueshape.controllers.mpc import build_problem
     from torqueshape.controllers.mpc_qp import qp_data_function
 
-    pr = build_problem(MpcSettings(), params, 5, 0.01)
+    # weights away from 1 (w_delivered's default): a factor 2·w and 2/w would agree there
+    settings = MpcSettings(w_request=0.07, w_delivered=2.5, w_rate=0.03, w_twist_rate=300.0)
+    pr = build_problem(settings, params, 5, 0.01)
     N = pr.shape.horizon
     rng = np.random.default_rng(11)
     s = float(direction)
