@@ -32,7 +32,6 @@ final value.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -110,11 +109,14 @@ class Window:
     def sign(self) -> float:
         return 1.0 if self.change >= 0 else -1.0
 
-
     @property
     def settle_time(self) -> float:
         """T_s [s]: T90, or after a later change of the request the ideal's settling then."""
-        return self.t90 if math.isnan(self.settled) else max(self.t90, self.settled)
+        return _settle_time(self.t90, self.settled)
+
+
+def _settle_time(t90: float, settled: float) -> float:
+    return t90 if math.isnan(settled) else max(t90, settled)
 
 
 def reference_window(ideal: IdealResponse, t_change: float,
@@ -138,12 +140,11 @@ def reference_window(ideal: IdealResponse, t_change: float,
         # the last sample still (1 − RESPONSE_FRACTION) of the largest excursion away
         late = np.flatnonzero(off >= (1.0 - RESPONSE_FRACTION) * off.max())
         settled = float(t[after][late[-1]])
-    window = Window(t_change, t90, t_change, t_change, a0, change, final,
-                    "positive" if ideal.delivered_torque[-1] >= 0 else "negative", settled,
-                    t_change if t_final_change is None else t_final_change)
     start, end = override if override else (
-        t_change, min(window.settle_time + _SETTLE_S, float(t[-1])))
-    return dataclasses.replace(window, start=start, end=end)
+        t_change, min(_settle_time(t90, settled) + _SETTLE_S, float(t[-1])))
+    return Window(t_change, t90, start, end, a0, change, final,
+                  "positive" if ideal.delivered_torque[-1] >= 0 else "negative", settled,
+                  t_change if t_final_change is None else t_final_change)
 
 
 @dataclass(frozen=True)
