@@ -7,6 +7,8 @@ commit that produced it:
 - ``compare/``: the controllers on the seed traversals, the 3rd- and 8th-gear tip-ins, with
   the tunable controllers' tuning levels (``summary.md``, ``metrics.csv``, ``tuning.csv``,
   overlays, ``pareto.png``);
+- ``library/``: every controller on the scenario library (``experiments/scenarios/library/``:
+  3rd/8th tip-outs, a pedal tap, three tip-ins in a row, towing, a slipping clutch);
 - ``limits/``: what physics allows on the seed tip-ins (``limits.md``, ``limits.png``);
 - ``reproduce/``: the seed's Chapter 3 claims (``report.md``, figures);
 - ``pid-design.md``: the PID's gains and margins in every gear.
@@ -28,6 +30,8 @@ SCENARIOS = [f"experiments/scenarios/{name}.toml" for name in (
     "seed-3.1.2.1-tip-out-traversal-150", "tip-in-gear3-500", "tip-in-gear8-500")]
 RUNS = [
     ["compare", *SCENARIOS, "--tuning", "--out", "reports/compare"],
+    ["compare", *sorted(str(p) for p in Path("experiments/scenarios/library").glob("*.toml")),
+     "--out", "reports/library"],
     ["limits", "--out", "reports/limits"],
     ["reproduce", "--out", "reports/reproduce"],
 ]
