@@ -290,3 +290,25 @@ def test_rolling_resistance_acts_on_the_normal_force_on_a_grade():
 def test_smooth_sign_is_one_over_root_two_at_its_scale():
     assert cp.smooth_sign(0.1, 0.1) == pytest.approx(1 / np.sqrt(2))
     assert cp.smooth_sign(-3.0, 0.5) == pytest.approx(-3.0 / np.sqrt(9.25))
+
+
+@given(st.floats(-0.2, 0.2), st.floats(-50.0, 50.0), st.floats(1e2, 1e5), st.floats(0.0, 100.0))
+def test_shaft_torque_is_stiffness_times_twist_plus_damping_times_twist_rate(
+        twist, rate, k, c):
+    """T = k·Δθ + c·Δω (seed eqs. 12, 16, 17): linear in each, and the pieces add."""
+    # reference: the law itself in plain floats; its two terms are one product each, so the
+    # only error is one rounding per operation
+    assert cp.spring_damper(twist, rate, k, c) == pytest.approx(k * twist + c * rate,
+                                                                rel=1e-12, abs=1e-9)
+    assert cp.spring_damper(twist, 0.0, k, c) == pytest.approx(k * twist, rel=1e-12, abs=1e-12)
+    assert cp.spring_damper(0.0, rate, k, c) == pytest.approx(c * rate, rel=1e-12, abs=1e-12)
+
+
+def test_the_engine_lag_closes_the_gap_at_one_over_tau_inside_its_range():
+    """dT/dt = (sat(T_dem) − T)/τ: 100 N·m short at τ = 80 ms is 1250 N·m/s up; the same
+    distance above is as fast down; a demand outside the range aims at its edge."""
+    assert cp.engine_torque_rate(100.0, 200.0, 0.08, -10.0, 400.0) == pytest.approx(1250.0)
+    assert cp.engine_torque_rate(300.0, 200.0, 0.08, -10.0, 400.0) == pytest.approx(-1250.0)
+    assert cp.engine_torque_rate(0.0, 900.0, 0.08, -10.0, 400.0) == pytest.approx(5000.0)
+    assert cp.engine_torque_rate(0.0, -90.0, 0.08, -10.0, 400.0) == pytest.approx(-125.0)
+    assert cp.engine_torque_rate(50.0, 50.0, 0.08, -10.0, 400.0) == 0.0
