@@ -191,11 +191,13 @@ def _shifted_deviation(t: np.ndarray, a: np.ndarray, ideal_a: np.ndarray, lp: np
     low-passed signals over ``sel``, so the ring being measured does not choose its own shift
     (LP is time-invariant: LP of the shifted ideal is the shifted LP(a_ideal))."""
     step = float(t[1] - t[0])
-    costs = []
-    for k in range(round(_MAX_SHIFT_S / step) + 1):
-        d = (lp - np.interp(t - k * step, t, lp_ideal))[sel]
-        costs.append(float(d @ d))
-    best = int(np.argmin(costs))
+    shifts = np.arange(round(_MAX_SHIFT_S / step) + 1)
+    # on the uniform output grid a shift by k samples is an index shift, held at the start
+    # (np.interp's left end): every candidate's residual over ``sel`` at once
+    rows = np.flatnonzero(sel)
+    shifted = lp_ideal[np.maximum(rows[None, :] - shifts[:, None], 0)]
+    d = lp[rows][None, :] - shifted
+    best = int(np.argmin(np.einsum("ij,ij->i", d, d)))
     return a - np.interp(t - best * step, t, ideal_a)
 
 

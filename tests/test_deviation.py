@@ -252,3 +252,21 @@ def test_a_change_too_small_to_time_is_flagged_not_scored():
     ideal = _ideal(change=0.1)
     m, _ = _metrics(ideal, ideal.acceleration, events=_CLOSED)
     assert math.isnan(m["response_loss_s"]) and m["response_flag"] == 1.0
+
+
+def test_the_shift_search_picks_the_least_squares_shift_of_a_direct_search():
+    """τ*: the vectorized search against a direct loop over the candidate shifts through
+    np.interp, on a random smooth signal and a shifted, noisy copy of it."""
+    from torqueshape.experiments.deviation import _shifted_deviation, low_pass
+
+    rng = np.random.default_rng(7)
+    ideal = low_pass(T, np.cumsum(rng.normal(0, 1, T.size)) * 1e-2)
+    a = np.interp(T - 0.123, T, ideal) + rng.normal(0, 1e-3, T.size)
+    lp, lp_ideal = low_pass(T, a), low_pass(T, ideal)
+    sel = (T >= 1.0) & (T <= 4.0)
+    costs = [float(np.sum((lp - np.interp(T - k * 1e-3, T, lp_ideal))[sel] ** 2))
+             for k in range(501)]
+    best = int(np.argmin(costs))
+    assert best == pytest.approx(123, abs=2)  # the shift that was put in
+    np.testing.assert_array_equal(_shifted_deviation(T, a, ideal, lp, lp_ideal, sel),
+                                  a - np.interp(T - best * 1e-3, T, ideal))
