@@ -23,6 +23,8 @@ __all__ = [
     "Controller",
     "ControllerContext",
     "Measurement",
+    "SlipGuard",
+    "converter_slip",
     "rate_limit",
 ]
 
@@ -92,3 +94,33 @@ def rate_limit(previous: float, target: float, rate: float, period: float) -> fl
     """Move from ``previous`` towards ``target`` by at most rate·period [N·m]."""
     step = rate * period
     return previous + min(max(target - previous, -step), step)
+
+
+def converter_slip(measurement: Measurement) -> float:
+    """The torque converter's slip, engine minus turbine speed [rad/s]: both are measured."""
+    return measurement.engine_speed - measurement.transmission_input_speed
+
+
+class SlipGuard:
+    """Whether the lock-up clutch slips more than ``limit`` [rad/s] of converter slip.
+
+    The feedback controllers model a locked lock-up clutch. Across a slipping clutch they read
+    the acceleration the clutch does not pass as a disturbance, and they would command torque
+    far above the request to make it up. While it slips they hand the request through
+    instead. Each slipping episode is one hand-over, recorded in ``events`` as
+    "t = … s: why"; the harness counts those as fallbacks.
+    """
+
+    def __init__(self, limit: float) -> None:
+        self.limit = limit
+        self.active = False
+        self.events: list[str] = []
+
+    def slipping(self, t: float, measurement: Measurement) -> bool:
+        slip = converter_slip(measurement)
+        now = abs(slip) > self.limit
+        if now and not self.active:
+            self.events.append(f"t = {t:.3f} s: lock-up clutch slipping ({slip:.1f} rad/s): "
+                               "request passed through")
+        self.active = now
+        return now

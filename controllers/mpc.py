@@ -42,7 +42,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from torqueshape.controllers.base import Controller, ControllerContext, Measurement
+from torqueshape.controllers.base import Controller, ControllerContext, Measurement, SlipGuard
 from torqueshape.controllers.mpc_qp import (
     MODE_CODES,
     MODE_ORDER,
@@ -133,6 +133,10 @@ class MpcSettings(Settings):
         doc="time constant of the additive state disturbance estimated in contact from the "
             "model's one-step prediction errors, added to every mode's affine term: what the "
             "reduced model gets wrong at steady state no longer offsets the torque (0: off) [s]")
+    slip_limit: float = positive(
+        10.0, "converter slip (engine − turbine speed) past which the lock-up clutch counts as "
+              "slipping and the request is passed through [rad/s]; above a controlled "
+              "micro-slip of 20–50 rpm")
 
 
 def solver_options(solver: str) -> dict:
@@ -386,6 +390,7 @@ class LinearMpc(Controller):
         self.disturbance = {side: np.zeros(len(self.problem.pwa.state_names))
                             for side in ("positive", "negative")}
         self._previous: tuple[np.ndarray, float] | None = None  # (z, u) of the last step
+        self._slip = SlipGuard(st.slip_limit)
         self._pedal_moved = False
         self._step = Buffered(compiled_step(self.problem.shape, st.solver, st.max_solves,
                                             st.seed_departure))
@@ -486,7 +491,24 @@ class LinearMpc(Controller):
                 model[i] = model[i] + self.disturbance[side]
         return model
 
+    def own_fallbacks(self) -> list[str]:
+        return list(self._slip.events)
+
+    def _pass_through(self, driver_request: float) -> float:
+        """The request, rate limited, with the delay line and the plan following it; nothing
+        is learned across the slip (the disturbance estimate skips these steps)."""
+        step = self.settings.torque_rate_limit * self.context.sample_time
+        u = min(max(driver_request, self._last - step), self._last + step)
+        self._plan = np.full(self.settings.horizon, u)
+        self._previous = None
+        self._past.append(u)
+        self._last = u
+        self._last_request = driver_request
+        return u
+
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
+        if self._slip.slipping(t, measurement):  # the model's locked clutch does not hold
+            return self._pass_through(driver_request)
         z0 = self.state(measurement)
         self.update_disturbance(z0)
         plan = np.concatenate([self._plan[1:], self._plan[-1:]])

@@ -65,7 +65,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 
-from torqueshape.controllers.base import Controller, ControllerContext, Measurement
+from torqueshape.controllers.base import Controller, ControllerContext, Measurement, SlipGuard
 from torqueshape.controllers.pid_design import PidDesign, design_gains
 from torqueshape.controllers.pid_plan import CrossingModel, Plan, pedal_landing, plan_push
 from torqueshape.core.settings import Settings, choice, flag, nonnegative, number, positive
@@ -101,6 +101,10 @@ class PidSettings(Settings):
                          doc="post-contact rise: at rise_rate, a ramp over one shuffle period, or "
                              "a zero-vibration shaper")
     rise_rate: float = positive(1500.0, "the delivered torque's rise from contact ('rate') [N·m/s]")
+    slip_limit: float = positive(
+        10.0, "converter slip (engine − turbine speed) past which the lock-up clutch counts as "
+              "slipping and the request is passed through [rad/s]; above a controlled "
+              "micro-slip of 20–50 rpm")
     push_torque: float = positive(120.0, "torque above the hold torque while pushing [N·m]")
     anticipation: float = positive(
         30.0, "start the traversal this far before the request's zero crossing [N·m]")
@@ -331,6 +335,7 @@ class ActiveDampingPid(Controller):
         self._lead = _Lead()
         self._pid = _Pid()
         self._timeouts: list[str] = []  # traversals handed to damping by traversal_timeout
+        self._slip = SlipGuard(self.settings.slip_limit)
         self.mode = Mode.DAMPING
         self._crossing = (self._crossing_model(context)
                           if self.settings.landing_guard > 0 else None)
@@ -369,7 +374,7 @@ class ActiveDampingPid(Controller):
         return self._crossing
 
     def own_fallbacks(self) -> list[str]:
-        return list(self._timeouts)
+        return [*self._timeouts, *self._slip.events]
 
     # ---- the gaps --------------------------------------------------------------------
     def _predicted_speed(self, y: float, delivered: float, hold: float, j: float,
@@ -484,6 +489,11 @@ class ActiveDampingPid(Controller):
     # ---- the step --------------------------------------------------------------------
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
         x = self._observe(t, measurement, driver_request)
+        if self._slip.slipping(t, measurement):  # the model's locked clutch does not hold
+            cmd = self._limit(driver_request)
+            self.pipeline.append(cmd)
+            self._last = cmd
+            return cmd
         trav = self._trav
         cmd = driver_request
         if trav.contact_at is not None and t >= trav.contact_at:
