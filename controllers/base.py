@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from torqueshape.core.settings import positive
 from torqueshape.plant.parameters import DrivelineParams
 
 __all__ = [
@@ -26,6 +27,7 @@ __all__ = [
     "SlipGuard",
     "converter_slip",
     "rate_limit",
+    "slip_limit_setting",
 ]
 
 
@@ -99,6 +101,14 @@ def rate_limit(previous: float, target: float, rate: float, period: float) -> fl
 def converter_slip(measurement: Measurement) -> float:
     """The torque converter's slip, engine minus turbine speed [rad/s]: both are measured."""
     return measurement.engine_speed - measurement.transmission_input_speed
+
+
+def slip_limit_setting():
+    """The ``slip_limit`` field of a feedback controller's settings (:class:`SlipGuard`)."""
+    return positive(
+        10.0, "converter slip (engine − turbine speed) past which the lock-up clutch counts as "
+              "slipping and the request is passed through [rad/s]; above a controlled "
+              "micro-slip of 20–50 rpm")
 
 
 class SlipGuard:

@@ -78,9 +78,9 @@ class RateLimit(_Tuned):
 @dataclass(frozen=True)
 class LashZoneSettings(Settings):
     """One band and slow rate per direction. A tip-out's traversal is quasi-static where a
-    tip-in's is driven, so its band is narrower and its rate slower: on a 150 N·m/s tip-out the
-    lashes cross while the delivered torque passes about ±10 N·m, and a slow rate at or above
-    the pedal's own does nothing (docs/controllers.md, "lashzone")."""
+    tip-in's is driven, so its band is narrower and its rate slower: a slow tip-out crosses the
+    lashes close to zero delivered torque, and a slow rate at or above the pedal's own does
+    nothing (docs/baselines.md, "lashzone in both directions")."""
 
     group = "lashzone"
     band: float = positive(40.0, "half width of the band around zero torque, rising [N·m]")

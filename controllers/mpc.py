@@ -42,7 +42,14 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from torqueshape.controllers.base import Controller, ControllerContext, Measurement, SlipGuard
+from torqueshape.controllers.base import (
+    Controller,
+    ControllerContext,
+    Measurement,
+    SlipGuard,
+    rate_limit,
+    slip_limit_setting,
+)
 from torqueshape.controllers.mpc_qp import (
     MODE_CODES,
     MODE_ORDER,
@@ -133,10 +140,7 @@ class MpcSettings(Settings):
         doc="time constant of the additive state disturbance estimated in contact from the "
             "model's one-step prediction errors, added to every mode's affine term: what the "
             "reduced model gets wrong at steady state no longer offsets the torque (0: off) [s]")
-    slip_limit: float = positive(
-        10.0, "converter slip (engine − turbine speed) past which the lock-up clutch counts as "
-              "slipping and the request is passed through [rad/s]; above a controlled "
-              "micro-slip of 20–50 rpm")
+    slip_limit: float = slip_limit_setting()
 
 
 def solver_options(solver: str) -> dict:
@@ -497,8 +501,8 @@ class LinearMpc(Controller):
     def _pass_through(self, driver_request: float) -> float:
         """The request, rate limited, with the delay line and the plan following it; nothing
         is learned across the slip (the disturbance estimate skips these steps)."""
-        step = self.settings.torque_rate_limit * self.context.sample_time
-        u = min(max(driver_request, self._last - step), self._last + step)
+        u = rate_limit(self._last, driver_request, self.settings.torque_rate_limit,
+                       self.context.sample_time)
         self._plan = np.full(self.settings.horizon, u)
         self._previous = None
         self._past.append(u)

@@ -65,7 +65,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 
-from torqueshape.controllers.base import Controller, ControllerContext, Measurement, SlipGuard
+from torqueshape.controllers.base import (
+    Controller,
+    ControllerContext,
+    Measurement,
+    SlipGuard,
+    slip_limit_setting,
+)
 from torqueshape.controllers.pid_design import PidDesign, design_gains
 from torqueshape.controllers.pid_plan import CrossingModel, Plan, pedal_landing, plan_push
 from torqueshape.core.settings import Settings, choice, flag, nonnegative, number, positive
@@ -101,10 +107,7 @@ class PidSettings(Settings):
                          doc="post-contact rise: at rise_rate, a ramp over one shuffle period, or "
                              "a zero-vibration shaper")
     rise_rate: float = positive(1500.0, "the delivered torque's rise from contact ('rate') [N·m/s]")
-    slip_limit: float = positive(
-        10.0, "converter slip (engine − turbine speed) past which the lock-up clutch counts as "
-              "slipping and the request is passed through [rad/s]; above a controlled "
-              "micro-slip of 20–50 rpm")
+    slip_limit: float = slip_limit_setting()
     push_torque: float = positive(120.0, "torque above the hold torque while pushing [N·m]")
     anticipation: float = positive(
         30.0, "start the traversal this far before the request's zero crossing [N·m]")

@@ -41,6 +41,7 @@ from torqueshape.plant.trace import Trace
 
 __all__ = [
     "AMPLITUDE_WINDOW_S",
+    "CLOCK_DIPS",
     "DIP_LENGTH_S",
     "DIP_LEVEL_NM",
     "FREQUENCY_WINDOW_S",
@@ -280,8 +281,7 @@ def _claim_5(runs: dict[str, Run]) -> Claim:
             parts.append(f"{name} {sig.replace('_', ' ')}: {ad:.1f} rpm p-p with the dip vs "
                          f"{an:.1f} without ({100 * (ad / an - 1):+.0f}%)")
     clock = []
-    for name, ref in (("tip-in-dip-500", "tip-in-nodip-500"), ("tip-in-dip-1000",
-                                                               "tip-in-traversal-1000")):
+    for name, ref in CLOCK_DIPS:
         ad, an = runs[name].amplitude("turbine_speed"), runs[ref].amplitude("turbine_speed")
         vals[f"{name}.turbine_speed_rpm"] = ad
         clock.append(f"{name} {ad:.1f} vs {an:.1f} rpm ({100 * (ad / an - 1):+.0f}%)")
@@ -315,6 +315,8 @@ DIP_LEVEL_NM, DIP_LENGTH_S = -20.0, 0.1
 #: Seed 3.1.4 by the traversal's phase: each dip against the run without it.
 PHASE_DIPS = (("tip-in-dip-500-phase", "tip-in-nodip-500"),
               ("tip-in-dip-1000-phase", "tip-in-traversal-1000"))
+#: The seed's own dips, timed by its clock (0.10 s / 0.07 s into the ramp): the diagnostic.
+CLOCK_DIPS = (("tip-in-dip-500", "tip-in-nodip-500"), ("tip-in-dip-1000", "tip-in-traversal-1000"))
 
 
 def dip_at(plain: Scenario, start: float, name: str) -> Scenario:

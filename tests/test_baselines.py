@@ -25,20 +25,20 @@ def _ramp(gear: int, rising: bool, rate: float):
         "request": {"points": [[0.0, a], [1.0, a], [end, b], [end + 1.0, b]]}})
 
 
-def _clunk(scenario, controller) -> float:
-    """The harness's own clunk column (``compare``'s metrics row)."""
+def _clunks(scenario, *controllers) -> list[float]:
+    """The harness's own clunk column (``compare``'s metrics row), the ideal built once."""
     ideal = ideal_reference(scenario)
     ref = reference_acceleration(scenario, slipping=ideal.window.final)
-    return metrics_row(run_closed_loop(scenario, controller), ref, None, ideal).metrics[
-        "clunk_rad_s"]
+    return [metrics_row(run_closed_loop(scenario, c), ref, None, ideal).metrics["clunk_rad_s"]
+            for c in controllers]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("gear", range(1, 11))
 @pytest.mark.parametrize(("rising", "rate"), [(True, 300.0), (False, 100.0)])
 def test_lashzone_lowers_clunk_at_every_gear_both_ways(gear, rising, rate):
-    scenario = _ramp(gear, rising, rate)
-    assert _clunk(scenario, LashZone()) < _clunk(scenario, PassThrough())
+    lashzone, none = _clunks(_ramp(gear, rising, rate), LashZone(), PassThrough())
+    assert lashzone < none
 
 
 def test_lashzone_uses_each_directions_band_and_rate():

@@ -9,6 +9,7 @@ import pytest
 
 from torqueshape.experiments.open_loop import simulate_scenario
 from torqueshape.experiments.reproduce import (
+    CLOCK_DIPS,
     DIP_LEVEL_NM,
     PHASE_DIPS,
     SETTINGS,
@@ -127,7 +128,6 @@ def test_delivered_torque_follows_the_request_a_delay_later(claims_and_runs):
     assert np.ptp(delivered[after]) > 1.0
 
 
-_DIP_PAIRS = (("tip-in-dip-500", "tip-in-nodip-500"), ("tip-in-dip-1000", "tip-in-traversal-1000"))
 
 
 def test_seed_claim_5_the_dip_placed_by_the_traversals_phase_lowers_the_oscillation(
@@ -164,7 +164,7 @@ def test_the_seeds_dip_lands_mid_traversal_and_the_jump_back_lands_harder(claims
     transmission on its positive flank, and the torque jumping back onto the ramp lands that
     flank harder than the plain ramp does, at both rates."""
     runs = claims_and_runs[1]
-    for dip, plain in _DIP_PAIRS:
+    for dip, plain in CLOCK_DIPS:
         points = runs[dip].scenario.request_points
         dip_start = next(t for (t, v), (t2, v2) in itertools.pairwise(points)
                          if t2 == t and v2 < v)

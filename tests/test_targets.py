@@ -17,20 +17,15 @@ GOLDEN = Path(__file__).parent / "golden"
 TARGETS = ("clunk_rad_s", "shuffle_dev_p2p_m_s2", "jerk_peak_lp_m_s3", "stalled",
            "overdelivery_nm")
 
-# measured at the commit that recorded tests/golden (torqueshape compare on the scenario);
-# ratios to none's value, overdelivery against its bound max(10 N·m, 5% of the request change)
+# the targets missed on the recorded comparison; each xfail's reason gives the recorded figure
+_OVERDELIVERED = ("tip-in-traversal-500", "tip-in-gear3-500", "tip-in-gear8-500",
+                  "tip-out-traversal-150", "tip-out-gear3-150", "tip-out-gear8-150")
 SHORTFALLS = {
-    ("mpc", "tip-in-gear3-500", "clunk_rad_s"): "−68% against none (target −80%)",
-    ("mpc", "tip-in-traversal-1000", "shuffle_dev_p2p_m_s2"): "−60% (target −70%)",
-    ("pid", "tip-in-gear3-500", "shuffle_dev_p2p_m_s2"): "−51% (target −60%)",
-    **{("mpc", s, "overdelivery_nm"): f"{v} N·m above the ideal (bound {b} N·m)"
-       for s, v, b in (("tip-in-traversal-500", 17.7, 12.5), ("tip-in-gear3-500", 17.5, 12.5),
-                       ("tip-in-gear8-500", 17.8, 12.5), ("tip-out-traversal-150", 20.5, 11.5),
-                       ("tip-out-gear3-150", 17.5, 11.5), ("tip-out-gear8-150", 40.9, 11.5))},
-    **{("pid", s, "overdelivery_nm"): f"{v} N·m above the ideal (bound {b} N·m)"
-       for s, v, b in (("tip-in-traversal-500", 57.6, 12.5), ("tip-in-gear3-500", 83.2, 12.5),
-                       ("tip-in-gear8-500", 45.9, 12.5), ("tip-out-traversal-150", 26.3, 11.5),
-                       ("tip-out-gear3-150", 26.8, 11.5), ("tip-out-gear8-150", 24.7, 11.5))},
+    ("mpc", "tip-in-gear3-500", "clunk_rad_s"),
+    ("mpc", "tip-in-traversal-1000", "shuffle_dev_p2p_m_s2"),
+    ("pid", "tip-in-gear3-500", "shuffle_dev_p2p_m_s2"),
+    *(("mpc", s, "overdelivery_nm") for s in _OVERDELIVERED),
+    *(("pid", s, "overdelivery_nm") for s in _OVERDELIVERED),
 }
 
 
@@ -46,23 +41,39 @@ def _rows() -> dict[tuple[str, str], dict[str, float]]:
 ROWS = _rows()
 
 
+def _bound(scenario: str) -> float:
+    """max(10 N·m, 5% of the request's change) for ``overdelivery_nm``."""
+    _, v = zip(*scenario_by_name(scenario).request_points, strict=True)
+    return overdelivery_bound_nm(abs(v[-1] - v[0]))
+
+
+def _recorded(ctrl: str, scenario: str, metric: str) -> str:
+    """The recorded figure a shortfall's reason states."""
+    m, base = ROWS[(scenario, ctrl)], ROWS[(scenario, "none")]
+    if metric == "overdelivery_nm":
+        return f"{m[metric]:.1f} N·m above the ideal (bound {_bound(scenario):.1f} N·m)"
+    cut = {"clunk_rad_s": "clunk_cut", "shuffle_dev_p2p_m_s2": "shuffle_dev_cut",
+           "jerk_peak_lp_m_s3": "jerk_lp_cut"}[metric]
+    return (f"{m[metric] / base[metric] - 1:+.0%} against none (target "
+            f"{-getattr(DRIVABILITY_TARGETS[ctrl], cut):+.0%})")
+
+
 def _cases():
     for ctrl in DRIVABILITY_TARGETS:
         for scenario in DRIVABILITY_SCENARIOS:
             for metric in TARGETS:
-                why = SHORTFALLS.get((ctrl, scenario, metric))
-                marks = [pytest.mark.xfail(strict=True, raises=AssertionError,
-                                           reason=f"measured {why}")] if why else []
+                short = (ctrl, scenario, metric) in SHORTFALLS
+                marks = [pytest.mark.xfail(
+                    strict=True, raises=AssertionError,
+                    reason=f"recorded: {_recorded(ctrl, scenario, metric)}")] if short else []
                 yield pytest.param(ctrl, scenario, metric, marks=marks,
                                    id=f"{ctrl}-{scenario}-{metric}")
 
 
 @pytest.mark.parametrize(("ctrl", "scenario", "metric"), list(_cases()))
 def test_drivability_target(ctrl, scenario, metric):
-    _, v = zip(*scenario_by_name(scenario).request_points, strict=True)
-    bound = overdelivery_bound_nm(abs(v[-1] - v[0]))
     unmet = DRIVABILITY_TARGETS[ctrl].unmet(ROWS[(scenario, ctrl)], ROWS[(scenario, "none")],
-                                            bound)
+                                            _bound(scenario))
     assert metric not in unmet
 
 
@@ -70,4 +81,4 @@ def test_every_shortfall_names_a_target_case():
     """No stale entry: each listed shortfall is one of the cases above."""
     cases = {(c, s, m) for c in DRIVABILITY_TARGETS for s in DRIVABILITY_SCENARIOS
              for m in TARGETS}
-    assert set(SHORTFALLS) <= cases
+    assert SHORTFALLS <= cases
