@@ -194,15 +194,22 @@ def cmd_compare(args: argparse.Namespace) -> int:
     results, rows, tuning_rows, failures = run_comparison(
         scenarios, names, tuning=args.tuning, settings=settings,
         controller_settings=controller_settings)
+    frontiers = {}
+    if args.frontier:
+        from torqueshape.experiments.frontier import add_frontier_gaps
+
+        frontiers = add_frontier_gaps(rows, scenarios,
+                                      progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     out = Path(args.out)
-    write_outputs(out, results, rows, tuning_rows, args.command_line, failures)
+    write_outputs(out, results, rows, tuning_rows, args.command_line, failures, frontiers)
     for r in rows:
         m = r.metrics
         stalled = "  STALLED" if m.get("stalled", 0.0) > 0 else ""
         print(f"{r.scenario:24s} {r.controller:10s} clunk {m['clunk_rad_s']:6.2f} rad/s  "
               f"jerk {m['jerk_peak_lp_m_s3']:6.1f} m/s³  "
               f"shuffle {m['shuffle_dev_p2p_m_s2']:5.2f} m/s²  "
-              f"loss {m['response_loss_s']:.3f} s  fallbacks {int(m['fallbacks'])}{stalled}")
+              f"loss {m['response_loss_s']:.3f} s  fallbacks {int(m['fallbacks'])}{stalled}"
+              + (f"  frontier gap {m['frontier_gap_s']:.3f} s" if "frontier_gap_s" in m else ""))
     print(f"wrote {out}/summary.md, metrics.csv, metrics.json, overlays and pareto.png")
     for f in failures:
         print(f"error: {f.scenario} × {f.controller} failed: {f.error}", file=sys.stderr)
@@ -213,22 +220,19 @@ def cmd_limits(args: argparse.Namespace) -> int:
     import json
 
     from torqueshape.core.atomic import atomic_write_text
-    from torqueshape.experiments.limits import (
-        check_tip_in,
-        limits_figure,
-        limits_markdown,
-        tip_in_limits,
-    )
+    from torqueshape.experiments.frontier import check_frontier_scenario
+    from torqueshape.experiments.limits import limits_figure, limits_markdown, scenario_limits
     from torqueshape.experiments.plots import save_figure
     from torqueshape.experiments.scenario import load_scenario, scenario_by_name
 
     scenarios = [load_scenario(p) for p in args.scenarios] if args.scenarios else [
-        scenario_by_name(n) for n in ("tip-in-traversal-500", "tip-in-traversal-1000")]
+        scenario_by_name(n) for n in ("tip-in-traversal-500", "tip-out-traversal-150")]
     for s in scenarios:
-        check_tip_in(s)  # before anything runs
-    items = [tip_in_limits(s, progress=lambda msg: print(msg, flush=True)) for s in scenarios]
+        check_frontier_scenario(s)  # before anything runs
+    items = [scenario_limits(s, progress=lambda msg: print(msg, flush=True)) for s in scenarios]
     text = limits_markdown(items, args.command_line)
-    data = json.dumps([i.as_dict() for i in items], indent=2)
+    data = json.dumps([i.as_dict() for i in items], indent=2,
+                      default=lambda v: None if isinstance(v, float) and v != v else float(v))
     fig = limits_figure(items)
     out = Path(args.out)
     atomic_write_text(out / "limits.md", text)
@@ -294,6 +298,9 @@ def _add_run_commands(sub) -> None:
                     help="also run each tunable controller at its tuning levels (tuning.csv, "
                          "pareto.png)")
     sp.add_argument("--period", type=float, default=0.01, help="controller period [s]")
+    sp.add_argument("--frontier", action="store_true",
+                    help="also trace each scenario's physical frontier and add frontier_gap_s "
+                         "to every row (minutes per scenario; frontier.json, pareto.png)")
     _controller_settings_option(sp)
     sp.set_defaults(func=cmd_compare)
 
@@ -304,9 +311,11 @@ def _add_run_commands(sub) -> None:
 
 def _add_design_commands(sub) -> None:
     """limits, pid-design, reduce, mpc-codegen."""
-    sp = sub.add_parser("limits", help="fastest traversal and shuffle floor of tip-ins")
+    sp = sub.add_parser("limits", help="the physical frontier of tip-ins and tip-outs, and "
+                                       "each controller's gap to it")
     sp.add_argument("scenarios", nargs="*",
-                    help="tip-in scenario TOML files (default: the seed traversal tip-ins)")
+                    help="scenario TOML files, each a request that changes once (default: the "
+                         "seed's 500 N·m/s traversal tip-in and its tip-out)")
     _out(sp)
     sp.set_defaults(func=cmd_limits)
 

@@ -198,7 +198,8 @@ def _rank_key(r: Row) -> tuple:
 def _cell(r: Row, base: Row | None, k: str) -> str:
     v = r.metrics.get(k, math.nan)
     cell = _fmt(v)
-    if base is not None and r is not base and k not in ("fallbacks", "stalled", "impacts"):
+    if base is not None and r is not base and k not in ("fallbacks", "stalled", "impacts",
+                                                         "frontier_gap_s"):
         b = base.metrics.get(k, math.nan)
         if b and not math.isnan(b) and not math.isnan(v):
             cell += f" ({100 * (v / b - 1):+.0f}%)"
@@ -219,17 +220,19 @@ def summary_markdown(rows: list[Row], command: str = "torqueshape compare",
     if failures:
         out += ["## Failed runs", "", "| scenario | controller | error |", "|---|---|---|"]
         out += [f"| {f.scenario} | {f.controller} | {f.error} |" for f in failures] + [""]
+    shown = HEADLINE + (("frontier_gap_s",) if any("frontier_gap_s" in r.metrics for r in rows)
+                        else ())
     for scn in dict.fromkeys(r.scenario for r in rows):
         rs = sorted((r for r in rows if r.scenario == scn), key=_rank_key)
         base = next((r for r in rs if r.controller == "none"), None)
-        out += [f"## {scn}", "", "| rank | controller | sensors | " + " | ".join(HEADLINE) + " |",
-                "|" + "---|" * (3 + len(HEADLINE))]
+        out += [f"## {scn}", "", "| rank | controller | sensors | " + " | ".join(shown) + " |",
+                "|" + "---|" * (3 + len(shown))]
         for i, r in enumerate(rs, 1):
             rank = f"{i} **stalled**" if r.metrics.get("stalled", 0.0) > 0 else str(i)
             sensors = ("*reference*: " if r.measurement.startswith("oracle") else "") + \
                 r.measurement
             out.append(f"| {rank} | {r.description} | {sensors} | "
-                       + " | ".join(_cell(r, base, k) for k in HEADLINE) + " |")
+                       + " | ".join(_cell(r, base, k) for k in shown) + " |")
         out.append("")
     return "\n".join(out)
 
@@ -238,6 +241,8 @@ def rows_csv(rows: list[Row]) -> str:
     buf = io.StringIO()
     fields = ["scenario", "controller", "description", "measurement", "aggressiveness",
               *METRIC_NAMES, *DEVIATION_METRICS]
+    if any("frontier_gap_s" in r.metrics for r in rows):
+        fields.append("frontier_gap_s")
     w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
     w.writeheader()
     for r in rows:
@@ -274,7 +279,9 @@ def overlay_figure(scn: str, results: dict[tuple[str, str], ClosedLoopResult]):
     return fig
 
 
-def pareto_figure(rows: list[Row], tuning_rows: list[Row]):
+def pareto_figure(rows: list[Row], tuning_rows: list[Row], frontiers: Mapping | None = None):
+    """Per scenario, clunk against response loss: each row, each tuning sweep, and with
+    ``frontiers`` the frontier's Pareto points (an upper estimate of the least loss)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -292,6 +299,13 @@ def pareto_figure(rows: list[Row], tuning_rows: list[Row]):
                 ax.plot(r.metrics["response_loss_s"], r.metrics["clunk_rad_s"], "k*", ms=10)
                 ax.annotate(r.controller, (r.metrics["response_loss_s"], r.metrics["clunk_rad_s"]),
                             textcoords="offset points", xytext=(4, 4), fontsize=8)
+        front = (frontiers or {}).get(scn)
+        if front is not None:
+            par = [(p.replayed["response_loss_s"], p.replayed["clunk_rad_s"])
+                   for p in front.pareto()]
+            if par:
+                ax.plot(*zip(*sorted(par), strict=True), "k--", lw=1,
+                        label="frontier (upper estimate)")
         ax.set_xlabel("response loss against the ideal truck [s]")
         ax.set_ylabel("clunk [rad/s]")
         ax.set_title(scn)
@@ -304,9 +318,11 @@ def pareto_figure(rows: list[Row], tuning_rows: list[Row]):
 
 def write_outputs(out: Path, results, rows: list[Row], tuning_rows: list[Row],
                   command: str = "torqueshape compare",
-                  failures: list[RunFailure] = ()) -> None:
+                  failures: list[RunFailure] = (), frontiers: Mapping | None = None) -> None:
     """Render everything first, then write each file atomically; failed runs are listed in
-    ``summary.md`` and ``metrics.json``."""
+    ``summary.md`` and ``metrics.json``. ``frontiers`` (``compare --frontier``: scenario name
+    → :class:`~torqueshape.experiments.frontier.Frontier`) go to ``frontier.json`` and
+    ``pareto.png``."""
     summary = summary_markdown(rows, command, failures)
     doc = {"runs": [r.flat() for r in rows], "tuning": [r.flat() for r in tuning_rows]}
     if failures:
@@ -317,11 +333,15 @@ def write_outputs(out: Path, results, rows: list[Row], tuning_rows: list[Row],
     metrics_csv = rows_csv(rows)
     figures = {f"overlay_{s}.png": overlay_figure(s, results)
                for s in dict.fromkeys(r.scenario for r in rows)}
-    figures["pareto.png"] = pareto_figure(rows, tuning_rows)
+    figures["pareto.png"] = pareto_figure(rows, tuning_rows, frontiers or {})
     atomic_write_text(out / "metrics.csv", metrics_csv)
     atomic_write_text(out / "metrics.json", metrics_json)
     if tuning_rows:
         atomic_write_text(out / "tuning.csv", rows_csv(tuning_rows))
+    if frontiers:
+        atomic_write_text(out / "frontier.json", json.dumps(
+            {k: f.as_dict() for k, f in frontiers.items()}, indent=2,
+            default=lambda v: None if isinstance(v, float) and math.isnan(v) else float(v)))
     atomic_write_text(out / "summary.md", summary)
     for name, fig in figures.items():
         save_figure(fig, out / name)
