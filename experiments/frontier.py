@@ -95,6 +95,7 @@ _PENALTY = 1e3  # ρ per unit of slack, against a loss of order 0.1 s
 # per slack: shuffle [m/s²], overdelivery [N·m], surge [m/s²], landing [rad/s], contact [N·m]
 _WEIGHTS = np.array([1.0, 0.01, 1.0, 0.1, 0.01])
 _CONTACT_MARGIN = 10.0  # N·m of twist torque kept in the end contact
+_HOLD = 1.0  # N·m of twist torque on the start flank until 10 ms before the leave
 _CONTACT_SETTLE = 0.05  # s after the last landing before the margin applies
 _TAIL = 1.0  # s simulated past W_e, the last command held, so the zero-phase filters see it
 _SEARCH_BUDGET = 40  # LPs per search: the frontier is an upper estimate either way
@@ -477,6 +478,15 @@ def _solve_schedule(pb: FrontierProblem, breaks: tuple[int, ...], clunk: float,
         lo_v = np.where(late, a + margin, lo_v)
     else:
         hi_v = np.where(late, -a - margin, hi_v)
+    if breaks:
+        # the start flank pressed by _HOLD until just before the leave: φ may not hover at
+        # the flank at zero force, where the hybrid model's mode is a rounding error
+        early = js < breaks[0] - 10
+        hold = _HOLD / L.stiffness
+        if pb.regions[0] == "negative":
+            hi_v = np.where(early, -a - hold, hi_v)
+        else:
+            lo_v = np.where(early, a + hold, lo_v)
     # in N·m of twist torque, k·φ, so every row is of order one
     k = L.stiffness
     P0, Pu = k * X0[js, PHI], k * Xu[js, PHI]

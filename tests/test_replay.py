@@ -26,5 +26,5 @@ def test_a_replay_of_a_runs_commands_is_the_run():
 
 
 def test_an_empty_replay_is_refused():
-    with pytest.raises(ParameterError, match="replay.commands"):
+    with pytest.raises(ParameterError, match=r"replay\.commands"):
         CommandReplay([])
