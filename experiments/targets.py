@@ -1,13 +1,14 @@
 """The controllers' acceptance targets against `none`, defined once.
 
-A target is met when, on the same scenario, the controller's clunk, shuffle and jerk peak are
-at most (1 − cut) × `none`'s and its response time at most `none`'s plus the allowance. The
-tests and ``torqueshape limits`` read them here.
+:data:`DRIVABILITY_TARGETS` are the targets, on the metrics measured against the ideal truck.
+:data:`TARGETS` keep the cuts on the older columns (clunk, ``shuffle_p2p_m_s2``,
+``jerk_peak_m_s3``) as regression checks; their response-time allowance is retired (the old
+``response_time_s`` could be met on a clunk spike, faster than a lash-free truck).
 
->>> TARGETS["pid"].unmet({"clunk_rad_s": 1.0, "response_time_s": 0.6},
-...                      {"clunk_rad_s": 3.0, "response_time_s": 0.4},
-...                      ("clunk_rad_s", "response_time_s"))
-['response_time_s']
+>>> TARGETS["pid"].unmet({"clunk_rad_s": 1.0, "shuffle_p2p_m_s2": 0.5},
+...                      {"clunk_rad_s": 3.0, "shuffle_p2p_m_s2": 1.0},
+...                      ("clunk_rad_s", "shuffle_p2p_m_s2"))
+['shuffle_p2p_m_s2']
 """
 
 from __future__ import annotations
@@ -24,18 +25,17 @@ __all__ = [
     "Targets",
 ]
 
-ALL_METRICS = ("clunk_rad_s", "shuffle_p2p_m_s2", "jerk_peak_m_s3", "response_time_s")
+ALL_METRICS = ("clunk_rad_s", "shuffle_p2p_m_s2", "jerk_peak_m_s3")
 
 
 @dataclass(frozen=True)
 class Targets:
-    """One controller's bounds against `none`: the fraction of each metric it must remove,
-    and how much later it may respond [s]."""
+    """One controller's bounds against `none` on the older columns: the fraction of each
+    metric it must remove."""
 
     clunk_cut: float
     shuffle_cut: float
     jerk_cut: float
-    response_allowance_s: float
 
     def bound(self, metric: str) -> float:
         """The largest allowed ratio to `none`'s value of ``metric``."""
@@ -47,19 +47,12 @@ class Targets:
               metrics: tuple[str, ...] = ALL_METRICS) -> list[str]:
         """The metrics among ``metrics`` of a run (``m``) outside their bound against `none`'s
         (``base``), in the order given."""
-        out = []
-        for k in metrics:
-            if k == "response_time_s":
-                if m[k] > base[k] + self.response_allowance_s:
-                    out.append(k)
-            elif m[k] > self.bound(k) * base[k]:
-                out.append(k)
-        return out
+        return [k for k in metrics if m[k] > self.bound(k) * base[k]]
 
 
 TARGETS: dict[str, Targets] = {
-    "mpc": Targets(clunk_cut=0.8, shuffle_cut=0.7, jerk_cut=0.6, response_allowance_s=0.10),
-    "pid": Targets(clunk_cut=0.5, shuffle_cut=0.6, jerk_cut=0.4, response_allowance_s=0.15),
+    "mpc": Targets(clunk_cut=0.8, shuffle_cut=0.7, jerk_cut=0.6),
+    "pid": Targets(clunk_cut=0.5, shuffle_cut=0.6, jerk_cut=0.4),
 }
 
 
@@ -69,7 +62,7 @@ class DrivabilityTargets:
     truck (``experiments/deviation.py``): the fraction of clunk, deviation shuffle and
     filtered jerk peak it must remove, never stalled, overdelivery within
     :func:`~torqueshape.experiments.deviation.overdelivery_bound_nm`, and its largest
-    ``frontier_gap_s`` [s] (not measured until the frontier is re-posed on these metrics)."""
+    ``frontier_gap_s`` [s] (``torqueshape limits``, ``compare --frontier``)."""
 
     clunk_cut: float
     shuffle_dev_cut: float
@@ -87,6 +80,9 @@ class DrivabilityTargets:
             out.append("stalled")
         if m["overdelivery_nm"] > overdelivery_bound:
             out.append("overdelivery_nm")
+        # NaN (no frontier point within the run's own clunk and shuffle) is not met either
+        if "frontier_gap_s" in m and not m["frontier_gap_s"] <= self.frontier_gap_s:
+            out.append("frontier_gap_s")
         return out
 
 

@@ -9,7 +9,9 @@ commit that produced it:
   overlays, ``pareto.png``);
 - ``library/``: every controller on the scenario library (``experiments/scenarios/library/``:
   3rd/8th tip-outs, a pedal tap, three tip-ins in a row, towing, a slipping clutch);
-- ``limits/``: what physics allows on the seed tip-ins (``limits.md``, ``limits.png``);
+- ``limits/tip-ins/``, ``limits/tip-outs/``: what physics allows on the drivability targets
+  scenarios (``experiments/targets.py``): each one's frontier and the MPC's and the PID's
+  ``frontier_gap_s`` (``limits.md``, ``limits.json``, ``limits.png``; about an hour);
 - ``reproduce/``: the seed's Chapter 3 claims (``report.md``, figures);
 - ``pid-design.md``: the PID's gains and margins in every gear.
 """
@@ -28,11 +30,18 @@ from torqueshape.experiments.cli import main as cli
 SCENARIOS = [f"experiments/scenarios/{name}.toml" for name in (
     "seed-3.1.2.2-tip-in-traversal-500", "seed-3.1.3.1-tip-in-traversal-1000",
     "seed-3.1.2.1-tip-out-traversal-150", "tip-in-gear3-500", "tip-in-gear8-500")]
+LIMITS_TIP_INS = [f"experiments/scenarios/{name}.toml" for name in (
+    "seed-3.1.2.2-tip-in-traversal-500", "tip-in-gear3-500", "tip-in-gear8-500",
+    "seed-3.1.3.1-tip-in-traversal-1000")]
+LIMITS_TIP_OUTS = ["experiments/scenarios/seed-3.1.2.1-tip-out-traversal-150.toml",
+                   "experiments/scenarios/library/tip-out-gear3-150.toml",
+                   "experiments/scenarios/library/tip-out-gear8-150.toml"]
 RUNS = [
     ["compare", *SCENARIOS, "--tuning", "--out", "reports/compare"],
     ["compare", *sorted(str(p) for p in Path("experiments/scenarios/library").glob("*.toml")),
      "--out", "reports/library"],
-    ["limits", "--out", "reports/limits"],
+    ["limits", *LIMITS_TIP_INS, "--out", "reports/limits/tip-ins"],
+    ["limits", *LIMITS_TIP_OUTS, "--out", "reports/limits/tip-outs"],
     ["reproduce", "--out", "reports/reproduce"],
 ]
 

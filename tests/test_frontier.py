@@ -166,3 +166,37 @@ def test_a_recorded_frontier_point_replays_to_its_recorded_figures():
     got = F.replay_metrics(pb.scenario, [pb.u_before] * pb.k_change + p["commands"], pb.ideal)
     for k, v in p["replayed"].items():
         assert got[k] == pytest.approx(v, rel=1e-6, abs=1e-9), k
+
+
+@pytest.mark.slow
+def test_compare_frontier_writes_the_gap_of_every_row(tmp_path):
+    """``compare --frontier`` on a tip-in that stays in contact (no schedule to search) and on
+    a pedal tap (no frontier): frontier.json for the one, NaN gaps for the other, the column
+    in metrics.csv and summary.md, and a gap that is the row's loss minus the frontier's."""
+    import csv
+
+    from torqueshape.experiments.cli import main
+    from torqueshape.experiments.scenario import SCENARIO_DIR
+
+    out = tmp_path / "cmp"
+    files = [str(SCENARIO_DIR / "seed-3.1.1.2-tip-in-positive-500.toml"),
+             str(LIBRARY_DIR / "pedal-tap-gear5-500.toml")]
+    assert main(["compare", *files, "--controllers", "none,mpc", "--frontier",
+                 "--out", str(out)]) == 0
+    fronts = json.loads((out / "frontier.json").read_text())
+    assert list(fronts) == ["tip-in-positive-500"]
+    rows = {(r["scenario"], r["controller"]): r
+            for r in csv.DictReader(open(out / "metrics.csv", newline=""))}
+    assert all(math.isnan(float(rows[("pedal-tap-gear5-500", c)]["frontier_gap_s"]))
+               for c in ("none", "mpc"))
+    points = [F.FrontierPoint(**{k: p[k] for k in ("clunk_bound", "shuffle_bound",
+                                                   "model_loss_s", "model_violation")},
+                              breaks=(), schedule_s=(), commands=(), replayed=p["replayed"])
+              for p in fronts["tip-in-positive-500"]["points"]]
+    front = F.Frontier("tip-in-positive-500", {}, tuple(points))
+    mpc = {k: float(v) for k, v in rows[("tip-in-positive-500", "mpc")].items()
+           if k in ("response_loss_s", "clunk_rad_s", "shuffle_dev_p2p_m_s2", "frontier_gap_s")}
+    want = F.frontier_gap(mpc, front)
+    assert math.isfinite(want)
+    assert mpc["frontier_gap_s"] == pytest.approx(want, abs=1e-6)
+    assert "frontier_gap_s" in (out / "summary.md").read_text()

@@ -1,6 +1,7 @@
 """The golden outputs (``tests/golden/``): every shipped scenario through ``compare`` with its
-tuning levels, the scenario library through ``compare``, ``limits``, ``reproduce`` and
-``pid-design``, against what was recorded.
+tuning levels, the scenario library through ``compare``, ``reproduce`` and ``pid-design``,
+against what was recorded. (``limits.json``, an hour to record, is pinned by
+``tests/test_frontier.py``: a recorded point replayed, one re-solved.)
 
 A refactoring leaves every figure identical; a change that moves one re-records the files
 (``python tests/golden/record.py``) in the same commit and says why in ``CHANGELOG.md``.
@@ -19,7 +20,7 @@ import math
 from pathlib import Path
 
 import pytest
-from golden.record import LIBRARY, LIMITS_SCENARIOS, SCENARIOS
+from golden.record import LIBRARY, SCENARIOS
 
 from torqueshape.experiments.cli import main
 
@@ -94,15 +95,6 @@ def test_every_controller_runs_every_library_case_without_a_stall_as_recorded(fi
                 for r in json.loads((out / "metrics.json").read_text())["runs"]],
                [{k: v for k, v in r.items() if k not in WALL_CLOCK}
                 for r in golden["runs"] if r["scenario"] == name])
-
-
-@pytest.mark.parametrize("file", LIMITS_SCENARIOS)
-def test_limits_match_the_golden_json(file, tmp_path):
-    assert main(["limits", str(SCENARIOS / file), "--out", str(tmp_path)]) == 0
-    ours = json.loads((tmp_path / "limits.json").read_text())
-    golden = json.loads((GOLDEN / "limits.json").read_text())
-    (want,) = [g for g in golden if g["scenario"] == _scenario_name(file)]
-    _same_json(ours, [want])
 
 
 def test_reproduce_matches_the_golden_claims(tmp_path):

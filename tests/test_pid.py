@@ -151,7 +151,7 @@ def _targets(name):
     return res, m, base
 
 
-# the issue's bounds against `none`: a fraction of its figure, or (response) seconds over it
+# the older columns' bounds against `none`: a fraction of its figure
 def _unmet(m, base, *metrics):
     """The metrics among ``metrics`` outside the PID's target against `none`."""
     return TARGETS["pid"].unmet(m, base, metrics)
@@ -162,15 +162,15 @@ _ALL = ALL_METRICS
 
 @pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-traversal-1000"])
 def test_seed_tip_ins_meet_every_target(name):
-    """Clunk −50%, shuffle −60%, jerk −40%, response within 150 ms of `none`, no fallback."""
+    """Clunk −50%, shuffle −60%, jerk −40% (the older columns), no fallback."""
     res, m, base = _targets(name)
     assert _unmet(m, base, *_ALL) == []
     assert res.fallbacks == 0
 
 
 def test_tip_out_meets_every_target():
-    """The seed's traversal tip-out, the mirror of the tip-in acceptance: clunk, shuffle, jerk
-    and response against `none`, no fallback."""
+    """The seed's traversal tip-out, the mirror of the tip-in acceptance: clunk, shuffle
+    and jerk against `none`, no fallback."""
     res, m, base = _targets("tip-out-traversal-150")
     assert _unmet(m, base, *_ALL) == []
     assert res.fallbacks == 0
@@ -185,7 +185,7 @@ def test_third_gear_meets_every_target():
 
 
 def test_eighth_gear_meets_clunk_shuffle_and_jerk():
-    """Clunk −50%, shuffle −60%, jerk −40% (the response: docs/pid.md, 'Open defects')."""
+    """Clunk −50%, shuffle −60%, jerk −40%."""
     _, m, base = _targets("tip-in-gear8-500")
     assert _unmet(m, base, "clunk_rad_s", "shuffle_p2p_m_s2", "jerk_peak_m_s3") == []
 

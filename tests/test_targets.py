@@ -1,10 +1,13 @@
 """The drivability targets (issue 19) on the recorded comparison (``tests/golden/``, which
-``test_golden.py`` pins to the code, figure for figure): every target a controller meets on
-each target scenario is a test; each shortfall is a strict xfail with its measured figure."""
+``test_golden.py`` pins to the code, figure for figure) and the recorded frontier gaps
+(``tests/golden/limits.json``, pinned by ``test_frontier.py``): every target a controller
+meets on each target scenario is a test; each shortfall is a strict xfail with its measured
+figure."""
 
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import pytest
@@ -35,6 +38,14 @@ def _rows() -> dict[tuple[str, str], dict[str, float]]:
         with open(GOLDEN / name, newline="") as fh:
             for r in csv.DictReader(fh):
                 out[(r["scenario"], r["controller"])] = {k: float(r[k]) for k in TARGETS}
+    for item in json.loads((GOLDEN / "limits.json").read_text()):
+        scenario = item["frontier"]["scenario"]
+        for ctrl, m in item["measured"].items():
+            # the limits run measures the same rows as the comparison: the same figures
+            for k in ("clunk_rad_s", "shuffle_dev_p2p_m_s2"):
+                assert abs(m[k] - out[(scenario, ctrl)][k]) <= 1e-5 * max(1.0, abs(m[k])), k
+            gap = m["frontier_gap_s"]
+            out[(scenario, ctrl)]["frontier_gap_s"] = float("nan") if gap is None else gap
     return out
 
 
@@ -52,6 +63,11 @@ def _recorded(ctrl: str, scenario: str, metric: str) -> str:
     m, base = ROWS[(scenario, ctrl)], ROWS[(scenario, "none")]
     if metric == "overdelivery_nm":
         return f"{m[metric]:.1f} N·m above the ideal (bound {_bound(scenario):.1f} N·m)"
+    if metric == "frontier_gap_s":
+        bound = DRIVABILITY_TARGETS[ctrl].frontier_gap_s
+        gap = m[metric]
+        return (f"{gap * 1e3:.0f} ms behind the frontier (target {bound * 1e3:.0f} ms)"
+                if gap == gap else "no frontier point within its own clunk and shuffle")
     cut = {"clunk_rad_s": "clunk_cut", "shuffle_dev_p2p_m_s2": "shuffle_dev_cut",
            "jerk_peak_lp_m_s3": "jerk_lp_cut"}[metric]
     return (f"{m[metric] / base[metric] - 1:+.0%} against none (target "
@@ -61,7 +77,7 @@ def _recorded(ctrl: str, scenario: str, metric: str) -> str:
 def _cases():
     for ctrl in DRIVABILITY_TARGETS:
         for scenario in DRIVABILITY_SCENARIOS:
-            for metric in TARGETS:
+            for metric in (*TARGETS, "frontier_gap_s"):
                 short = (ctrl, scenario, metric) in SHORTFALLS
                 marks = [pytest.mark.xfail(
                     strict=True, raises=AssertionError,
@@ -80,5 +96,5 @@ def test_drivability_target(ctrl, scenario, metric):
 def test_every_shortfall_names_a_target_case():
     """No stale entry: each listed shortfall is one of the cases above."""
     cases = {(c, s, m) for c in DRIVABILITY_TARGETS for s in DRIVABILITY_SCENARIOS
-             for m in TARGETS}
+             for m in (*TARGETS, "frontier_gap_s")}
     assert SHORTFALLS <= cases

@@ -1,4 +1,5 @@
-"""Re-record the golden outputs: ``python tests/golden/record.py`` (about 6 minutes).
+"""Re-record the golden outputs: ``python tests/golden/record.py`` (about 8 minutes), and with
+``--limits`` the frontier too (about an hour on 2 cores).
 
 Each file here is what one command wrote (or printed), on every shipped scenario:
 
@@ -8,11 +9,15 @@ Each file here is what one command wrote (or printed), on every shipped scenario
 - ``library-metrics.csv``, ``library-metrics.json``: ``torqueshape compare
   experiments/scenarios/library/*.toml`` (every registered controller, no tuning levels: the
   library checks that every controller runs every case, without a stall);
-- ``limits.json``: ``torqueshape limits`` on the 1000 N·m/s seed tip-in;
+- ``limits.json`` (``--limits``): ``torqueshape limits`` on the drivability targets
+  scenarios (``reports/regenerate.py``'s two runs, their lists joined): each frontier and the
+  MPC's and the PID's ``frontier_gap_s``. ``tests/test_targets.py`` reads the gaps, and
+  ``tests/test_frontier.py`` replays a recorded point and re-solves one;
 - ``claims.json``: ``torqueshape reproduce``;
 - ``pid-design.txt``: ``torqueshape pid-design --gear all``.
 
-``tests/test_golden.py`` runs the same commands and compares, timing columns aside. A change
+``tests/test_golden.py`` runs the same commands (but ``limits``) and compares, timing columns
+aside. A change
 that moves a figure re-records these in the same commit and says why in ``CHANGELOG.md``.
 """
 
@@ -28,13 +33,30 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 SCENARIOS = HERE.parents[1] / "experiments" / "scenarios"
 LIBRARY = SCENARIOS / "library"
-# the 1000 N·m/s seed tip-in: every part of the report (traversals, floors, both controllers'
-# best rises) in one run; each limits run takes minutes, and test_limits covers the 500 N·m/s
-LIMITS_SCENARIOS = ("seed-3.1.3.1-tip-in-traversal-1000.toml",)
+
+
+def record_limits(cli, out: Path) -> None:
+    """The two ``limits`` runs of ``reports/regenerate.py``, joined into ``limits.json``."""
+    import json
+
+    sys.path.insert(0, str(HERE.parents[1] / "reports"))
+    from regenerate import LIMITS_TIP_INS, LIMITS_TIP_OUTS
+
+    root = HERE.parents[1]
+    items = []
+    for name, files in (("tip-ins", LIMITS_TIP_INS), ("tip-outs", LIMITS_TIP_OUTS)):
+        assert cli(["limits", *(str(root / f) for f in files), "--out",
+                    str(out / name)]) == 0
+        items += json.loads((out / name / "limits.json").read_text())
+    (HERE / "limits.json").write_text(json.dumps(items, indent=2) + "\n")
 
 
 def main() -> int:
     from torqueshape.experiments.cli import main as cli
+
+    if "--limits" in sys.argv[1:]:
+        with tempfile.TemporaryDirectory() as tmp:
+            record_limits(cli, Path(tmp))
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
@@ -44,14 +66,11 @@ def main() -> int:
         assert cli(["compare", *library, "--out", str(out / "library")]) == 0
         for name in ("metrics.csv", "metrics.json"):
             shutil.copyfile(out / "library" / name, HERE / f"library-{name}")
-        assert cli(["limits", *(str(SCENARIOS / s) for s in LIMITS_SCENARIOS),
-                    "--out", str(out / "limits")]) == 0
         cli(["reproduce", "--out", str(out / "reproduce")])  # exit 1 while a claim fails
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf):
             assert cli(["pid-design", "--gear", "all"]) == 0
         for src in ("compare/metrics.csv", "compare/metrics.json", "compare/tuning.csv",
-                    "limits/limits.json",
                     "reproduce/claims.json"):
             shutil.copyfile(out / src, HERE / Path(src).name)
         (HERE / "pid-design.txt").write_text(buf.getvalue())
