@@ -99,7 +99,7 @@ _HOLD = 1.0  # N·m of twist torque on the start flank until 10 ms before the le
 _CONTACT_SETTLE = 0.05  # s after the last landing before the margin applies
 _TAIL = 1.0  # s simulated past W_e, the last command held, so the zero-phase filters see it
 _SEARCH_BUDGET = 40  # LPs per search: the frontier is an upper estimate either way
-_CORRECTIONS = 1  # re-solves with the bounds tightened by the plant's excess
+_CORRECTIONS = 2  # re-solves with the bounds tightened by the plant's excess
 # a command per period for 0.8 s from 0.3 s before the ideal's torque changes sign, per 50 ms
 # before and after
 _FINE_S, _BLOCK_S, _LEAD_S = 0.8, 0.05, 0.3
@@ -624,12 +624,16 @@ class FrontierPoint:
     schedule_s: tuple[float, ...]  # when φ entered each next region, after t_c [s]
     commands: tuple[float, ...]  # from t_c, one per period [N·m]
     replayed: dict[str, float]
+    label: str = "optimized"  # or "request": the unshaped request itself, `none`'s run
 
     def as_dict(self) -> dict:
-        return {"clunk_bound": self.clunk_bound, "shuffle_bound": self.shuffle_bound,
-                "model_loss_s": self.model_loss_s, "model_violation": self.model_violation,
-                "schedule_s": list(self.schedule_s), "replayed": self.replayed,
-                "commands": list(self.commands)}
+        def num(v: float) -> float | None:  # JSON has no inf or NaN
+            return v if math.isfinite(v) else None
+
+        return {"label": self.label, "clunk_bound": num(self.clunk_bound),
+                "shuffle_bound": num(self.shuffle_bound), "model_loss_s": num(self.model_loss_s),
+                "model_violation": self.model_violation, "schedule_s": list(self.schedule_s),
+                "replayed": self.replayed, "commands": list(self.commands)}
 
 
 def replay_metrics(scenario: Scenario, commands: list[float] | None,
@@ -772,7 +776,19 @@ def frontier(scenario: Scenario, grid=FRONTIER_GRID, targets=(),
         for p in new:
             report(p)
         points += new
+    points.append(_request_point(pb))
     return Frontier(scenario.name, {k: float(n[k]) for k in FRONTIER_METRICS}, tuple(points))
+
+
+def _request_point(pb: FrontierProblem) -> FrontierPoint:
+    """The unshaped request is a command sequence too (`none`'s run): within the overdelivery
+    bound, at `none`'s surge, so a candidate like any other; it is what the frontier gives at
+    `none`'s own figures."""
+    t = (pb.k_change + np.arange(pb.n_free)) * pb.period
+    request = pb.scenario.request()
+    commands = tuple(float(request(tk)) for tk in t)
+    return FrontierPoint(math.inf, math.inf, math.nan, 0.0, (), (), commands,
+                         {k: float(pb.none[k]) for k in FRONTIER_METRICS}, label="request")
 
 
 def frontier_gap(row_metrics: dict[str, float], front: Frontier) -> float:

@@ -274,8 +274,9 @@ def limits_markdown(items: list[ScenarioLimits], command: str = "torqueshape lim
                   "|---|---|---|---|---|---|---|---|---|"]
         for p in sorted(fr.points, key=lambda p: p.replayed["clunk_rad_s"]):
             r = p.replayed
-            lines.append(f"| {p.clunk_bound:.2f} | {p.shuffle_bound:.2f} | "
-                         f"{_f(p.model_loss_s)} | " + " | ".join(
+            posed = ("the request itself | — | —" if p.label == "request" else
+                     f"{p.clunk_bound:.2f} | {p.shuffle_bound:.2f} | {_f(p.model_loss_s)}")
+            lines.append(f"| {posed} | " + " | ".join(
                              _f(r[k], ".2f" if k != "response_loss_s" else ".3f")
                              for k in _SHOWN) + f" | {'yes' if id(p) in pareto else ''} |")
         lines += ["", ("| controller | clunk [rad/s] | shuffle dev [m/s²] | response loss [s] "

@@ -200,3 +200,25 @@ def test_compare_frontier_writes_the_gap_of_every_row(tmp_path):
     assert math.isfinite(want)
     assert mpc["frontier_gap_s"] == pytest.approx(want, abs=1e-6)
     assert "frontier_gap_s" in (out / "summary.md").read_text()
+    # the request itself is one of the frontier's candidates: `none` is on its own frontier
+    assert [p["label"] for p in fronts["tip-in-positive-500"]["points"]][-1] == "request"
+    assert float(rows[("tip-in-positive-500", "none")]["frontier_gap_s"]) == pytest.approx(0.0)
+
+
+@pytest.mark.slow
+def test_the_first_recorded_frontier_point_is_what_the_search_finds_again():
+    """The search is deterministic: the seed tip-in's first grid point, solved again from the
+    same starts at the same bounds, gives the recorded schedule, commands and plant figures."""
+    item = next(i for i in _recorded() if i["frontier"]["scenario"] == "tip-in-traversal-500")
+    rec = item["frontier"]
+    p = rec["points"][0]
+    pb = F.frontier_problem(scenario_by_name("tip-in-traversal-500"), none=rec["none"])
+    fc, fs = F.FRONTIER_GRID[0]
+    assert p["clunk_bound"] == pytest.approx(fc * rec["none"]["clunk_rad_s"], rel=1e-12)
+    assert p["shuffle_bound"] == pytest.approx(fs * rec["none"]["shuffle_dev_p2p_m_s2"],
+                                               rel=1e-12)
+    got = F.frontier_point(pb, p["clunk_bound"], p["shuffle_bound"])
+    assert got.schedule_s == pytest.approx(tuple(p["schedule_s"]), abs=1e-9)
+    np.testing.assert_allclose(got.commands, p["commands"], atol=1e-6)
+    for k, v in p["replayed"].items():
+        assert got.replayed[k] == pytest.approx(v, rel=1e-6, abs=1e-9), k
