@@ -408,60 +408,68 @@ class _Solution:
     pressure: tuple[float, ...]  # per break: > 0 it would rather come later, < 0 earlier
 
 
-def _solve_schedule(pb: FrontierProblem, breaks: tuple[int, ...], clunk: float,
-                    shuffle: float, shift: int, stride: int = 1) -> _Solution | None:
-    """The LP of the module docstring for one schedule; None when its regions are infeasible.
-    ``stride`` > 1 keeps every stride-th metric sample and region row (the search's coarse
-    LP; the loss is then summed at stride·Δt)."""
-    from scipy.optimize import linprog
+class _Rows:
+    """The LP's inequality rows, A·v ≤ b, over v = (u, e, μ, σ_S, σ_b, σ_g, σ_v, σ_c)."""
 
-    seq, X0, Xu = _condense(pb, breaks)
-    a0, Au, T0, Tu = _acceleration_rows(pb, seq, X0, Xu)
-    s, nu = pb.sign, pb.n_var
-    win = np.flatnonzero(pb.in_window)[::stride]
-    nw = win.size
-    dt = pb.metric_step * stride
-    change = abs(pb.ideal.window.change)
-    # variables: u (nu), e (nw), μ, σ_S, σ_b, σ_g, σ_v, σ_c
-    nv = nu + nw + 6
-    iS, ib, ig, iv, ic = (nu + nw + i for i in range(1, 6))
-    rows, rhs = [], []
+    def __init__(self, nu: int, nw: int) -> None:
+        self.nu, self.nw, self.nv = nu, nw, nu + nw + 6
+        self.mu = nu + nw
+        self.iS, self.ib, self.ig, self.iv, self.ic = (nu + nw + i for i in range(1, 6))
+        self.rows: list[np.ndarray] = []
+        self.rhs: list[np.ndarray] = []
 
-    def add(block_u: np.ndarray, const: np.ndarray, extra: dict[int, float] | None = None,
-            e_diag: float = 0.0):
-        """block_u·u + const + Σ extra + e_diag·e_i ≤ 0, one row per line of block_u."""
-        R = np.zeros((block_u.shape[0], nv))
-        R[:, :nu] = block_u
-        for col, v in (extra or {}).items():
-            R[:, col] = v
+    @property
+    def count(self) -> int:
+        return sum(r.shape[0] for r in self.rows)
+
+    def add(self, block_u: np.ndarray, const: np.ndarray, extra: dict | None = None,
+            e_diag: float = 0.0, col: np.ndarray | None = None, at: int | None = None) -> None:
+        """block_u·u + const + Σ extra + e_diag·e_i (+ ``col``·v[``at``]) ≤ 0, one row per
+        line of block_u."""
+        R = np.zeros((block_u.shape[0], self.nv))
+        R[:, :self.nu] = block_u
+        for c, v in (extra or {}).items():
+            R[:, c] = v
         if e_diag:
-            R[np.arange(nw), nu + np.arange(nw)] = e_diag
-        rows.append(R)
-        rhs.append(-const)
+            R[np.arange(self.nw), self.nu + np.arange(self.nw)] = e_diag
+        if col is not None:
+            R[:, at] = col
+        self.rows.append(R)
+        self.rhs.append(-const)
 
+
+def _metric_rows(pb: FrontierProblem, R: _Rows, a0, Au, T0, Tu, win, shuffle: float,
+                 shift: int) -> None:
+    """Loss, deviation shuffle, overdelivery and surge rows on the window's samples."""
+    s = pb.sign
     LPa0, LPu = (pb.lp @ a0)[win], (pb.lp @ Au)[win]
-    add(-s * LPu, s * (pb.lp_ideal[win] - LPa0), e_diag=-1.0)  # e ≥ s(LP a_i − LP a)
+    R.add(-s * LPu, s * (pb.lp_ideal[win] - LPa0), e_diag=-1.0)  # e ≥ s(LP a_i − LP a)
     ideal_shift = pb.a_ideal[np.maximum(np.arange(pb.a_ideal.size) - shift, 0)]
     BPa0, BPu = (pb.bp @ (a0 - ideal_shift))[win], (pb.bp @ Au)[win]
     half = shuffle / 2
-    add(BPu, BPa0 - half, {nu + nw: -1.0, iS: -1.0})  # BP − μ ≤ S/2 + σ
-    add(-BPu, -BPa0 - half, {nu + nw: 1.0, iS: -1.0})
-    bound = pb.overdelivery_bound
-    add(s * Tu[win], s * (T0[win] - pb.torque_ideal[win]) - bound, {ib: -1.0})
-    add(s * LPu, s * (LPa0 - pb.ideal.window.final) - pb.none["surge_m_s2"], {ig: -1.0})
+    R.add(BPu, BPa0 - half, {R.mu: -1.0, R.iS: -1.0})  # BP − μ ≤ S/2 + σ
+    R.add(-BPu, -BPa0 - half, {R.mu: 1.0, R.iS: -1.0})
+    R.add(s * Tu[win], s * (T0[win] - pb.torque_ideal[win]) - pb.overdelivery_bound,
+          {R.ib: -1.0})
+    R.add(s * LPu, s * (LPa0 - pb.ideal.window.final) - pb.none["surge_m_s2"], {R.ig: -1.0})
+
+
+def _landing_rows(pb: FrontierProblem, R: _Rows, breaks, X0, Xu, clunk: float) -> None:
+    """s·Δω just before each landing ≤ v·n_lash + σ_v."""
+    for b, ratio in zip(breaks[1:], pb.ratios, strict=True):
+        j = b - 1  # the last sub-step before the landing
+        dw0 = X0[j, W1] - X0[j, W2]
+        dwu = Xu[j, W1] - Xu[j, W2]
+        R.add(pb.sign * dwu[None, :], np.array([pb.sign * dw0 - clunk * ratio]), {R.iv: -1.0})
+
+
+def _region_bounds(pb: FrontierProblem, breaks, seq, Xu, stride: int):
+    """The sub-steps whose lash angle is bounded, and (lo, hi) there [rad], with the end
+    contact's margin once settled (``late``) and the start flank's hold before the leave."""
     L = pb.lumped
-    if pb.crosses:
-        for b, ratio in zip(breaks[1:], pb.ratios, strict=True):
-            j = b - 1  # the last sub-step before the landing
-            dw0 = X0[j, W1] - X0[j, W2]
-            dwu = Xu[j, W1] - Xu[j, W2]
-            add(s * dwu[None, :], np.array([s * dw0 - clunk * ratio]), {iv: -1.0})
-    # the regions, with the end contact's margin once it has settled
     a, flank = L.half_gap, L.sub_gap_flank
     lo = {"negative": -np.inf, "gap_transmission": -a, "gap_final_drive": flank, "positive": a}
     hi = {"negative": -a, "gap_transmission": flank, "gap_final_drive": a, "positive": np.inf}
-    last = breaks[-1] if breaks else 0
-    settle = round(_CONTACT_SETTLE / _SUB_STEP)
     js = np.arange(1, pb.n_sub + 1)
     near = np.zeros(js.size, bool)
     for b in breaks:
@@ -473,7 +481,9 @@ def _solve_schedule(pb: FrontierProblem, breaks: tuple[int, ...], clunk: float,
     hi_v = np.array([hi[m] for m in names])
     end = pb.regions[-1]
     margin = pb.contact_margin / L.stiffness
-    late = (js >= last + settle) & np.array([m == end for m in names])
+    last = breaks[-1] if breaks else 0
+    late = (js >= last + round(_CONTACT_SETTLE / _SUB_STEP)) & np.array(
+        [m == end for m in names])
     if end == "positive":
         lo_v = np.where(late, a + margin, lo_v)
     else:
@@ -487,40 +497,61 @@ def _solve_schedule(pb: FrontierProblem, breaks: tuple[int, ...], clunk: float,
             hi_v = np.where(early, -a - hold, hi_v)
         else:
             lo_v = np.where(early, a + hold, lo_v)
-    # in N·m of twist torque, k·φ, so every row is of order one
-    k = L.stiffness
+    return js, lo_v, hi_v, late
+
+
+def _region_rows(pb: FrontierProblem, R: _Rows, X0, Xu, js, lo_v, hi_v, late):
+    """The region rows in N·m of twist torque (k·φ, so every row is of order one); the end
+    contact, once settled, held softly (σ_c [N·m]): a schedule whose landing rings the lash
+    open again still ranks; by the breaks the regions are the schedule, held hard. Returns
+    (first row, which sub-steps have an upper row, which a lower)."""
+    k = pb.lumped.stiffness
     P0, Pu = k * X0[js, PHI], k * Xu[js, PHI]
-    n_rows = sum(r.shape[0] for r in rows)
+    first = R.count
     fin_hi, fin_lo = np.isfinite(hi_v), np.isfinite(lo_v)
-    # the end contact, once settled, held softly (σ_c [N·m]): a schedule whose landing rings
-    # the lash open again still ranks; by the breaks the regions are the schedule, held hard
     soft = np.where(late, -1.0, 0.0)
     for fin, rows_u, const in ((fin_hi, Pu, P0 - k * hi_v), (fin_lo, -Pu, k * lo_v - P0)):
-        R = np.zeros((int(fin.sum()), nv))
-        R[:, :nu] = rows_u[fin]
-        R[:, ic] = soft[fin]
-        rows.append(R)
-        rhs.append(-const[fin])
-    A_ub, b_ub = np.vstack(rows), np.concatenate(rhs)
+        R.add(rows_u[fin], const[fin], col=soft[fin], at=R.ic)
+    return first, fin_hi, fin_lo
+
+
+def _solve_schedule(pb: FrontierProblem, breaks: tuple[int, ...], clunk: float,
+                    shuffle: float, shift: int, stride: int = 1) -> _Solution | None:
+    """The LP of the module docstring for one schedule; None when its regions are infeasible.
+    ``stride`` > 1 keeps every stride-th metric sample and region row (the search's coarse
+    LP; the loss is then summed at stride·Δt)."""
+    from scipy.optimize import linprog
+
+    seq, X0, Xu = _condense(pb, breaks)
+    a0, Au, T0, Tu = _acceleration_rows(pb, seq, X0, Xu)
+    nu = pb.n_var
+    win = np.flatnonzero(pb.in_window)[::stride]
+    R = _Rows(nu, win.size)
+    _metric_rows(pb, R, a0, Au, T0, Tu, win, shuffle, shift)
+    if pb.crosses:
+        _landing_rows(pb, R, breaks, X0, Xu, clunk)
+    js, lo_v, hi_v, late = _region_bounds(pb, breaks, seq, Xu, stride)
+    first, fin_hi, fin_lo = _region_rows(pb, R, X0, Xu, js, lo_v, hi_v, late)
+    A_ub, b_ub = np.vstack(R.rows), np.concatenate(R.rhs)
     scale = np.abs(A_ub).max(axis=1)
     scale[scale == 0] = 1.0
-    c = np.zeros(nv)
-    c[nu:nu + nw] = dt / change
-    c[[iS, ib, ig, iv, ic]] = _PENALTY * _WEIGHTS
-    bounds = [pb.u_range] * nu + [(0, None)] * nw + [(None, None)] + [(0, None)] * 5
+    slacks = [R.iS, R.ib, R.ig, R.iv, R.ic]
+    c = np.zeros(R.nv)
+    c[nu:nu + R.nw] = pb.metric_step * stride / abs(pb.ideal.window.change)
+    c[slacks] = _PENALTY * _WEIGHTS
+    bounds = [pb.u_range] * nu + [(0, None)] * R.nw + [(None, None)] + [(0, None)] * 5
     res = linprog(c, A_ub=A_ub / scale[:, None], b_ub=b_ub / scale, bounds=bounds,
                   method="highs")
     if res.status != 0:
         return None
     dual = -res.ineqlin.marginals / scale  # ≥ 0: the merit gained per unit of slack
     j_hi, j_lo = js[fin_hi], js[fin_lo]
-    d_hi, d_lo = dual[n_rows:n_rows + j_hi.size], dual[n_rows + j_hi.size:]
+    d_hi, d_lo = dual[first:first + j_hi.size], dual[first + j_hi.size:]
     pressure = tuple(_pressure(pb, b, j_hi, d_hi, j_lo, d_lo) for b in breaks)
     x = res.x
-    viol = float(_WEIGHTS @ x[[iS, ib, ig, iv, ic]])
-    a = a0 + Au @ x[:nu]
-    return _Solution(float(res.fun), float(c[nu:nu + nw] @ x[nu:nu + nw]), viol, x[:nu].copy(),
-                     tuple(breaks), _shift(pb, a), pressure)
+    return _Solution(float(res.fun), float(c[nu:nu + R.nw] @ x[nu:nu + R.nw]),
+                     float(_WEIGHTS @ x[slacks]), x[:nu].copy(), tuple(breaks),
+                     _shift(pb, a0 + Au @ x[:nu]), pressure)
 
 
 def _pressure(pb: FrontierProblem, b: int, j_hi, d_hi, j_lo, d_lo, reach: int = 10) -> float:
