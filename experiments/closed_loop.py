@@ -24,6 +24,7 @@ from torqueshape.core.errors import ParameterError
 from torqueshape.core.settings import Settings, positive
 from torqueshape.experiments.open_loop import initial_point
 from torqueshape.experiments.scenario import Scenario
+from torqueshape.plant.sensors import SensorSettings, SensorSuite
 from torqueshape.plant.simulate import SimulationSettings, Simulator
 from torqueshape.plant.trace import Trace
 
@@ -32,6 +33,7 @@ __all__ = [
     "HarnessSettings",
     "measure",
     "run_closed_loop",
+    "true_signals",
 ]
 
 
@@ -44,6 +46,8 @@ class HarnessSettings(Settings):
     fallback_rate: float = positive(1000.0, "rate limit of the safe fallback [N·m/s]")
     time_budget: float = positive(0.5, "wall time a controller step may take [s]")
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
+    # what a non-oracle controller reads (plant/sensors.py); ideal until the estimator exists
+    sensors: SensorSettings = field(default_factory=SensorSettings)
 
     def check(self) -> None:
         h = self.simulation.step
@@ -70,17 +74,53 @@ class ClosedLoopResult:
     modes: list[str]
 
 
-def measure(sim: Simulator, x: np.ndarray, with_state: bool) -> Measurement:
+def true_signals(sim: Simulator, X: np.ndarray) -> dict[str, np.ndarray]:
+    """The measured quantities' true values from states (one column per sample, or one
+    state vector): speeds [rad/s], delivered torque [N·m]."""
     s = sim.model.state_index
+    return {"engine_speed": X[s("engine_speed")],
+            "transmission_input_speed": X[s("turbine_speed")],
+            "transmission_output_speed": X[s("gearset_speed")] / sim.params.gear_ratio(sim.gear),
+            "wheel_speed_left": X[s("hub_speed_left")],
+            "wheel_speed_right": X[s("hub_speed_right")],
+            "delivered_torque": X[s("delivered_torque")]}
+
+
+def measure(sim: Simulator, x: np.ndarray, with_state: bool,
+            sensors: SensorSuite | None = None, t: float = 0.0) -> Measurement:
+    """What the controller reads: the sensors' sample at ``t`` (exact values without them),
+    and the true state for an oracle controller."""
+    v = sensors.sample(t) if sensors is not None else {
+        k: float(val) for k, val in true_signals(sim, x).items()}
     return Measurement(
-        engine_speed=float(x[s("engine_speed")]),
-        transmission_input_speed=float(x[s("turbine_speed")]),
-        transmission_output_speed=float(x[s("gearset_speed")] / sim.params.gear_ratio(sim.gear)),
-        wheel_speed_left=float(x[s("hub_speed_left")]),
-        wheel_speed_right=float(x[s("hub_speed_right")]),
-        delivered_torque_estimate=float(x[s("delivered_torque")]),
+        engine_speed=float(v["engine_speed"]),
+        transmission_input_speed=float(v["transmission_input_speed"]),
+        transmission_output_speed=float(v["transmission_output_speed"]),
+        wheel_speed_left=float(v["wheel_speed_left"]),
+        wheel_speed_right=float(v["wheel_speed_right"]),
+        delivered_torque_estimate=float(v["delivered_torque"]),
         state=x.copy() if with_state else None,
     )
+
+
+def _step(controller: Controller, t: float, meas: Measurement, r: float,
+          time_budget: float) -> tuple[object, str | None]:
+    """(command, None), or (anything, why it cannot be used): a raise, a non-number, a
+    non-finite number, or a step over its wall-time budget."""
+    reason = None
+    cmd: object = None
+    start = time.perf_counter()
+    try:
+        cmd = controller.step(t, meas, r)
+        if isinstance(cmd, bool) or not isinstance(cmd, (int, float, np.floating)):
+            reason = f"returned {type(cmd).__name__}"
+        elif not math.isfinite(cmd):
+            reason = f"returned {cmd}"
+    except Exception as exc:  # a failing controller must not stop the closed loop
+        reason = f"raised {type(exc).__name__}: {exc}"
+    if reason is None and time.perf_counter() - start > time_budget:
+        reason = "over its time budget"
+    return cmd, reason
 
 
 def run_closed_loop(scenario: Scenario, controller: Controller,
@@ -126,25 +166,18 @@ def run_closed_loop(scenario: Scenario, controller: Controller,
     controller.reset(ControllerContext(scenario.gear, settings.period, params, req0,
                                        sim.model.state_names))
     n_periods = round(scenario.duration / settings.period)
+    sensors = None
+    if settings.sensors.kind != "ideal":
+        sensors = SensorSuite(settings.sensors, 0.0, {
+            k: float(v) for k, v in true_signals(sim, session.x).items()})
     last = req0
     fallbacks, reasons, modes = 0, [], []
     driver = np.empty(n_periods)
     for k in range(n_periods):
         t = k * settings.period
         r = float(request(t))
-        meas = measure(sim, session.x, controller.uses_oracle)
-        reason = None
-        start = time.perf_counter()
-        try:
-            cmd = controller.step(t, meas, r)
-            if isinstance(cmd, bool) or not isinstance(cmd, (int, float, np.floating)):
-                reason = f"returned {type(cmd).__name__}"
-            elif not math.isfinite(cmd):
-                reason = f"returned {cmd}"
-        except Exception as exc:  # a failing controller must not stop the closed loop
-            reason = f"raised {type(exc).__name__}: {exc}"
-        if reason is None and time.perf_counter() - start > settings.time_budget:
-            reason = "over its time budget"
+        meas = measure(sim, session.x, controller.uses_oracle, sensors, t)
+        cmd, reason = _step(controller, t, meas, r, settings.time_budget)
         if reason is not None:
             fallbacks += 1
             reasons.append(f"t = {t:.3f} s: {reason}")
@@ -153,6 +186,9 @@ def run_closed_loop(scenario: Scenario, controller: Controller,
         modes.append("fallback" if reason else getattr(controller, "mode", ""))
         driver[k] = r
         session.advance(cmd, settings.substeps)
+        if sensors is not None:
+            ts, X = session.last_steps()
+            sensors.advance(ts, true_signals(sim, X))
         last = cmd
     own = list(controller.own_fallbacks())
     fallbacks += len(own)
@@ -165,6 +201,8 @@ def run_closed_loop(scenario: Scenario, controller: Controller,
     trace.units["driver_request"] = "N·m"
     trace.info |= {"scenario": scenario.name, "controller": controller.name,
                    "period_s": settings.period}
+    if sensors is not None:
+        trace.info["sensors"] = settings.sensors.kind
     return ClosedLoopResult(scenario, controller.name, controller.describe(),
                             controller.uses_oracle, trace, fallbacks, reasons,
                             list(controller.solve_times_ms()), modes)

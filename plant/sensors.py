@@ -19,9 +19,10 @@ measure, modelled from the plant's states at every integration sub-step.
   T̂(t) = (1 + g)·T(t − τ_s) + b + w, w ~ N(0, σ²) drawn per sample from the run's seeded
   generator (so bit-for-bit repeatable).
 
-``SensorSettings(kind="ideal")`` returns the exact states at the sample instant (the reference
-rows and the metric tests); ``production`` applies every model above with the defaults
-documented on each field (``docs/estimation.md`` gives their sources).
+``SensorSettings()`` (``kind = "ideal"``) returns the exact states at the sample instant (the
+reference rows and the metric tests); ``SensorSettings.production()`` applies every model
+above with the defaults documented on each field (``docs/estimation.md`` gives their
+sources).
 """
 
 from __future__ import annotations
@@ -106,7 +107,7 @@ class SensorSettings(Settings):
     """Which sensors a controller sees; ``ideal``: the exact states at the sample instant."""
 
     group = "sensors"
-    kind: str = choice("production", ("ideal", "production"),
+    kind: str = choice("ideal", ("ideal", "production"),
                        doc="ideal: exact states; production: the models of the module")
     seed: int = integer(0, 0, 2**32 - 1, doc="the torque signal's noise generator")
     crank: ToothWheel = field(default_factory=CrankWheel)
@@ -120,6 +121,10 @@ class SensorSettings(Settings):
     @classmethod
     def ideal(cls) -> SensorSettings:
         return cls(kind="ideal")
+
+    @classmethod
+    def production(cls) -> SensorSettings:
+        return cls(kind="production")
 
 
 def tooth_edges(time: np.ndarray, angle: np.ndarray, wheel: ToothWheel,

@@ -470,6 +470,10 @@ class PlantSession:
         self.x = X[:, -1].copy()
         return self.x
 
+    def last_steps(self) -> tuple[np.ndarray, np.ndarray]:
+        """(times [s], states, one column per sub-step) of the last ``advance``."""
+        return self._rec.t[-1], self._rec.x[-1]
+
     def trace(self) -> Trace:
         u0 = np.concatenate([[self._req0], self._u_rest])
         return self.sim._to_trace(self._x0, u0, self._req0, self._t0, self._rec, "rk4")

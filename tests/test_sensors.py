@@ -45,8 +45,8 @@ def test_a_constant_speed_reads_true_to_the_timer_across_the_crank_gap():
     sample over two revolutions (some windows span the gap, which counts its two missing
     teeth) reads within that."""
     w = 220.0
-    _, out = _feed(SensorSettings(), lambda t: w, lambda t: 100.0, 0.2)
-    crank = SensorSettings().crank
+    _, out = _feed(SensorSettings.production(), lambda t: w, lambda t: 100.0, 0.2)
+    crank = SensorSettings.production().crank
     span = crank.edges * 2 * math.pi / crank.teeth / w
     tol = 2 * crank.timer_resolution_s / span
     for sample in out:
@@ -85,7 +85,7 @@ def test_a_ramp_reads_the_speed_of_the_averaging_spans_midpoint():
 
 
 def test_a_shaft_at_rest_reads_zero_after_the_timeout():
-    settings = SensorSettings()
+    settings = SensorSettings.production()
     times, out = _feed(settings, lambda t: 100.0 if t < 0.05 else 0.0, lambda t: 0.0, 0.5)
     late = times > 0.05 + settings.crank.timeout_s + 0.01
     assert all(s["engine_speed"] == 0.0 for s, lt in zip(out, late, strict=True) if lt)
@@ -95,7 +95,7 @@ def test_a_shaft_at_rest_reads_zero_after_the_timeout():
 def test_the_abs_speeds_arrive_late_and_held():
     """A wheel-speed step at 0.1 s reaches the controller no sooner than the bus latency plus
     the averaging, and no later than one bus period more; between messages it is held."""
-    s = SensorSettings()
+    s = SensorSettings.production()
     times, out = _feed(s, lambda t: 50.0 if t < 0.1 else 60.0, lambda t: 0.0, 0.3)
     left = np.array([o["wheel_speed_left"] for o in out])
     moved = times[np.flatnonzero(left > 55.0)[0]]
@@ -108,14 +108,15 @@ def test_the_abs_speeds_arrive_late_and_held():
 
 
 def test_the_torque_signal_is_biased_scaled_delayed_and_noisy_as_set():
-    quiet = SensorSettings(torque=TorqueSignal(bias_nm=5.0, gain_error=0.1, delay_s=0.02,
-                                               noise_nm=0.0))
+    quiet = SensorSettings(kind="production", torque=TorqueSignal(
+        bias_nm=5.0, gain_error=0.1, delay_s=0.02, noise_nm=0.0))
     times, out = _feed(quiet, lambda t: 200.0, lambda t: 100.0 * t, 0.2)
     for t, o in zip(times, out, strict=True):
         if t > 0.03:
             assert o["delivered_torque"] == pytest.approx(1.1 * 100.0 * (t - 0.02) + 5.0,
                                                           abs=1e-9)
-    noisy = SensorSettings(seed=7, torque=TorqueSignal(delay_s=0.0, noise_nm=2.0))
+    noisy = SensorSettings(kind="production", seed=7,
+                           torque=TorqueSignal(delay_s=0.0, noise_nm=2.0))
     _, a = _feed(noisy, lambda t: 200.0, lambda t: 50.0, 2.0)
     err = np.array([o["delivered_torque"] for o in a]) - 50.0
     assert abs(err.mean()) < 3 * 2.0 / math.sqrt(err.size)
@@ -123,10 +124,11 @@ def test_the_torque_signal_is_biased_scaled_delayed_and_noisy_as_set():
 
 
 def test_the_same_seed_gives_the_same_readings_bit_for_bit():
-    s = SensorSettings(seed=3)
+    s = SensorSettings(kind="production", seed=3)
     _, a = _feed(s, lambda t: 200.0 + 50 * t, lambda t: 80.0, 0.3)
     _, b = _feed(s, lambda t: 200.0 + 50 * t, lambda t: 80.0, 0.3)
-    _, c = _feed(SensorSettings(seed=4), lambda t: 200.0 + 50 * t, lambda t: 80.0, 0.3)
+    _, c = _feed(SensorSettings(kind="production", seed=4), lambda t: 200.0 + 50 * t,
+                 lambda t: 80.0, 0.3)
     assert a == b
     assert [o["delivered_torque"] for o in a] != [o["delivered_torque"] for o in c]
 
@@ -146,3 +148,47 @@ def test_bad_sensor_settings_name_the_field():
         SensorSettings.from_dict({"torque": {"delay_s": -1.0}})
     with pytest.raises(ParameterError, match=r"sensors\.colour"):
         SensorSettings.from_dict({"colour": 1})
+
+
+class _Spy:
+    """A pass-through controller that records what it read and the true state."""
+
+    def __new__(cls):
+        from torqueshape.controllers.baselines import PassThrough
+
+        class Spy(PassThrough):
+            name = "spy"
+            uses_oracle = True
+
+            def reset(self, context):
+                super().reset(context)
+                self.seen = []
+
+            def step(self, t, measurement, driver_request):
+                self.seen.append((t, measurement))
+                return super().step(t, measurement, driver_request)
+
+        return Spy()
+
+
+@pytest.mark.slow
+def test_the_harness_hands_the_controller_the_sensor_readings():
+    """Through a seed tip-in with production sensors, the controller reads the crank speed
+    within 2 rad/s of the truth but not equal to it, and the torque signal 20 ms late: its
+    error against the true delivered torque is what 20 ms of the torque's rise gives."""
+    from torqueshape.experiments.closed_loop import HarnessSettings, run_closed_loop
+    from torqueshape.experiments.scenario import scenario_by_name
+    from torqueshape.plant.model import DrivelineModel
+
+    quiet = SensorSettings(kind="production", torque=TorqueSignal(noise_nm=0.0))
+    spy = _Spy()
+    res = run_closed_loop(scenario_by_name("tip-in-traversal-500"), spy,
+                          HarnessSettings(sensors=quiet))
+    i_e = DrivelineModel.state_names.index("engine_speed")
+    err = np.array([m.engine_speed - m.state[i_e] for _, m in spy.seen])
+    assert 0 < np.max(np.abs(err)) < 2.0
+    tr = res.trace
+    for t, m in spy.seen[100:200]:
+        late = float(np.interp(t - 0.02, tr.time, tr["delivered_torque"]))
+        assert m.delivered_torque_estimate == pytest.approx(late, abs=0.5)
+    assert res.trace.info["sensors"] == "production"
