@@ -96,6 +96,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     scenario = (load_scenario(args.scenario) if args.scenario
                 else scenario_by_name("tip-in-traversal-500"))
+    if args.sensors:
+        from dataclasses import replace
+
+        from torqueshape.experiments.scenario import sensors_setting
+
+        scenario = replace(scenario, sensors=sensors_setting(args.sensors))
     settings = SimulationSettings(step=args.step) if args.step else None
     base = _load_params(args)
     if args.controller:
@@ -190,6 +196,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
         registry.make(n, controller_settings)  # unknown names fail here, before anything runs
     scenarios = [load_scenario(p) for p in args.scenarios] if args.scenarios else (
         default_scenarios())
+    if args.sensors:
+        from dataclasses import replace
+
+        from torqueshape.experiments.scenario import sensors_setting
+
+        chosen = sensors_setting(args.sensors)
+        scenarios = [replace(s, sensors=chosen) for s in scenarios]
     settings = HarnessSettings(period=args.period)
     results, rows, tuning_rows, failures = run_comparison(
         scenarios, names, tuning=args.tuning, settings=settings,
@@ -270,6 +283,13 @@ def _controller_settings_option(sp: argparse.ArgumentParser) -> None:
                          "...); the rest keep their defaults")
 
 
+def _sensors_option(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument("--sensors", metavar="ideal|production|FILE.toml",
+                    help="what the controllers read (default: each scenario's [sensors], "
+                         "else ideal): exact signals, the production sensor models "
+                         "(docs/estimation.md), or a file of sensor settings")
+
+
 def _out(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
 
@@ -286,6 +306,7 @@ def _add_run_commands(sub) -> None:
     _out(sp)
     sp.add_argument("--step", type=float, help="RK4 sub-step [s] (default 5e-4)")
     sp.add_argument("--controller", help="run closed loop with this controller")
+    _sensors_option(sp)
     _controller_settings_option(sp)
     _common(sp)
     sp.set_defaults(func=cmd_simulate)
@@ -298,6 +319,7 @@ def _add_run_commands(sub) -> None:
                     help="also run each tunable controller at its tuning levels (tuning.csv, "
                          "pareto.png)")
     sp.add_argument("--period", type=float, default=0.01, help="controller period [s]")
+    _sensors_option(sp)
     sp.add_argument("--frontier", action="store_true",
                     help="also trace each scenario's physical frontier and add frontier_gap_s "
                          "to every row (minutes per scenario; frontier.json, pareto.png)")

@@ -167,8 +167,9 @@ def run_closed_loop(scenario: Scenario, controller: Controller,
                                        sim.model.state_names))
     n_periods = round(scenario.duration / settings.period)
     sensors = None
-    if settings.sensors.kind != "ideal":
-        sensors = SensorSuite(settings.sensors, 0.0, {
+    chosen = scenario.sensors or settings.sensors  # the scenario's [sensors] first
+    if chosen.kind != "ideal":
+        sensors = SensorSuite(chosen, 0.0, {
             k: float(v) for k, v in true_signals(sim, session.x).items()})
     last = req0
     fallbacks, reasons, modes = 0, [], []
@@ -202,7 +203,7 @@ def run_closed_loop(scenario: Scenario, controller: Controller,
     trace.info |= {"scenario": scenario.name, "controller": controller.name,
                    "period_s": settings.period}
     if sensors is not None:
-        trace.info["sensors"] = settings.sensors.kind
+        trace.info["sensors"] = chosen.kind
     return ClosedLoopResult(scenario, controller.name, controller.describe(),
                             controller.uses_oracle, trace, fallbacks, reasons,
                             list(controller.solve_times_ms()), modes)

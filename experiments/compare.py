@@ -96,7 +96,7 @@ class Row:
     scenario: str
     controller: str
     description: str
-    measurement: str  # "production sensors" | "oracle (full state)"
+    measurement: str  # "ideal signals" | "production sensors" | "oracle (full state)"
     aggressiveness: float | None
     metrics: dict[str, float]
 
@@ -120,8 +120,10 @@ def metrics_row(res: ClosedLoopResult, ref: tuple[float, float],
     if ideal is not None:
         m |= deviation_metrics(res.trace, ideal.ideal, ideal.window, params=params,
                                gear=s.gear, start_contact=s.contact)
+    sensors = res.trace.info.get("sensors", "ideal")
     return Row(s.name, res.controller, res.description,
-               "oracle (full state)" if res.uses_oracle else "production sensors",
+               "oracle (full state)" if res.uses_oracle else (
+                   "production sensors" if sensors == "production" else "ideal signals"),
                aggressiveness, m)
 
 

@@ -41,6 +41,7 @@ import numpy as np
 from torqueshape.core.errors import ParameterError
 from torqueshape.core.units import rpm_to_rad_s
 from torqueshape.plant.parameters import DrivelineParams, validate_gear
+from torqueshape.plant.sensors import SensorSettings
 from torqueshape.plant.simulate import PiecewiseLinear
 
 __all__ = [
@@ -53,6 +54,7 @@ __all__ = [
     "scenario_by_name",
     "scenario_from_dict",
     "seed_scenarios",
+    "sensors_setting",
 ]
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
@@ -60,7 +62,7 @@ LIBRARY_DIR = SCENARIO_DIR / "library"
 
 _ALLOWED = {
     "": {"name", "description", "gear", "duration_s", "initial", "request", "tcc", "road",
-         "parameters", "metrics"},
+         "parameters", "metrics", "sensors"},
     "initial": {"engine_speed_rpm", "contact"},
     "request": {"points"},
     "tcc": {"capacity_nm", "points"},
@@ -97,6 +99,8 @@ class Scenario:
     parameter_overrides: dict[str, Any] = field(default_factory=dict)
     metrics_window: tuple[float, float] | None = None
     source: str = ""
+    # what a non-oracle controller reads ([sensors]; None: the harness's own setting)
+    sensors: SensorSettings | None = None
 
     @property
     def engine_speed_rpm(self) -> float:
@@ -147,6 +151,19 @@ class Scenario:
         """The same scenario with another request (validated like a file's)."""
         pts = _points(points, "request.points", self.source, self.duration)
         return _replace(self, request_points=pts, name=name or self.name)
+
+
+def sensors_setting(value: str) -> SensorSettings:
+    """``--sensors``: ``ideal``, ``production`` or a TOML file of sensor settings (its
+    ``[sensors]`` table, or the fields at its top level); a bad one is a ParameterError."""
+    from torqueshape.core.settings import read_toml
+
+    if value == "ideal":
+        return SensorSettings.ideal()
+    if value == "production":
+        return SensorSettings.production()
+    table = read_toml(value)
+    return SensorSettings.from_dict(table.get("sensors", table))
 
 
 def _replace(s: Scenario, **kw: Any) -> Scenario:
@@ -259,11 +276,18 @@ def scenario_from_dict(data: dict[str, Any], source: str = "") -> Scenario:
             raise ScenarioError("metrics.end_s",
                                 f"{end:g} s must be after metrics.start_s = {start:g} s", source)
         window = (start, end)
+    sensors = None
+    if "sensors" in data:
+        try:
+            sensors = SensorSettings.from_dict(data["sensors"])
+        except ParameterError as exc:
+            raise ScenarioError(exc.field, f"{exc.value!r} is invalid: expected {exc.allowed}",
+                                source) from None
     return Scenario(
         name=name.strip(), gear=gear, duration=duration, engine_speed=rpm_to_rad_s(rpm),
         contact=contact, request_points=req, tcc_points=tcc_pts, grade_percent=grade,
         wind_speed=wind, description=description, parameter_overrides=dict(overrides),
-        metrics_window=window, source=source,
+        metrics_window=window, source=source, sensors=sensors,
     )
 
 

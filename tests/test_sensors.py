@@ -192,3 +192,43 @@ def test_the_harness_hands_the_controller_the_sensor_readings():
         late = float(np.interp(t - 0.02, tr.time, tr["delivered_torque"]))
         assert m.delivered_torque_estimate == pytest.approx(late, abs=0.5)
     assert res.trace.info["sensors"] == "production"
+
+
+def _scenario_file(tmp_path, sensors_table: str) -> str:
+    from torqueshape.experiments.scenario import SCENARIO_DIR
+
+    text = (SCENARIO_DIR / "seed-3.1.1.2-tip-in-positive-500.toml").read_text()
+    path = tmp_path / "s.toml"
+    path.write_text(text + "\n" + sensors_table)
+    return str(path)
+
+
+def test_a_scenarios_sensors_table_is_validated_and_read(tmp_path):
+    from torqueshape.experiments.scenario import ScenarioError, load_scenario
+
+    s = load_scenario(_scenario_file(tmp_path, '[sensors]\nkind = "production"\n'
+                                               "[sensors.torque]\nbias_nm = 4.0\n"))
+    assert s.sensors.kind == "production" and s.sensors.torque.bias_nm == 4.0
+    with pytest.raises(ScenarioError, match=r"sensors\.torque\.bias_nm"):
+        load_scenario(_scenario_file(tmp_path, "[sensors.torque]\nbias_nm = 1e6\n"))
+
+
+@pytest.mark.slow
+def test_compare_with_production_sensors_labels_its_rows(tmp_path, capsys):
+    import csv
+
+    from torqueshape.experiments.cli import main
+
+    out = tmp_path / "cmp"
+    path = _scenario_file(tmp_path, "")
+    assert main(["compare", path, "--controllers", "none,pid,mpc", "--sensors", "production",
+                 "--out", str(out)]) == 0
+    rows = list(csv.DictReader(open(out / "metrics.csv", newline="")))
+    assert {r["controller"]: r["measurement"] for r in rows} == {
+        "none": "production sensors", "pid": "production sensors",
+        "mpc": "oracle (full state)"}
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[sensors]\nkind = 'perfect'\n")
+    assert main(["compare", path, "--sensors", str(bad), "--out", str(tmp_path / "no")]) == 2
+    assert "sensors.kind" in capsys.readouterr().err
+    assert not (tmp_path / "no").exists()
