@@ -276,19 +276,23 @@ def scenario_from_dict(data: dict[str, Any], source: str = "") -> Scenario:
             raise ScenarioError("metrics.end_s",
                                 f"{end:g} s must be after metrics.start_s = {start:g} s", source)
         window = (start, end)
-    sensors = None
-    if "sensors" in data:
-        try:
-            sensors = SensorSettings.from_dict(data["sensors"])
-        except ParameterError as exc:
-            raise ScenarioError(exc.field, f"{exc.value!r} is invalid: expected {exc.allowed}",
-                                source) from None
     return Scenario(
         name=name.strip(), gear=gear, duration=duration, engine_speed=rpm_to_rad_s(rpm),
         contact=contact, request_points=req, tcc_points=tcc_pts, grade_percent=grade,
         wind_speed=wind, description=description, parameter_overrides=dict(overrides),
-        metrics_window=window, source=source, sensors=sensors,
+        metrics_window=window, source=source, sensors=_sensors(data, source),
     )
+
+
+def _sensors(data: dict, source: str) -> SensorSettings | None:
+    """The ``[sensors]`` table, validated (None without one)."""
+    if "sensors" not in data:
+        return None
+    try:
+        return SensorSettings.from_dict(data["sensors"])
+    except ParameterError as exc:
+        raise ScenarioError(exc.field, f"{exc.value!r} is invalid: expected {exc.allowed}",
+                            source) from None
 
 
 def load_scenario(path: str | os.PathLike[str]) -> Scenario:

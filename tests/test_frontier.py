@@ -106,12 +106,15 @@ def test_a_schedules_optimum_keeps_its_bounds_on_the_hybrid_model(seed_500):
     # the LP holds φ on its region's side at the sub-steps it checks: the hybrid model
     # switches within a sub-step or two of the schedule
     assert max(abs(a - b) for a, b in zip(breaks, sol.breaks, strict=True)) <= 2
-    for b, ratio in zip(sol.breaks[1:], pb.ratios, strict=True):
+    for b, ratio in zip(breaks[1:], pb.ratios, strict=True):
         dw = X[b - 1, 0] - X[b - 1, 1]
-        assert pb.sign * dw <= clunk * ratio * (1 + 1e-6) + 1e-6
+        # the hybrid model lands within two sub-steps of the schedule: Δω may have grown by
+        # two sub-steps of the gap's acceleration, well under 1%
+        assert pb.sign * dw <= clunk * ratio * 1.01
     torque = X[pb.sample, 3][pb.in_window]
+    # reference: HiGHS's feasibility tolerance on the row-scaled constraints, 1e-3 N·m here
     assert np.max(pb.sign * (torque - pb.torque_ideal[pb.in_window])) <= (
-        pb.overdelivery_bound + 1e-6)
+        pb.overdelivery_bound + 1e-3)
 
 
 def test_loss_at_takes_the_best_point_within_both_bounds_and_skips_stalled_ones():

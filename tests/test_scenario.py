@@ -243,7 +243,7 @@ _MESSAGES = [
      "'initial.colour': unknown key; allowed: contact, engine_speed_rpm"),
     (("initial", "contact"), _DELETE, "'initial.contact': missing required key"),
     (("colour",), 1, ("'colour': unknown key; allowed: description, duration_s, gear, initial, "
-                      "metrics, name, parameters, request, road, tcc")),
+                      "metrics, name, parameters, request, road, sensors, tcc")),
     (("duration_s",), _DELETE, "'duration_s': missing required key"),
     (("name",), 3, "'name': expected a non-empty string"),
     (("name",), "  ", "'name': expected a non-empty string"),
