@@ -33,7 +33,8 @@ __all__ = [
 
 @dataclass(frozen=True)
 class ControllerContext:
-    """What a controller may know about the run: the gear, its period, the parameters."""
+    """What a controller may know about the run: the gear, its period, its own nominal
+    model's parameters (never the truck's: ``Scenario.controller_params``)."""
 
     gear: int | str
     sample_time: float  # s

@@ -102,6 +102,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         from torqueshape.experiments.scenario import sensors_setting
 
         scenario = replace(scenario, sensors=sensors_setting(args.sensors))
+    if args.controller_model:
+        scenario = scenario.with_controller_model(DrivelineParams.load(args.controller_model))
     settings = SimulationSettings(step=args.step) if args.step else None
     base = _load_params(args)
     if args.controller:
@@ -203,6 +205,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
         chosen = sensors_setting(args.sensors)
         scenarios = [replace(s, sensors=chosen) for s in scenarios]
+    if args.controller_model:
+        model = DrivelineParams.load(args.controller_model)
+        scenarios = [s.with_controller_model(model) for s in scenarios]
     settings = HarnessSettings(period=args.period)
     results, rows, tuning_rows, failures = run_comparison(
         scenarios, names, tuning=args.tuning, settings=settings,
@@ -283,6 +288,13 @@ def _controller_settings_option(sp: argparse.ArgumentParser) -> None:
                          "...); the rest keep their defaults")
 
 
+def _controller_model_option(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument("--controller-model", metavar="FILE.toml",
+                    help="the controllers' own parameter set (default: the F-150 with each "
+                         "scenario's [controller.parameters]); --params and a scenario's "
+                         "[parameters] change the truck only")
+
+
 def _sensors_option(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--sensors", metavar="ideal|production|FILE.toml",
                     help="what the controllers read (default: each scenario's [sensors], "
@@ -307,6 +319,7 @@ def _add_run_commands(sub) -> None:
     sp.add_argument("--step", type=float, help="RK4 sub-step [s] (default 5e-4)")
     sp.add_argument("--controller", help="run closed loop with this controller")
     _sensors_option(sp)
+    _controller_model_option(sp)
     _controller_settings_option(sp)
     _common(sp)
     sp.set_defaults(func=cmd_simulate)
@@ -320,6 +333,7 @@ def _add_run_commands(sub) -> None:
                          "pareto.png)")
     sp.add_argument("--period", type=float, default=0.01, help="controller period [s]")
     _sensors_option(sp)
+    _controller_model_option(sp)
     sp.add_argument("--frontier", action="store_true",
                     help="also trace each scenario's physical frontier and add frontier_gap_s "
                          "to every row (minutes per scenario; frontier.json, pareto.png)")

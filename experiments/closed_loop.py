@@ -163,7 +163,9 @@ def run_closed_loop(scenario: Scenario, controller: Controller,
     req0 = float(request(0.0))
     session = sim.session(op.x, initial_request=req0, tcc_capacity=tcc,
                           grade_percent=scenario.grade_percent, wind_speed=scenario.wind_speed)
-    controller.reset(ControllerContext(scenario.gear, settings.period, params, req0,
+    # the controller's own model, not the truck's parameters
+    controller.reset(ControllerContext(scenario.gear, settings.period,
+                                       scenario.controller_params(), req0,
                                        sim.model.state_names))
     n_periods = round(scenario.duration / settings.period)
     sensors = None

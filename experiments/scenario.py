@@ -62,7 +62,8 @@ LIBRARY_DIR = SCENARIO_DIR / "library"
 
 _ALLOWED = {
     "": {"name", "description", "gear", "duration_s", "initial", "request", "tcc", "road",
-         "parameters", "metrics", "sensors"},
+         "parameters", "metrics", "sensors", "controller"},
+    "controller": {"parameters"},
     "initial": {"engine_speed_rpm", "contact"},
     "request": {"points"},
     "tcc": {"capacity_nm", "points"},
@@ -101,6 +102,8 @@ class Scenario:
     source: str = ""
     # what a non-oracle controller reads ([sensors]; None: the harness's own setting)
     sensors: SensorSettings | None = None
+    # the controllers' own model: the F-150 with [controller.parameters], never the truck's
+    controller_overrides: dict[str, Any] = field(default_factory=dict)
 
     @property
     def engine_speed_rpm(self) -> float:
@@ -122,6 +125,23 @@ class Scenario:
     @functools.cached_property
     def _default_params(self) -> DrivelineParams:
         return DrivelineParams().with_overrides(self.parameter_overrides)
+
+    def controller_params(self) -> DrivelineParams:
+        """The controllers' nominal model: the F-150 with ``[controller.parameters]`` (or
+        :meth:`with_controller_model`'s set). The truck's ``[parameters]`` do not reach it: a
+        controller knows its own model, not the truck it is on."""
+        return self._controller_params
+
+    @functools.cached_property
+    def _controller_params(self) -> DrivelineParams:
+        return DrivelineParams().with_overrides(self.controller_overrides)
+
+    def with_controller_model(self, base: DrivelineParams) -> Scenario:
+        """The same scenario with the controllers' model on another base set (the scenario's
+        own ``[controller.parameters]`` still win)."""
+        flat = {f"{g}.{k}": v for g, fields_ in base.to_dict().items()
+                for k, v in fields_.items()}
+        return _replace(self, controller_overrides=flat | self.controller_overrides)
 
     def request_change_time(self) -> float:
         """First time the request leaves its initial value [s]."""
@@ -259,14 +279,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "") -> Scenario:
     road = _section(data, "road", source)
     grade = _number(road.get("grade_percent", 0.0), "road.grade_percent", source, -30.0, 30.0)
     wind = _number(road.get("wind_mps", 0.0), "road.wind_mps", source, -50.0, 50.0)
-    overrides = data.get("parameters", {})
-    if not isinstance(overrides, dict):
-        raise ScenarioError("parameters", "expected a table of \"group.field\" = value", source)
-    try:
-        DrivelineParams().with_overrides(overrides)
-    except ParameterError as exc:
-        raise ScenarioError(f'parameters."{exc.field}"',
-                            f"{exc.value!r} is invalid: expected {exc.allowed}", source) from None
+    overrides = _overrides(data.get("parameters", {}), "parameters", source)
     window = None
     if "metrics" in data:
         met = _section(data, "metrics", source)
@@ -281,7 +294,21 @@ def scenario_from_dict(data: dict[str, Any], source: str = "") -> Scenario:
         contact=contact, request_points=req, tcc_points=tcc_pts, grade_percent=grade,
         wind_speed=wind, description=description, parameter_overrides=dict(overrides),
         metrics_window=window, source=source, sensors=_sensors(data, source),
+        controller_overrides=_overrides(_section(data, "controller", source).get(
+            "parameters", {}), "controller.parameters", source),
     )
+
+
+def _overrides(table: Any, key: str, source: str) -> dict[str, Any]:
+    """A ``"group.field" = value`` table, each checked against the parameter set."""
+    if not isinstance(table, dict):
+        raise ScenarioError(key, "expected a table of \"group.field\" = value", source)
+    try:
+        DrivelineParams().with_overrides(table)
+    except ParameterError as exc:
+        raise ScenarioError(f'{key}."{exc.field}"',
+                            f"{exc.value!r} is invalid: expected {exc.allowed}", source) from None
+    return dict(table)
 
 
 def _sensors(data: dict, source: str) -> SensorSettings | None:

@@ -74,9 +74,7 @@ def test_mpc_settings_are_validated():
 
 def _robustness_run(params, backlash, stiffness, mass):
     """none and mpc on the seed tip-in with the plant changed; the MPC keeps its nominal
-    model (its context carries the nominal parameters)."""
-    from dataclasses import replace
-
+    model (the harness hands it the scenario's controller model, not the truck's)."""
     from torqueshape.controllers.baselines import PassThrough
     from torqueshape.experiments.compare import reference_acceleration
     from torqueshape.experiments.metrics import drivability_metrics, oscillation
@@ -84,13 +82,9 @@ def _robustness_run(params, backlash, stiffness, mass):
     plant = perturbed_plant(params, backlash, stiffness, mass)
     s = scenario_by_name("tip-in-traversal-500").with_parameters(plant)
 
-    class Nominal(LinearMpc):
-        def reset(self, context):
-            super().reset(replace(context, params=params))
-
     t0, a_final = reference_acceleration(s)
     out = {}
-    for name, ctrl in (("none", PassThrough()), ("mpc", Nominal())):
+    for name, ctrl in (("none", PassThrough()), ("mpc", LinearMpc())):
         res = run_closed_loop(s, ctrl)
         m = drivability_metrics(res.trace, t_change=t0, a_final=a_final, gear_ratio=1.52)
         osc = oscillation(res.trace.time, res.trace["vehicle_acceleration"])

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from torqueshape.experiments.cli import main
 from torqueshape.experiments.scenario import (
+    SCENARIO_DIR,
     ScenarioError,
     load_scenario,
     scenario_from_dict,
@@ -365,3 +366,33 @@ def test_a_scenario_changed_is_a_new_scenario_and_the_old_one_stands():
     base = DrivelineParams().with_overrides({"vehicle.mass": 3000.0})
     u = s.with_parameters(base)
     assert u.params().vehicle.mass == 3000.0 and s.params().vehicle.mass != 3000.0
+
+
+def test_the_controllers_model_is_its_own_not_the_trucks(tmp_path):
+    """[parameters] changes the truck only; [controller.parameters] the controllers' model,
+    which is what the harness hands them (a towing truck the controller does not know of)."""
+    from torqueshape.controllers.baselines import PassThrough
+    from torqueshape.experiments.closed_loop import run_closed_loop
+
+    text = (SCENARIO_DIR / "seed-3.1.1.2-tip-in-positive-500.toml").read_text()
+    path = tmp_path / "s.toml"
+    path.write_text(text + '\n[parameters]\n"vehicle.mass" = 5000.0\n'
+                    '[controller.parameters]\n"vehicle.mass" = 3000.0\n')
+    s = load_scenario(path)
+    assert s.params().vehicle.mass == 5000.0
+    assert s.controller_params().vehicle.mass == 3000.0
+
+    class Spy(PassThrough):
+        def reset(self, context):
+            super().reset(context)
+            self.seen_mass = context.params.vehicle.mass
+
+    spy = Spy()
+    run_closed_loop(s.with_request([[0.0, 50.0], [0.2, 50.0]]), spy)
+    assert spy.seen_mass == 3000.0
+    bare = load_scenario(SCENARIO_DIR / "seed-3.1.1.2-tip-in-positive-500.toml")
+    assert bare.with_parameters(s.params()).controller_params().vehicle.mass == (
+        bare.params().vehicle.mass)
+    path.write_text(text + '\n[controller.parameters]\n"vehicle.mass" = -1.0\n')
+    with pytest.raises(ScenarioError, match=r'controller\.parameters\."vehicle\.mass"'):
+        load_scenario(path)
