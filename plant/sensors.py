@@ -38,12 +38,16 @@ __all__ = ["AbsRing", "CrankWheel", "OutputWheel", "SensorSettings", "SensorSuit
            "TorqueSignal", "TurbineWheel", "speed_from_edges", "tooth_edges"]
 
 
+def _teeth(default: int) -> int:
+    return integer(default, 1, 1000, doc="tooth pitches per revolution (missing ones included)")
+
+
 @dataclass(frozen=True)
 class ToothWheel(Settings):
     """One tooth wheel and the speed the controller computes from it."""
 
     group = "sensors.wheel"
-    teeth: int = integer(60, 1, 1000, doc="tooth pitches per revolution (with missing ones)")
+    teeth: int = _teeth(60)
     missing: int = integer(0, 0, 10, doc="teeth left out (the crank's reference gap)")
     edges: int = integer(6, 1, 200, doc="edges the speed is averaged over")
     timer_resolution_s: float = nonnegative(1e-6, doc="edge time-stamp resolution [s]")
@@ -62,7 +66,6 @@ class CrankWheel(ToothWheel):
     """The crank's 60-2 wheel (engine speed)."""
 
     group = "sensors.crank"
-    teeth: int = integer(60, 1, 1000, doc="tooth pitches per revolution (with missing ones)")
     missing: int = integer(2, 0, 10, doc="teeth left out (the reference gap)")
 
 
@@ -71,7 +74,7 @@ class TurbineWheel(ToothWheel):
     """The turbine (input) speed sensor's wheel."""
 
     group = "sensors.turbine"
-    teeth: int = integer(30, 1, 1000, doc="tooth pitches per revolution")
+    teeth: int = _teeth(30)
 
 
 @dataclass(frozen=True)
@@ -79,7 +82,7 @@ class OutputWheel(ToothWheel):
     """The output speed sensor's wheel."""
 
     group = "sensors.output"
-    teeth: int = integer(30, 1, 1000, doc="tooth pitches per revolution")
+    teeth: int = _teeth(30)
 
 
 @dataclass(frozen=True)
@@ -87,7 +90,7 @@ class AbsRing(ToothWheel):
     """An ABS tone ring at a wheel hub."""
 
     group = "sensors.abs_ring"
-    teeth: int = integer(48, 1, 1000, doc="tooth pitches per revolution")
+    teeth: int = _teeth(48)
     edges: int = integer(8, 1, 200, doc="edges the speed is averaged over")
 
 
