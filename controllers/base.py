@@ -80,6 +80,12 @@ class Controller(ABC):
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
         """The engine torque command [N·m] for the coming period."""
 
+    def applied(self, command: float, own: bool) -> None:
+        """The command the harness sent this period: the controller's own (``own``), or the
+        safe fallback's after its step failed or was refused. A controller that keeps a delay
+        line of its commands makes it hold what was applied."""
+        return
+
     def solve_times_ms(self) -> list[float]:
         """Per-step solve times, for optimizing controllers (empty otherwise)."""
         return []

@@ -382,6 +382,7 @@ class LinearMpc(Controller):
         self._d = self.problem.pwa.delay_steps
         self._past = deque([context.initial_request] * self._d, maxlen=self._d)
         self._last = context.initial_request
+        self._issued = self._confirmed = 0  # commands put in the delay line, and checked
         self._last_request = context.initial_request
         self._plan = np.full(st.horizon, context.initial_request)
         # periods in contact on the request's side: a run starts settled there (no rise)
@@ -498,6 +499,18 @@ class LinearMpc(Controller):
     def own_fallbacks(self) -> list[str]:
         return list(self._slip.events)
 
+    def applied(self, command: float, own: bool) -> None:
+        """A refused or failed step: the delay line and the last command take the fallback's
+        command (replacing this period's own, or added where the step stopped short)."""
+        if not own:
+            if self._issued > self._confirmed:
+                self._past[-1] = command
+            else:
+                self._past.append(command)
+            self._last = command
+            self._previous = None  # no one-step prediction error to learn from
+        self._issued = self._confirmed = max(self._issued, self._confirmed + 1)
+
     def _pass_through(self, driver_request: float) -> float:
         """The request, rate limited, with the delay line and the plan following it; nothing
         is learned across the slip (the disturbance estimate skips these steps)."""
@@ -506,6 +519,7 @@ class LinearMpc(Controller):
         self._plan = np.full(self.settings.horizon, u)
         self._previous = None
         self._past.append(u)
+        self._issued += 1
         self._last = u
         self._last_request = driver_request
         return u
@@ -530,6 +544,7 @@ class LinearMpc(Controller):
         self._plan = commands
         self._previous = (z0, u)
         self._past.append(u)
+        self._issued += 1
         self._last = u
         self._modes = np.asarray(modes, float).ravel()
         self.mode = _MODE_NAMES[round(float(self._modes[0]))]

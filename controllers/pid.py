@@ -331,6 +331,7 @@ class ActiveDampingPid(Controller):
         r0 = context.initial_request
         self._last = r0
         self.pipeline: deque[float] = deque([r0] * m.delay_steps, maxlen=m.delay_steps)
+        self._issued = self._confirmed = 0  # commands put in the pipeline, and checked
         self._prev_request = r0
         self._lash = _Lash(side=1.0 if r0 >= 0 else -1.0)
         self._lash.phi_transmission = self._lash.side * m.transmission_half_gap
@@ -378,6 +379,17 @@ class ActiveDampingPid(Controller):
 
     def own_fallbacks(self) -> list[str]:
         return [*self._timeouts, *self._slip.events]
+
+    def applied(self, command: float, own: bool) -> None:
+        """A refused or failed step: the pipeline (the engine delay's commands) and the last
+        command take the fallback's command."""
+        if not own:
+            if self._issued > self._confirmed:
+                self.pipeline[-1] = command
+            else:
+                self.pipeline.append(command)
+            self._last = command
+        self._issued = self._confirmed = max(self._issued, self._confirmed + 1)
 
     # ---- the gaps --------------------------------------------------------------------
     def _predicted_speed(self, y: float, delivered: float, hold: float, j: float,
@@ -495,6 +507,7 @@ class ActiveDampingPid(Controller):
         if self._slip.slipping(t, measurement):  # the model's locked clutch does not hold
             cmd = self._limit(driver_request)
             self.pipeline.append(cmd)
+            self._issued += 1
             self._last = cmd
             return cmd
         trav = self._trav
@@ -513,6 +526,7 @@ class ActiveDampingPid(Controller):
             cmd = self._damp(x)
         cmd = self._limit(cmd)
         self.pipeline.append(cmd)
+        self._issued += 1
         self._last = cmd
         return cmd
 

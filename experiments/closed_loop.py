@@ -123,6 +123,15 @@ def _step(controller: Controller, t: float, meas: Measurement, r: float,
     return cmd, reason
 
 
+def _tell_applied(controller: Controller, cmd: float, own: bool, t: float,
+                  reasons: list[str]) -> None:
+    """``controller.applied``; a failing hook is noted, and must not stop the loop either."""
+    try:
+        controller.applied(cmd, own)
+    except Exception as exc:
+        reasons.append(f"t = {t:.3f} s: applied() raised {type(exc).__name__}: {exc}")
+
+
 def run_closed_loop(scenario: Scenario, controller: Controller,
                     settings: HarnessSettings | None = None) -> ClosedLoopResult:
     """Run ``controller`` on ``scenario`` from its settled initial state.
@@ -186,6 +195,7 @@ def run_closed_loop(scenario: Scenario, controller: Controller,
             reasons.append(f"t = {t:.3f} s: {reason}")
             cmd = rate_limit(last, r, settings.fallback_rate, settings.period)
         cmd = float(cmd)
+        _tell_applied(controller, cmd, reason is None, t, reasons)
         modes.append("fallback" if reason else getattr(controller, "mode", ""))
         driver[k] = r
         session.advance(cmd, settings.substeps)

@@ -246,3 +246,42 @@ def test_a_slipping_clutch_scenario_compares_and_a_failed_run_leaves_the_others(
     assert [r.split(",")[1] for r in rows] == ["none", "pid"]
     assert "## Failed runs" in (out / "summary.md").read_text()
     assert all(r.split(",")[-1] == "0" for r in rows)  # stalled: nobody, clutch slipping or not
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("failure", ["raise", "nan"])
+@pytest.mark.parametrize("name", ["mpc", "pid"])
+def test_after_a_fallback_the_delay_line_holds_the_command_applied(name, failure):
+    """A step that raises mid-traversal (before it records a command), or returns NaN (after
+    it has), is replaced by the harness's safe command; the controller's own delay line of
+    commands (what its model says is still on its way through the engine's delay) then holds
+    that command, not one it never sent."""
+    from torqueshape.controllers import registry
+    from torqueshape.experiments.scenario import scenario_by_name
+
+    base = type(registry.make(name))
+    seen = {}
+
+    class Flaky(base):
+        def step(self, t, measurement, driver_request):
+            if round(t / self.context.sample_time) == 110:
+                if failure == "raise":
+                    raise RuntimeError("injected")
+                super().step(t, measurement, driver_request)
+                return float("nan")
+            return super().step(t, measurement, driver_request)
+
+        def applied(self, command, own):
+            super().applied(command, own)
+            if not own:
+                line = self._past if name == "mpc" else self.pipeline
+                seen["line"], seen["last"], seen["cmd"] = line[-1], self._last, command
+
+    res = run_closed_loop(scenario_by_name("tip-in-traversal-500"), Flaky())
+    assert res.fallbacks == 1
+    assert ("injected" if failure == "raise" else "nan") in res.fallback_reasons[0]
+    assert seen["line"] == seen["cmd"] == seen["last"]
+    # and the command it sent is the one in the trace
+    period = res.trace.info["period_s"]
+    k = np.searchsorted(res.trace.time, 110 * period + 0.5 * period)
+    assert res.trace["torque_request"][k] == pytest.approx(seen["cmd"])
