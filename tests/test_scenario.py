@@ -243,8 +243,8 @@ _MESSAGES = [
     (("initial", "colour"), 1,
      "'initial.colour': unknown key; allowed: contact, engine_speed_rpm"),
     (("initial", "contact"), _DELETE, "'initial.contact': missing required key"),
-    (("colour",), 1, ("'colour': unknown key; allowed: description, duration_s, gear, initial, "
-                      "metrics, name, parameters, request, road, sensors, tcc")),
+    (("colour",), 1, ("'colour': unknown key; allowed: controller, description, duration_s, gear, "
+                      "initial, metrics, name, parameters, request, road, sensors, tcc")),
     (("duration_s",), _DELETE, "'duration_s': missing required key"),
     (("name",), 3, "'name': expected a non-empty string"),
     (("name",), "  ", "'name': expected a non-empty string"),
