@@ -191,12 +191,13 @@ def check_frontier_scenario(scenario: Scenario, ideal: IdealReference | None = N
 
 
 def frontier_problem(scenario: Scenario, none: dict[str, float] | None = None,
-                     ideal: IdealReference | None = None, metric_step: float = 0.005,
-                     period: float = 0.01) -> FrontierProblem:
+                     ideal: IdealReference | None = None,
+                     metric_step: float = 0.005) -> FrontierProblem:
     """Pose ``scenario`` (module docstring). ``none``: `none`'s replayed metrics (run here when
     not given). :func:`check_frontier_scenario` says which scenarios have a frontier."""
     ideal = ideal or ideal_reference(scenario)
     check_frontier_scenario(scenario, ideal)
+    period = HarnessSettings().period  # the replays' period: the harness's default
     params = scenario.params()
     op = initial_point(scenario, params)
     red = build_reduced(params, scenario.gear, scenario.engine_speed)
@@ -342,7 +343,7 @@ def simulate(pb: FrontierProblem, u: np.ndarray) -> tuple[np.ndarray, tuple[int,
     kidx = _command_index(pb)
     M = _impact(pb)
 
-    def region(phi: float, prev: str) -> str:
+    def region(phi: float) -> str:
         if phi < -a:
             return "negative"
         if phi > a:
@@ -358,7 +359,7 @@ def simulate(pb: FrontierProblem, u: np.ndarray) -> tuple[np.ndarray, tuple[int,
         Phi, Gam, g = pb.modes[mode]
         k = kidx[j]
         x = Phi @ x + Gam * (pb.u_before if k < 0 else u[k]) + g
-        new = region(x[PHI], mode)
+        new = region(x[PHI])
         if new != mode:
             if mode == "gap_transmission" and new == "gap_final_drive":
                 x = M @ x
@@ -376,15 +377,12 @@ def _acceleration_rows(pb: FrontierProblem, seq, X0, Xu):
     a0 = np.empty(s.size)
     Au = np.empty((s.size, pb.n_var))
     for i, j in enumerate(s):
-        A = _continuous_rows(pb, pb.regions[seq[j]])
+        A = pb.accel_rows[pb.regions[seq[j]]]  # ω̇₂ = row·x + constant (no direct input)
         a0[i] = pb.accel_gain * (A[0] @ X0[j] + A[1])
         Au[i] = pb.accel_gain * (A[0] @ Xu[j])
     return a0, Au, X0[s, TQ], Xu[s, TQ]
 
 
-def _continuous_rows(pb: FrontierProblem, mode: str):
-    """(row, constant) of ω̇₂ in ``mode``: ω̇₂ = A[1]·x + f[1] (no direct input)."""
-    return pb.accel_rows[mode]
 
 
 def _shift(pb: FrontierProblem, a: np.ndarray) -> int:
