@@ -75,6 +75,7 @@ class Controller(ABC):
     def reset(self, context: ControllerContext) -> None:
         self.context = context
         self.mode = ""
+        self._issued = self._confirmed = 0  # commands put in a delay line, and confirmed
 
     @abstractmethod
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
@@ -83,8 +84,21 @@ class Controller(ABC):
     def applied(self, command: float, own: bool) -> None:
         """The command the harness sent this period: the controller's own (``own``), or the
         safe fallback's after its step failed or was refused. A controller that keeps a delay
-        line of its commands makes it hold what was applied."""
+        line of its commands makes it hold what was applied (:meth:`_hold_applied`)."""
         return
+
+    def _hold_applied(self, line, command: float, own: bool) -> None:
+        """For a controller that keeps ``line``, a deque of its commands, and counts each one
+        it appends in ``_issued``: after a refused or failed step the fallback's command
+        replaces this period's own (or is added where the step stopped short of recording
+        one), and becomes ``_last``."""
+        if not own:
+            if self._issued > self._confirmed:
+                line[-1] = command
+            else:
+                line.append(command)
+            self._last = command
+        self._issued = self._confirmed = max(self._issued, self._confirmed + 1)
 
     def solve_times_ms(self) -> list[float]:
         """Per-step solve times, for optimizing controllers (empty otherwise)."""

@@ -382,7 +382,6 @@ class LinearMpc(Controller):
         self._d = self.problem.pwa.delay_steps
         self._past = deque([context.initial_request] * self._d, maxlen=self._d)
         self._last = context.initial_request
-        self._issued = self._confirmed = 0  # commands put in the delay line, and checked
         self._last_request = context.initial_request
         self._plan = np.full(st.horizon, context.initial_request)
         # periods in contact on the request's side: a run starts settled there (no rise)
@@ -500,16 +499,11 @@ class LinearMpc(Controller):
         return list(self._slip.events)
 
     def applied(self, command: float, own: bool) -> None:
-        """A refused or failed step: the delay line and the last command take the fallback's
-        command (replacing this period's own, or added where the step stopped short)."""
+        """A refused or failed step: the delay line holds the fallback's command, and there is
+        no one-step prediction error to learn from."""
+        self._hold_applied(self._past, command, own)
         if not own:
-            if self._issued > self._confirmed:
-                self._past[-1] = command
-            else:
-                self._past.append(command)
-            self._last = command
-            self._previous = None  # no one-step prediction error to learn from
-        self._issued = self._confirmed = max(self._issued, self._confirmed + 1)
+            self._previous = None
 
     def _pass_through(self, driver_request: float) -> float:
         """The request, rate limited, with the delay line and the plan following it; nothing

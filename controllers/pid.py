@@ -331,7 +331,6 @@ class ActiveDampingPid(Controller):
         r0 = context.initial_request
         self._last = r0
         self.pipeline: deque[float] = deque([r0] * m.delay_steps, maxlen=m.delay_steps)
-        self._issued = self._confirmed = 0  # commands put in the pipeline, and checked
         self._prev_request = r0
         self._lash = _Lash(side=1.0 if r0 >= 0 else -1.0)
         self._lash.phi_transmission = self._lash.side * m.transmission_half_gap
@@ -381,15 +380,9 @@ class ActiveDampingPid(Controller):
         return [*self._timeouts, *self._slip.events]
 
     def applied(self, command: float, own: bool) -> None:
-        """A refused or failed step: the pipeline (the engine delay's commands) and the last
-        command take the fallback's command."""
-        if not own:
-            if self._issued > self._confirmed:
-                self.pipeline[-1] = command
-            else:
-                self.pipeline.append(command)
-            self._last = command
-        self._issued = self._confirmed = max(self._issued, self._confirmed + 1)
+        """A refused or failed step: the pipeline (the engine delay's commands) holds the
+        fallback's command."""
+        self._hold_applied(self.pipeline, command, own)
 
     # ---- the gaps --------------------------------------------------------------------
     def _predicted_speed(self, y: float, delivered: float, hold: float, j: float,
