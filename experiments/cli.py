@@ -72,6 +72,21 @@ def _controller_settings(args: argparse.Namespace) -> dict:
     return registry.load_settings(path) if path else {}
 
 
+def _run_options(args: argparse.Namespace, scenarios: list) -> list:
+    """The scenarios with ``--sensors`` and ``--controller-model`` applied, when given."""
+    from dataclasses import replace
+
+    from torqueshape.experiments.scenario import sensors_setting
+
+    if args.sensors:
+        chosen = sensors_setting(args.sensors)
+        scenarios = [replace(s, sensors=chosen) for s in scenarios]
+    if args.controller_model:
+        model = DrivelineParams.load(args.controller_model)
+        scenarios = [s.with_controller_model(model) for s in scenarios]
+    return scenarios
+
+
 def cmd_params(args: argparse.Namespace) -> int:
     params = _load_params(args)
     if args.save:
@@ -96,14 +111,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     scenario = (load_scenario(args.scenario) if args.scenario
                 else scenario_by_name("tip-in-traversal-500"))
-    if args.sensors:
-        from dataclasses import replace
-
-        from torqueshape.experiments.scenario import sensors_setting
-
-        scenario = replace(scenario, sensors=sensors_setting(args.sensors))
-    if args.controller_model:
-        scenario = scenario.with_controller_model(DrivelineParams.load(args.controller_model))
+    (scenario,) = _run_options(args, [scenario])
     settings = SimulationSettings(step=args.step) if args.step else None
     base = _load_params(args)
     if args.controller:
@@ -198,16 +206,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         registry.make(n, controller_settings)  # unknown names fail here, before anything runs
     scenarios = [load_scenario(p) for p in args.scenarios] if args.scenarios else (
         default_scenarios())
-    if args.sensors:
-        from dataclasses import replace
-
-        from torqueshape.experiments.scenario import sensors_setting
-
-        chosen = sensors_setting(args.sensors)
-        scenarios = [replace(s, sensors=chosen) for s in scenarios]
-    if args.controller_model:
-        model = DrivelineParams.load(args.controller_model)
-        scenarios = [s.with_controller_model(model) for s in scenarios]
+    scenarios = _run_options(args, scenarios)
     settings = HarnessSettings(period=args.period)
     results, rows, tuning_rows, failures = run_comparison(
         scenarios, names, tuning=args.tuning, settings=settings,

@@ -59,6 +59,7 @@ __all__ = [
     "deviation_metrics",
     "ideal_reference",
     "impact_inertias",
+    "least_squares_shift",
     "low_pass",
     "overdelivery_bound_nm",
     "reference_window",
@@ -191,14 +192,20 @@ def _shifted_deviation(t: np.ndarray, a: np.ndarray, ideal_a: np.ndarray, lp: np
     low-passed signals over ``sel``, so the ring being measured does not choose its own shift
     (LP is time-invariant: LP of the shifted ideal is the shifted LP(a_ideal))."""
     step = float(t[1] - t[0])
+    best = least_squares_shift(lp, lp_ideal, np.flatnonzero(sel), step)
+    return a - np.interp(t - best * step, t, ideal_a)
+
+
+def least_squares_shift(lp: np.ndarray, lp_ideal: np.ndarray, rows: np.ndarray,
+                        step: float) -> int:
+    """τ* in samples of ``step`` [s], in [0, 0.5 s]: the shift of ``lp_ideal`` that fits
+    ``lp`` best in least squares over ``rows``. On a uniform grid a shift by k samples is an
+    index shift, held at the start (np.interp's left end): every candidate's residual at
+    once."""
     shifts = np.arange(round(_MAX_SHIFT_S / step) + 1)
-    # on the uniform output grid a shift by k samples is an index shift, held at the start
-    # (np.interp's left end): every candidate's residual over ``sel`` at once
-    rows = np.flatnonzero(sel)
     shifted = lp_ideal[np.maximum(rows[None, :] - shifts[:, None], 0)]
     d = lp[rows][None, :] - shifted
-    best = int(np.argmin(np.einsum("ij,ij->i", d, d)))
-    return a - np.interp(t - best * step, t, ideal_a)
+    return int(np.argmin(np.einsum("ij,ij->i", d, d)))
 
 
 def _lash_reached(trace: Trace, element: str, side: str, start_side: str, since: float,

@@ -69,11 +69,8 @@ class Draw:
     def apply(self, scenario: Scenario, base: DrivelineParams | None = None) -> Scenario:
         """``scenario``'s truck (``base`` with its ``[parameters]``) with this draw's factors
         and sensors; the controllers' own model is left as it is."""
-        drawn = self.truck(scenario.params(base))
-        flat = {f"{g}.{k}": v for g, fields_ in drawn.to_dict().items()
-                for k, v in fields_.items()}
-        return replace(scenario, parameter_overrides=flat, sensors=self.sensors,
-                       name=f"{scenario.name}#{self.index}")
+        on_truck = scenario.with_truck(self.truck(scenario.params(base)))
+        return replace(on_truck, sensors=self.sensors, name=f"{scenario.name}#{self.index}")
 
 
 def draws(n: int, seed: int, sensors: SensorSettings | None = None) -> list[Draw]:

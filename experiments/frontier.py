@@ -55,10 +55,10 @@ from torqueshape.core.errors import ParameterError
 from torqueshape.experiments.closed_loop import HarnessSettings, run_closed_loop
 from torqueshape.experiments.compare import metrics_row, reference_acceleration
 from torqueshape.experiments.deviation import (
-    _MAX_SHIFT_S,
     IdealReference,
     band_pass,
     ideal_reference,
+    least_squares_shift,
     low_pass,
     overdelivery_bound_nm,
 )
@@ -386,13 +386,10 @@ def _acceleration_rows(pb: FrontierProblem, seq, X0, Xu):
 
 
 def _shift(pb: FrontierProblem, a: np.ndarray) -> int:
-    """τ in samples: the least-squares shift of LP(a) onto LP(a_ideal) over W."""
-    rows = np.flatnonzero(pb.in_window)
-    lp = pb.lp @ a
-    shifts = np.arange(round(_MAX_SHIFT_S / pb.metric_step) + 1)
-    shifted = pb.lp_ideal[np.maximum(rows[None, :] - shifts[:, None], 0)]
-    d = lp[rows][None, :] - shifted
-    return int(np.argmin(np.einsum("ij,ij->i", d, d)))
+    """τ in samples: the least-squares shift of LP(a) onto LP(a_ideal) over W, as the metric
+    takes it."""
+    return least_squares_shift(pb.lp @ a, pb.lp_ideal, np.flatnonzero(pb.in_window),
+                               pb.metric_step)
 
 
 @dataclass(frozen=True)

@@ -233,7 +233,7 @@ def scenario_limits(scenario: Scenario, controllers: tuple[str, ...] = ("mpc", "
     """Run ``controllers`` on ``scenario``, trace its frontier at the default grid and aimed
     at each controller's own clunk and deviation shuffle, and measure each one's gap."""
     progress = progress or (lambda _msg: None)
-    check_frontier_scenario(scenario)
+    check_frontier_scenario(scenario)  # before the controllers run
     ideal = ideal_reference(scenario)
     ref = reference_acceleration(scenario, slipping=ideal.window.final)
     measured = {}
@@ -243,7 +243,7 @@ def scenario_limits(scenario: Scenario, controllers: tuple[str, ...] = ("mpc", "
         progress(f"{scenario.name}: ran {name}")
     targets = [(m["clunk_rad_s"], m["shuffle_dev_p2p_m_s2"]) for m in measured.values()
                if not m["stalled"]]
-    front = frontier(scenario, targets=targets, progress=progress)
+    front = frontier(scenario, targets=targets, progress=progress, ideal=ideal)
     rows = {name: {k: float(m[k]) for k in (*_SHOWN, "stalled")}
             | {"frontier_gap_s": frontier_gap(m, front)} for name, m in measured.items()}
     return ScenarioLimits(front, rows)

@@ -139,9 +139,7 @@ class Scenario:
     def with_controller_model(self, base: DrivelineParams) -> Scenario:
         """The same scenario with the controllers' model on another base set (the scenario's
         own ``[controller.parameters]`` still win)."""
-        flat = {f"{g}.{k}": v for g, fields_ in base.to_dict().items()
-                for k, v in fields_.items()}
-        return _replace(self, controller_overrides=flat | self.controller_overrides)
+        return _replace(self, controller_overrides=_flat(base) | self.controller_overrides)
 
     def request_change_time(self) -> float:
         """First time the request leaves its initial value [s]."""
@@ -163,9 +161,11 @@ class Scenario:
 
     def with_parameters(self, base: DrivelineParams) -> Scenario:
         """The same scenario on another base parameter set (its own overrides still win)."""
-        flat = {f"{g}.{k}": v for g, fields_ in base.to_dict().items()
-                for k, v in fields_.items()}
-        return _replace(self, parameter_overrides=flat | self.parameter_overrides)
+        return _replace(self, parameter_overrides=_flat(base) | self.parameter_overrides)
+
+    def with_truck(self, truck: DrivelineParams) -> Scenario:
+        """The same scenario on exactly ``truck`` (its own overrides replaced)."""
+        return _replace(self, parameter_overrides=_flat(truck))
 
     def with_request(self, points, name: str | None = None) -> Scenario:
         """The same scenario with another request (validated like a file's)."""
@@ -184,6 +184,11 @@ def sensors_setting(value: str) -> SensorSettings:
         return SensorSettings.production()
     table = read_toml(value)
     return SensorSettings.from_dict(table.get("sensors", table))
+
+
+def _flat(params: DrivelineParams) -> dict[str, Any]:
+    """Every parameter as a ``"group.field"`` override."""
+    return {f"{g}.{k}": v for g, fields_ in params.to_dict().items() for k, v in fields_.items()}
 
 
 def _replace(s: Scenario, **kw: Any) -> Scenario:

@@ -92,7 +92,7 @@ DRIVABILITY_TARGETS: dict[str, DrivabilityTargets] = {
     "pid": DrivabilityTargets(clunk_cut=0.5, shuffle_dev_cut=0.6, jerk_lp_cut=0.4,
                               frontier_gap_s=0.050),
 }
-#: Where the drivability targets are measured (by name): the seed's tip-in traversals, the
+#: Where the drivability targets are checked (by name): the seed's tip-in traversals, the
 #: shipped 3rd- and 8th-gear tip-ins, the seed tip-out and the library's 3rd/8th tip-outs.
 DRIVABILITY_SCENARIOS = ("tip-in-traversal-500", "tip-in-traversal-1000", "tip-in-gear3-500",
                          "tip-in-gear8-500", "tip-out-traversal-150", "tip-out-gear3-150",
