@@ -13,11 +13,10 @@ state (for development); reports say which each controller used.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
-
-import numpy as np
+from dataclasses import dataclass
 
 from torqueshape.core.settings import positive
+from torqueshape.estimation.base import Measurement
 from torqueshape.plant.parameters import DrivelineParams
 
 __all__ = [
@@ -45,23 +44,6 @@ class ControllerContext:
     @property
     def total_ratio(self) -> float:
         return self.params.total_ratio(self.gear)
-
-
-@dataclass(frozen=True)
-class Measurement:
-    """Production sensors (SI: rad/s, N·m), plus the true state for oracle controllers."""
-
-    engine_speed: float
-    transmission_input_speed: float
-    transmission_output_speed: float
-    wheel_speed_left: float
-    wheel_speed_right: float
-    delivered_torque_estimate: float
-    state: np.ndarray | None = field(default=None, repr=False)
-
-    @property
-    def wheel_speed(self) -> float:
-        return 0.5 * (self.wheel_speed_left + self.wheel_speed_right)
 
 
 class Controller(ABC):

@@ -64,6 +64,7 @@ from torqueshape.controllers.mpc_qp import (
 )
 from torqueshape.core.jit import Buffered, compile_external
 from torqueshape.core.settings import Settings, choice, flag, integer, number, positive
+from torqueshape.estimation.base import reduced_state
 from torqueshape.reduced.discretize import DiscretePWA, discretize
 from torqueshape.reduced.two_inertia import TwoInertiaParams, build_reduced
 
@@ -312,35 +313,6 @@ def build_problem(settings: MpcSettings, params, gear, sample_time: float) -> Mp
     shape = shape_of(pwa, settings.horizon)
     return MpcProblem(pwa, red.lumped, shape, model_arguments(pwa),
                       parameter_vector(settings, red.lumped, params, sample_time))
-
-
-def reduced_state(model_names: tuple[str, ...], x: np.ndarray, params, gear) -> np.ndarray:
-    """Full plant state → reduced (ω₁, ω₂, φ, T), engine-side frame.
-
-    φ is the lumped lash angle, every relative angle in series reflected to the engine side
-    (damper, transmission lash, propshaft, final-drive lash, half-shafts, tires). Its sub-gap
-    follows the lashes, so the model's mode is the plant's: while the transmission rests on its
-    positive flank φ is not below the sub-gap flank φ_f, while only the final drive rests on
-    its negative flank not above it (the shafts' twist alone would move φ across φ_f and back).
-    """
-    s = {n: x[i] for i, n in enumerate(model_names)}
-    i_t = params.gear_ratio(gear)
-    n = i_t * params.final_drive.ratio
-    r = params.tire.rolling_radius
-    w1 = s["engine_speed"]
-    w2 = n * s["vehicle_speed"] / r
-    tx, fd = s["transmission_rel_angle"], s["final_drive_rel_angle"]
-    phi = (s["damper_deflection"] + tx + i_t * s["propshaft_twist"] + n * fd
-           + n * 0.5 * (s["driveshaft_twist_left"] + s["driveshaft_twist_right"]
-                        + s["tire_twist_left"] + s["tire_twist_right"]))
-    b_tx = params.si.transmission_half_gap
-    b_fd = params.si.final_drive_half_gap
-    flank = b_tx - n * b_fd  # −α + 2·b_tx
-    if tx >= b_tx:
-        phi = max(phi, flank)
-    elif fd <= -b_fd:
-        phi = min(phi, flank)
-    return np.array([w1, w2, phi, s["delivered_torque"]])
 
 
 class LinearMpc(Controller):

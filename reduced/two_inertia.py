@@ -60,6 +60,7 @@ __all__ = [
     "LASH_ANGLE",
     "MODES",
     "OUTPUTS",
+    "SENSOR_NODES",
     "STATES",
     "WHEEL_SPEED",
     "AffineMode",
@@ -67,6 +68,7 @@ __all__ = [
     "TwoInertiaParams",
     "build_reduced",
     "lumped_parameters",
+    "twist_fractions",
 ]
 
 STATES = (("engine_speed", "rad/s"), ("wheel_speed_reflected", "rad/s"),
@@ -136,23 +138,22 @@ class TwoInertiaParams:
             self.air_density, self.frontal_area, self.drag_coefficient, grade_percent, wind_speed)
 
 
-def lumped_parameters(params: DrivelineParams, gear: int | str,
-                      engine_speed: float = REFERENCE_ENGINE_SPEED) -> TwoInertiaParams:
-    """Compute the two-inertia values from the full parameter set (module docstring)."""
-    gear = validate_gear(gear)
+def _chain(params: DrivelineParams, gear, engine_speed: float):
+    """The chain engine → vehicle, reflected to the transmission input: the node inertias
+    [kg·m²] (engine, turbine, gear set, propshaft, final-drive output, hubs, vehicle) and the
+    (stiffness [N·m/rad], damping [N·m·s/rad]) of the six elements between them (damper,
+    transmission, propshaft, final drive, half-shafts, tires)."""
     e, tc, tr, ps = params.engine, params.torque_converter, params.transmission, params.propshaft
     fd, ds, ty, v = params.final_drive, params.driveshaft, params.tire, params.vehicle
     i_t = abs(params.gear_ratio(gear))
     n = i_t * fd.ratio
     r = ty.rolling_radius
-    # chain of inertias (reflected) and the elements between them, engine → vehicle
     nodes = [e.inertia, tc.turbine_inertia, tr.input_inertia + tr.output_inertia / i_t**2,
              ps.inertia / i_t**2, fd.output_inertia / n**2, 2 * ds.hub_inertia / n**2,
              (v.mass * r**2 + 2 * ty.tread_inertia) / n**2]
-    units = params.si
-    k_stall = units.stall_k_factor
+    k_stall = params.si.stall_k_factor
     pump_slope = (2.0 * engine_speed / k_stall**2) if tc.fluid_coupling else 0.0
-    elements = [  # (stiffness, damping) reflected to the input
+    elements = [
         (tc.damper_stiffness + tc.hysteresis_stiffness, tc.damper_damping + pump_slope),
         (tr.stiffness, tr.damping),
         (ps.stiffness / i_t**2, ps.damping / i_t**2),
@@ -160,9 +161,39 @@ def lumped_parameters(params: DrivelineParams, gear: int | str,
         ((ds.stiffness_left + ds.stiffness_right) / n**2, 2 * ds.damping / n**2),
         (2 * ty.stiffness / n**2, 2 * ty.damping / n**2),
     ]
+    return nodes, elements
+
+
+#: The measured nodes of the chain (:func:`_chain`'s node order).
+SENSOR_NODES = {"turbine": 1, "gear_set": 2, "hub": 5}
+
+
+def twist_fractions(params: DrivelineParams, gear: int | str,
+                    engine_speed: float = REFERENCE_ENGINE_SPEED) -> dict[str, float]:
+    """s of each measured node: in contact, under a static twist, its speed (engine-side frame)
+    is (1 − s)·ω₁ + s·ω₂, s the chain's compliance up to it over the whole [-]: the turbine,
+    the gear set (the output speed sensor, ×i_t) and the hubs (the ABS rings, ×i_t·i_fd)."""
+    validate_gear(gear)
+    _, elements = _chain(params, gear, engine_speed)
+    compliance = np.array([1.0 / kk for kk, _ in elements])
+    up_to = np.concatenate([[0.0], np.cumsum(compliance)]) / compliance.sum()
+    return {name: float(up_to[i]) for name, i in SENSOR_NODES.items()}
+
+
+def lumped_parameters(params: DrivelineParams, gear: int | str,
+                      engine_speed: float = REFERENCE_ENGINE_SPEED) -> TwoInertiaParams:
+    """Compute the two-inertia values from the full parameter set (module docstring)."""
+    gear = validate_gear(gear)
+    e, tr, fd, ty, v = (params.engine, params.transmission, params.final_drive, params.tire,
+                        params.vehicle)
+    i_t = abs(params.gear_ratio(gear))
+    n = i_t * fd.ratio
+    r = ty.rolling_radius
+    nodes, elements = _chain(params, gear, engine_speed)
     compliance = np.array([1.0 / kk for kk, _ in elements])
     k = 1.0 / compliance.sum()
     s = np.concatenate([[0.0], np.cumsum(compliance) / compliance.sum()])
+    units = params.si
     M = np.zeros((2, 2))
     for J, si in zip(nodes, s, strict=True):
         M += J * np.array([[(1 - si) ** 2, si * (1 - si)], [si * (1 - si), si**2]])

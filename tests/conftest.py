@@ -43,7 +43,7 @@ requires_c_compiler = pytest.mark.skipif(c_compiler() is None, reason="no C comp
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The package's layers, lowest first: a module may import its own layer and the ones before.
-LAYERS = ("core", "plant", "reduced", "controllers", "experiments")
+LAYERS = ("core", "plant", "reduced", "estimation", "controllers", "experiments")
 
 
 def layer_modules(with_init: bool = False) -> list[tuple[str, Path]]:

@@ -11,6 +11,7 @@ TITLES = {
     "core": "Core: errors, output, compiled Functions, units, settings",
     "plant": "Plant: the full-order nonlinear driveline",
     "reduced": "Reduced model: linearization, reduction, discretization, export",
+    "estimation": "Estimation: what a controller knows, from the sensors",
     "controllers": "Controllers",
     "experiments": "Experiments: scenarios, harness, metrics, studies, CLI",
 }
