@@ -13,11 +13,12 @@ state (for development); reports say which each controller used.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from torqueshape.core.settings import positive
 from torqueshape.estimation.base import Measurement
 from torqueshape.plant.parameters import DrivelineParams
+from torqueshape.plant.sensors import SensorSettings
 
 __all__ = [
     "Controller",
@@ -40,6 +41,8 @@ class ControllerContext:
     params: DrivelineParams
     initial_request: float = 0.0  # N·m, the request held before the run
     state_names: tuple[str, ...] = ()
+    #: the sensors as the controller was designed for (kind, layout, noise; no truck's errors)
+    sensors: SensorSettings = field(default_factory=SensorSettings.ideal)
 
     @property
     def total_ratio(self) -> float:
@@ -51,6 +54,10 @@ class Controller(ABC):
 
     name: str = "controller"
     uses_oracle: bool = False
+    #: a reference row: the harness gives it exact signals and the truck's own parameters
+    reference_row: bool = False
+    #: how it knows the driveline's state, for the reports
+    estimator_name: str = "—"
     #: a short label of the controller's internal mode this period (logged in the trace)
     mode: str = ""
 
@@ -84,6 +91,11 @@ class Controller(ABC):
 
     def solve_times_ms(self) -> list[float]:
         """Per-step solve times, for optimizing controllers (empty otherwise)."""
+        return []
+
+    def sensor_faults(self) -> list[str]:
+        """Sensor faults found since the last reset ("t = … s: what"); each made the
+        controller degrade to its safe shaping."""
         return []
 
     def own_fallbacks(self) -> list[str]:

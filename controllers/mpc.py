@@ -26,9 +26,13 @@ default, starts cold: CasADi's DAQP interface does not read x0; ~0.2 ms a solve)
 (``max_solves``) the QP is posed again on its solution's own schedule. A failed solve raises,
 and the harness counts the fallback.
 
-State: the full true state (declared oracle), mapped onto the reduced states by
-:func:`reduced_state`; the past commands come from the controller's own memory. An estimator can
-fill the same four numbers from production sensors.
+State: the estimator's (:mod:`torqueshape.estimation`): by default the backlash Kalman filter on
+the production sensors, reset with the controller's own model; the past commands come from the
+controller's own memory. The QP tracks the request less the torque signal's estimated offset,
+so the signal settles on the request. While the estimator reports a faulty sensor the command
+is the request at ``fault_rate``, one hand-over counted per episode. :class:`OracleMpc`
+(``mpc-oracle``) is the same MPC on the plant's true state (:class:`StateFeedback`), a
+reference row.
 """
 
 from __future__ import annotations
@@ -64,7 +68,14 @@ from torqueshape.controllers.mpc_qp import (
 )
 from torqueshape.core.jit import Buffered, compile_external
 from torqueshape.core.settings import Settings, choice, flag, integer, number, positive
-from torqueshape.estimation.base import reduced_state
+from torqueshape.estimation.backlash_kalman import BacklashKalman
+from torqueshape.estimation.base import (
+    Estimate,
+    Estimator,
+    EstimatorContext,
+    StateFeedback,
+    reduced_state,
+)
 from torqueshape.reduced.discretize import DiscretePWA, discretize
 from torqueshape.reduced.two_inertia import TwoInertiaParams, build_reduced
 
@@ -75,6 +86,7 @@ __all__ = [
     "LinearMpc",
     "MpcProblem",
     "MpcSettings",
+    "OracleMpc",
     "build_problem",
     "compiled_step",
     "daqp_build_flags",
@@ -142,6 +154,9 @@ class MpcSettings(Settings):
             "model's one-step prediction errors, added to every mode's affine term: what the "
             "reduced model gets wrong at steady state no longer offsets the torque (0: off) [s]")
     slip_limit: float = slip_limit_setting()
+    fault_rate: float = positive(
+        400.0, "while a sensor is faulty: the request at this rate, slow enough to cross the "
+               "lash gently without knowing where it is [N·m/s]")
 
 
 def solver_options(solver: str) -> dict:
@@ -316,14 +331,20 @@ def build_problem(settings: MpcSettings, params, gear, sample_time: float) -> Mp
 
 
 class LinearMpc(Controller):
-    name = "mpc"
-    uses_oracle = True
+    """The MPC on the estimator's state (module docstring); ``estimator``: the backlash Kalman
+    filter on the sensors by default, :class:`OracleMpc` for the full-state reference."""
 
-    def __init__(self, settings: MpcSettings | None = None, record: bool = False) -> None:
+    name = "mpc"
+
+    def __init__(self, settings: MpcSettings | None = None, record: bool = False,
+                 estimator: Estimator | None = None) -> None:
         """``record``: keep every step's (inputs, command) in ``recorded`` — test vectors for
         the generated C step."""
         self.settings = settings or MpcSettings()
         self.record = record
+        self.estimator = estimator or BacklashKalman()
+        self.uses_oracle = self.estimator.uses_oracle
+        self.estimator_name = self.estimator.name
         self.recorded: list[tuple[tuple, float]] = []
         self._times: list[float] = []
 
@@ -352,10 +373,15 @@ class LinearMpc(Controller):
         st = self.settings
         self.problem = build_problem(st, context.params, context.gear, context.sample_time)
         self._d = self.problem.pwa.delay_steps
-        self._past = deque([context.initial_request] * self._d, maxlen=self._d)
-        self._last = context.initial_request
+        # the request held before the run, as the engine delivers it: a request below the
+        # motoring torque in the model's linear delay line would read as torque still to come,
+        # and the first QP would push against it
+        L = self.problem.lumped
+        r0 = min(max(context.initial_request, L.motoring_torque), L.max_torque)
+        self._past = deque([r0] * self._d, maxlen=self._d)
+        self._last = r0
         self._last_request = context.initial_request
-        self._plan = np.full(st.horizon, context.initial_request)
+        self._plan = np.full(st.horizon, r0)
         # periods in contact on the request's side: a run starts settled there (no rise)
         self._in_contact = 10**6
         # |request rate| over the last second [N·m/s], for the rise's pace
@@ -376,12 +402,25 @@ class LinearMpc(Controller):
         # per recorded step, the (positive, negative) contact offsets the QP's model carried
         self.recorded_offsets: list[tuple[np.ndarray, np.ndarray]] = []
         self.last_inputs: tuple | None = None
+        self.estimator.reset(EstimatorContext(context.params, context.gear, context.sample_time,
+                                              context.initial_request, context.sensors,
+                                              context.state_names))
+        self.estimate: Estimate | None = None
+        self._faulted: list[str] = []  # the hand-overs to the safe shaping
+        self._in_fault = False
 
-    def state(self, measurement: Measurement) -> np.ndarray:
-        """z0: the reduced state and the commands still in the delay, newest first."""
-        c = self.context
-        base = reduced_state(c.state_names, measurement.state, c.params, c.gear)
-        return np.concatenate([base, list(reversed(self._past))])
+    def observe(self, t: float, measurement: Measurement) -> Estimate:
+        """The estimator's update with this sample and the command applied last period."""
+        self.estimate = self.estimator.update(t, measurement, self._last)
+        return self.estimate
+
+    def state(self, estimate: Estimate) -> np.ndarray:
+        """z0: the estimated reduced state and the commands still in the delay, newest
+        first."""
+        return np.concatenate([estimate.x, list(reversed(self._past))])
+
+    def sensor_faults(self) -> list[str]:
+        return list(self.estimate.faults) if self.estimate is not None else []
 
     def reference(self, driver_request: float) -> np.ndarray:
         """The request over the horizon: held, or extrapolated at its rate over the last period
@@ -393,6 +432,16 @@ class LinearMpc(Controller):
         L = self.problem.lumped
         ref = driver_request + rate * T * np.arange(1, N + 1)
         return np.clip(ref, L.motoring_torque, L.max_torque)
+
+    def physical(self, ref: np.ndarray, estimate: Estimate) -> np.ndarray:
+        """The model torque to track: the QP tracks the model's T, the torque signal reads
+        T + its estimated offset, so a request inside the engine's range becomes
+        clip(r − offset); one at the motoring torque or at full load stays there (the engine's
+        limit is what is asked, whatever the signal's offset) [N·m]."""
+        L = self.problem.lumped
+        shifted = np.clip(ref - estimate.signal_offset, L.motoring_torque, L.max_torque)
+        return np.where(ref <= L.motoring_torque, L.motoring_torque,
+                        np.where(ref >= L.max_torque, L.max_torque, shifted))
 
     def _contact_steps(self, z0: np.ndarray, side: int) -> int:
         """Periods spent in contact on the request's ``side`` (±2) since this traversal's
@@ -468,7 +517,7 @@ class LinearMpc(Controller):
         return model
 
     def own_fallbacks(self) -> list[str]:
-        return list(self._slip.events)
+        return list(self._slip.events) + self._faulted
 
     def applied(self, command: float, own: bool) -> None:
         """A refused or failed step: the delay line holds the fallback's command, and there is
@@ -477,10 +526,11 @@ class LinearMpc(Controller):
         if not own:
             self._previous = None
 
-    def _pass_through(self, driver_request: float) -> float:
-        """The request, rate limited, with the delay line and the plan following it; nothing
-        is learned across the slip (the disturbance estimate skips these steps)."""
-        u = rate_limit(self._last, driver_request, self.settings.torque_rate_limit,
+    def _pass_through(self, driver_request: float, rate: float | None = None) -> float:
+        """The request, rate limited (at ``rate``, else the command's limit), with the delay
+        line and the plan following it; nothing is learned across the slip (the disturbance
+        estimate skips these steps)."""
+        u = rate_limit(self._last, driver_request, rate or self.settings.torque_rate_limit,
                        self.context.sample_time)
         self._plan = np.full(self.settings.horizon, u)
         self._previous = None
@@ -490,15 +540,31 @@ class LinearMpc(Controller):
         self._last_request = driver_request
         return u
 
+    def _safe(self, t: float, estimate: Estimate, driver_request: float) -> float | None:
+        """While a sensor is faulty: the request at ``fault_rate`` (a slow, lash-safe pace),
+        one hand-over counted per episode; None while the sensors are healthy."""
+        if estimate.healthy:
+            self._in_fault = False
+            return None
+        if not self._in_fault:
+            why = estimate.faults[-1] if estimate.faults else "unknown"
+            self._faulted.append(f"t = {t:.3f} s: sensor fault ({why}): safe shaping")
+            self._in_fault = True
+        return self._pass_through(driver_request, self.settings.fault_rate)
+
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
+        estimate = self.observe(t, measurement)
         if self._slip.slipping(t, measurement):  # the model's locked clutch does not hold
             return self._pass_through(driver_request)
-        z0 = self.state(measurement)
+        safe = self._safe(t, estimate, driver_request)
+        if safe is not None:
+            return safe
+        z0 = self.state(estimate)
         self.update_disturbance(z0)
         plan = np.concatenate([self._plan[1:], self._plan[-1:]])
         self._request_rates.append(abs(driver_request - self._last_request)
                                    / self.context.sample_time)
-        ref = self.tracked_request(self.reference(driver_request), z0)
+        ref = self.tracked_request(self.physical(self.reference(driver_request), estimate), z0)
         self._last_request = driver_request
         self.last_inputs = (z0, plan, ref, self._last)
         start = time.perf_counter()
@@ -522,3 +588,14 @@ class LinearMpc(Controller):
                 model[k + MODE_ORDER.index(side)] - self.problem.model[k + MODE_ORDER.index(side)]
                 for side in ("positive", "negative")))
         return u
+
+
+class OracleMpc(LinearMpc):
+    """``mpc-oracle``: the same MPC on the plant's full true state (:class:`StateFeedback`) and
+    the truck's own parameters — a reference row, not a controller a truck could run."""
+
+    name = "mpc-oracle"
+    reference_row = True
+
+    def __init__(self, settings: MpcSettings | None = None, record: bool = False) -> None:
+        super().__init__(settings, record, StateFeedback())

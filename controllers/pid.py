@@ -62,7 +62,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 from torqueshape.controllers.base import (
@@ -76,6 +76,8 @@ from torqueshape.controllers.pid_design import PidDesign, design_gains
 from torqueshape.controllers.pid_plan import CrossingModel, Plan, pedal_landing, plan_push
 from torqueshape.core.settings import Settings, choice, flag, nonnegative, number, positive
 from torqueshape.core.units import REFERENCE_ENGINE_SPEED
+from torqueshape.estimation.backlash_kalman import BacklashKalman
+from torqueshape.estimation.base import Estimate, Estimator, EstimatorContext
 from torqueshape.plant.modes import transmission_open_ring
 from torqueshape.reduced.two_inertia import TwoInertiaParams, build_reduced
 
@@ -83,6 +85,7 @@ __all__ = [
     "SHAPERS",
     "ActiveDampingPid",
     "Mode",
+    "OraclePid",
     "PidModel",
     "PidSettings",
 ]
@@ -108,6 +111,9 @@ class PidSettings(Settings):
                              "a zero-vibration shaper")
     rise_rate: float = positive(1500.0, "the delivered torque's rise from contact ('rate') [N·m/s]")
     slip_limit: float = slip_limit_setting()
+    fault_rate: float = positive(
+        400.0, "while a sensor is faulty: the request at this rate, slow enough to cross the "
+               "lash gently without knowing where it is [N·m/s]")
     push_torque: float = positive(120.0, "torque above the hold torque while pushing [N·m]")
     anticipation: float = positive(
         30.0, "start the traversal this far before the request's zero crossing [N·m]")
@@ -304,8 +310,16 @@ class ActiveDampingPid(Controller):
 
     name = "pid"
 
-    def __init__(self, settings: PidSettings | None = None) -> None:
+    def __init__(self, settings: PidSettings | None = None,
+                 estimator: Estimator | None = None) -> None:
+        """``estimator``: what filters the sensors before the PID reads them (the backlash
+        Kalman filter by default; :class:`OraclePid` reads the exact signals)."""
         self.settings = settings or PidSettings()
+        self.estimator = estimator if estimator is not None or self.reference_row else (
+            BacklashKalman())
+        self.estimator_name = ("own lash-position integrators" if self.estimator is None else
+                               f"own lash-position integrators on the {self.estimator.name}'s "
+                               "speeds")
 
     @classmethod
     def with_aggressiveness(cls, a: float) -> ActiveDampingPid:
@@ -340,6 +354,14 @@ class ActiveDampingPid(Controller):
         self._timeouts: list[str] = []  # traversals handed to damping by traversal_timeout
         self._slip = SlipGuard(self.settings.slip_limit)
         self.mode = Mode.DAMPING
+        self.estimate: Estimate | None = None
+        self._faulted: list[str] = []
+        self._in_fault = False
+        self._filtering = self.estimator is not None and context.sensors.kind != "ideal"
+        if self._filtering:  # exact signals have nothing to filter
+            self.estimator.reset(EstimatorContext(context.params, context.gear,
+                                                  context.sample_time, r0, context.sensors,
+                                                  context.state_names))
         self._crossing = (self._crossing_model(context)
                           if self.settings.landing_guard > 0 else None)
 
@@ -377,7 +399,35 @@ class ActiveDampingPid(Controller):
         return self._crossing
 
     def own_fallbacks(self) -> list[str]:
-        return [*self._timeouts, *self._slip.events]
+        return [*self._timeouts, *self._slip.events, *self._faulted]
+
+    def sensor_faults(self) -> list[str]:
+        return list(self.estimate.faults) if self.estimate is not None else []
+
+    def _filtered(self, t: float, measurement: Measurement) -> Measurement:
+        """The measurement with the estimator's engine and wheel speeds (delay-compensated,
+        engine-side ω̂₁ and ω̂₂/(i_t·i_fd)) and delivered torque T̂; the turbine and output
+        speeds as measured. On ideal (exact) signals, the measurement itself."""
+        if not self._filtering:
+            return measurement
+        e = self.estimate = self.estimator.update(t, measurement, self._last)
+        wheel = float(e.x[1]) / self.model.total_ratio
+        return replace(measurement, engine_speed=float(e.x[0]), wheel_speed_left=wheel,
+                       wheel_speed_right=wheel, delivered_torque_estimate=float(e.x[3]))
+
+    def _safe(self, t: float, driver_request: float) -> float | None:
+        """While a sensor is faulty: the request at ``fault_rate``, one hand-over counted per
+        episode; None while the sensors are healthy."""
+        if self.estimate is None or self.estimate.healthy:
+            self._in_fault = False
+            return None
+        if not self._in_fault:
+            why = self.estimate.faults[-1] if self.estimate.faults else "unknown"
+            self._faulted.append(f"t = {t:.3f} s: sensor fault ({why}): safe shaping")
+            self._in_fault = True
+        T = self.context.sample_time
+        step = self.settings.fault_rate * T
+        return self._last + min(max(driver_request - self._last, -step), step)
 
     def applied(self, command: float, own: bool) -> None:
         """A refused or failed step: the pipeline (the engine delay's commands) holds the
@@ -496,9 +546,12 @@ class ActiveDampingPid(Controller):
 
     # ---- the step --------------------------------------------------------------------
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
+        measurement = self._filtered(t, measurement)
         x = self._observe(t, measurement, driver_request)
-        if self._slip.slipping(t, measurement):  # the model's locked clutch does not hold
-            cmd = self._limit(driver_request)
+        safe = self._safe(t, driver_request)
+        if safe is not None or self._slip.slipping(t, measurement):
+            # a faulty sensor, or the model's locked clutch does not hold
+            cmd = self._limit(driver_request if safe is None else safe)
             self.pipeline.append(cmd)
             self._issued += 1
             self._last = cmd
@@ -781,3 +834,11 @@ class ActiveDampingPid(Controller):
         if m.motoring < raw < m.full_load:  # anti-windup: integrate only when unsaturated
             pid.integral += T * y
         return raw
+
+
+class OraclePid(ActiveDampingPid):
+    """``pid-oracle``: the same PID on exact signals and the truck's own parameters, no
+    estimator — a reference row."""
+
+    name = "pid-oracle"
+    reference_row = True

@@ -29,8 +29,8 @@ from torqueshape.controllers.baselines import (
     TorqueDip,
     TorqueDipSettings,
 )
-from torqueshape.controllers.mpc import LinearMpc, MpcSettings
-from torqueshape.controllers.pid import ActiveDampingPid, PidSettings
+from torqueshape.controllers.mpc import LinearMpc, MpcSettings, OracleMpc
+from torqueshape.controllers.pid import ActiveDampingPid, OraclePid, PidSettings
 from torqueshape.core.errors import ParameterError
 from torqueshape.core.settings import Settings, read_toml
 
@@ -55,6 +55,9 @@ REGISTRY: dict[str, Entry] = {
     "dip": Entry(TorqueDip, TorqueDipSettings, TorqueDip.with_aggressiveness),
     "pid": Entry(ActiveDampingPid, PidSettings, ActiveDampingPid.with_aggressiveness),
     "mpc": Entry(LinearMpc, MpcSettings, LinearMpc.with_aggressiveness),
+    # reference rows: exact signals (the MPC: the full state) and the truck's own parameters
+    "pid-oracle": Entry(OraclePid),
+    "mpc-oracle": Entry(OracleMpc),
 }
 
 
@@ -83,7 +86,8 @@ def make(name: str, settings: Mapping[str, Settings] | None = None) -> Controlle
     torqueshape.core.errors.ParameterError: controllers = 'pidd' is invalid: expected one of ...
     """
     entry = _entry(name)
-    return entry.build((settings or {}).get(name))
+    # a reference row runs with its controller's own settings
+    return entry.build((settings or {}).get(name.removesuffix("-oracle")))
 
 
 def make_tuned(name: str, aggressiveness: float) -> Controller | None:

@@ -90,9 +90,10 @@ class BacklashKalman(Estimator):
                 x[k] = x[3] + x[m.index("signal_offset")]
             elif name.startswith("hub_speed_lag_"):
                 x[k] = w
-        spread = {"engine_speed": 0.5, "wheel_speed_reflected": 0.5, "lash_angle": 0.02,
-                  "delivered_torque": 2.0, "signal_offset": 10.0, "engine_disturbance": 10.0,
-                  "wheel_disturbance": 10.0,
+        # a settled start: the speeds as read, the twist of the load, the torque as held
+        spread = {"engine_speed": 0.2, "wheel_speed_reflected": 0.2, "lash_angle": 0.005,
+                  "delivered_torque": 1.0, "signal_offset": 10.0, "engine_disturbance": 5.0,
+                  "wheel_disturbance": 5.0,
                   "half_gap": st.initial_lash_spread * m.half_gap}
         self.x = x
         self.P = np.diag([spread.get(k, 0.5) ** 2 for k in m.state_names])

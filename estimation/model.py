@@ -74,7 +74,7 @@ class EstimatorSettings(Settings):
     lash_model_error: float = positive(
         0.005, "white noise on the lash angle's rate [rad/√s]")
     signal_offset_walk_nm: float = positive(
-        8.0, "random walk of the torque signal's offset: its gain error moves it with T "
+        4.0, "random walk of the torque signal's offset: its gain error moves it with T "
              "[N·m/√s]")
     disturbance_walk_nm: float = positive(
         10.0, "random walk density of d_e and d_w [N·m/√s]")

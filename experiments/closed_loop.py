@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -24,13 +24,14 @@ from torqueshape.core.errors import ParameterError
 from torqueshape.core.settings import Settings, positive
 from torqueshape.experiments.open_loop import initial_point
 from torqueshape.experiments.scenario import Scenario
-from torqueshape.plant.sensors import SensorSettings, SensorSuite
+from torqueshape.plant.sensors import SensorFaults, SensorSettings, SensorSuite
 from torqueshape.plant.simulate import SimulationSettings, Simulator
 from torqueshape.plant.trace import Trace
 
 __all__ = [
     "ClosedLoopResult",
     "HarnessSettings",
+    "controller_context",
     "measure",
     "run_closed_loop",
     "true_signals",
@@ -46,7 +47,7 @@ class HarnessSettings(Settings):
     fallback_rate: float = positive(1000.0, "rate limit of the safe fallback [N·m/s]")
     time_budget: float = positive(0.5, "wall time a controller step may take [s]")
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
-    # what a non-oracle controller reads (plant/sensors.py); ideal until the estimator exists
+    # what a controller reads (plant/sensors.py); reference rows read exact signals
     sensors: SensorSettings = field(default_factory=SensorSettings)
 
     def check(self) -> None:
@@ -72,6 +73,9 @@ class ClosedLoopResult:
     fallback_reasons: list[str]
     solve_times_ms: list[float]
     modes: list[str]
+    reference: bool = False  # a reference row: ideal signals, the truck's own model
+    estimator: str = "—"
+    sensor_faults: list[str] = field(default_factory=list)
 
 
 def true_signals(sim: Simulator, X: np.ndarray) -> dict[str, np.ndarray]:
@@ -132,6 +136,33 @@ def _tell_applied(controller: Controller, cmd: float, own: bool, t: float,
         reasons.append(f"t = {t:.3f} s: applied() raised {type(exc).__name__}: {exc}")
 
 
+def controller_context(scenario: Scenario, controller: Controller, period: float,
+                       sensors: SensorSettings, initial_request: float,
+                       state_names: tuple[str, ...]) -> ControllerContext:
+    """What ``controller`` is told at reset: its own model (the scenario's
+    ``controller_params``; the truck's own for a reference row) and its sensors as designed
+    (the run's kind and layout, without the truck's torque-signal bias and gain error, which no
+    calibration knows; exact signals for a reference row)."""
+    reference = getattr(controller, "reference_row", False)
+    params = scenario.params() if reference else scenario.controller_params()
+    if reference:
+        sensors = SensorSettings.ideal()
+    else:
+        sensors = replace(sensors, torque=replace(sensors.torque, bias_nm=0.0, gain_error=0.0),
+                          faults=SensorFaults())
+    return ControllerContext(scenario.gear, period, params, initial_request, state_names,
+                             sensors)
+
+
+def _sensor_faults(controller: Controller, reasons: list[str]) -> list[str]:
+    """The sensor faults the controller found; a failing hook is noted, never raised."""
+    try:
+        return list(controller.sensor_faults())
+    except Exception as exc:
+        reasons.append(f"sensor_faults() raised {type(exc).__name__}: {exc}")
+        return []
+
+
 def run_closed_loop(scenario: Scenario, controller: Controller,
                     settings: HarnessSettings | None = None) -> ClosedLoopResult:
     """Run ``controller`` on ``scenario`` from its settled initial state.
@@ -172,14 +203,13 @@ def run_closed_loop(scenario: Scenario, controller: Controller,
     req0 = float(request(0.0))
     session = sim.session(op.x, initial_request=req0, tcc_capacity=tcc,
                           grade_percent=scenario.grade_percent, wind_speed=scenario.wind_speed)
-    # the controller's own model, not the truck's parameters
-    controller.reset(ControllerContext(scenario.gear, settings.period,
-                                       scenario.controller_params(), req0,
-                                       sim.model.state_names))
+    chosen = scenario.sensors or settings.sensors  # the scenario's [sensors] first
+    controller.reset(controller_context(scenario, controller, settings.period, chosen, req0,
+                                        sim.model.state_names))
     n_periods = round(scenario.duration / settings.period)
     sensors = None
-    chosen = scenario.sensors or settings.sensors  # the scenario's [sensors] first
-    if chosen.kind != "ideal":
+    reference = getattr(controller, "reference_row", False)
+    if not reference and (chosen.kind != "ideal" or chosen.faults != SensorFaults()):
         sensors = SensorSuite(chosen, 0.0, {
             k: float(v) for k, v in true_signals(sim, session.x).items()})
     last = req0
@@ -214,8 +244,9 @@ def run_closed_loop(scenario: Scenario, controller: Controller,
     trace.units["driver_request"] = "N·m"
     trace.info |= {"scenario": scenario.name, "controller": controller.name,
                    "period_s": settings.period}
-    if sensors is not None:
-        trace.info["sensors"] = chosen.kind
+    trace.info["sensors"] = "ideal" if reference else chosen.kind
     return ClosedLoopResult(scenario, controller.name, controller.describe(),
                             controller.uses_oracle, trace, fallbacks, reasons,
-                            list(controller.solve_times_ms()), modes)
+                            list(controller.solve_times_ms()), modes, reference,
+                            getattr(controller, "estimator_name", "—"),
+                            list(_sensor_faults(controller, reasons)))

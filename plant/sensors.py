@@ -34,8 +34,8 @@ import numpy as np
 
 from torqueshape.core.settings import Settings, choice, integer, nonnegative, number, positive
 
-__all__ = ["AbsRing", "CrankWheel", "OutputWheel", "SensorSettings", "SensorSuite", "ToothWheel",
-           "TorqueSignal", "TurbineWheel", "speed_from_edges", "tooth_edges"]
+__all__ = ["AbsRing", "CrankWheel", "OutputWheel", "SensorFaults", "SensorSettings", "SensorSuite",
+           "ToothWheel", "TorqueSignal", "TurbineWheel", "speed_from_edges", "tooth_edges"]
 
 
 def _teeth(default: int) -> int:
@@ -106,6 +106,33 @@ class TorqueSignal(Settings):
 
 
 @dataclass(frozen=True)
+class SensorFaults(Settings):
+    """Injected faults (``[sensors.faults]``), for testing what a controller does with them:
+    from ``wheel_at_s`` the left rear wheel speed reads NaN, drops to 0 or freezes at its last
+    value; from ``torque_jump_at_s`` the torque signal reads ``torque_jump_nm`` more."""
+
+    group = "sensors.faults"
+    wheel: str = choice("none", ("none", "nan", "dropout", "freeze"),
+                        doc="what happens to the left rear wheel speed")
+    wheel_at_s: float = nonnegative(0.0, doc="from this time [s]")
+    torque_jump_nm: float = number(0.0, -1000.0, 1000.0, doc="a step in the torque signal [N·m]")
+    torque_jump_at_s: float = nonnegative(0.0, doc="from this time [s]")
+
+    def apply(self, now: float, out: dict[str, float], frozen: dict[str, float]) -> None:
+        """Change the sample ``out`` in place; ``frozen`` keeps the value a frozen wheel holds."""
+        if self.wheel != "none" and now >= self.wheel_at_s - 1e-12:
+            key = "wheel_speed_left"
+            if self.wheel == "nan":
+                out[key] = math.nan
+            elif self.wheel == "dropout":
+                out[key] = 0.0
+            else:
+                out[key] = frozen.setdefault(key, out[key])
+        if self.torque_jump_nm and now >= self.torque_jump_at_s - 1e-12:
+            out["delivered_torque"] += self.torque_jump_nm
+
+
+@dataclass(frozen=True)
 class SensorSettings(Settings):
     """Which sensors a controller sees; ``ideal``: the exact states at the sample instant."""
 
@@ -120,6 +147,7 @@ class SensorSettings(Settings):
     bus_period_s: float = positive(0.02, doc="ABS wheel-speed message period [s]")
     bus_latency_s: float = nonnegative(0.01, doc="from the ABS module to the controller [s]")
     torque: TorqueSignal = field(default_factory=TorqueSignal)
+    faults: SensorFaults = field(default_factory=SensorFaults)
 
     @classmethod
     def ideal(cls) -> SensorSettings:
@@ -226,6 +254,7 @@ class SensorSuite:
         self.messages: list[tuple[float, float, float]] = [
             (t0, initial["wheel_speed_left"], initial["wheel_speed_right"])]
         self.next_send = t0 + settings.bus_period_s
+        self._frozen: dict[str, float] = {}
 
     def advance(self, t: np.ndarray, signals: dict[str, np.ndarray]) -> None:
         """Take the sub-steps ``t`` (after the last ones) and their true signals."""
@@ -248,7 +277,13 @@ class SensorSuite:
         self.latest = {k: float(np.asarray(v)[-1]) for k, v in signals.items()}
 
     def sample(self, now: float) -> dict[str, float]:
-        """What the controller reads at ``now`` (the last sub-step fed, or earlier)."""
+        """What the controller reads at ``now`` (the last sub-step fed, or earlier), with the
+        injected faults."""
+        out = self._sample(now)
+        self.settings.faults.apply(now, out, self._frozen)
+        return out
+
+    def _sample(self, now: float) -> dict[str, float]:
         if self.settings.kind == "ideal":
             return dict(self.latest)
         out = {k: self.shafts[k].speed(now) for k in self.SPEEDS[:3]}

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from torqueshape.controllers import mpc_qp
-from torqueshape.controllers.mpc import LinearMpc, MpcSettings, reduced_state
+from torqueshape.controllers.mpc import MpcSettings, OracleMpc, reduced_state
 from torqueshape.controllers.mpc_qp import MODE_ORDER
 from torqueshape.core.errors import ParameterError
 from torqueshape.core.units import REFERENCE_ENGINE_SPEED
@@ -46,7 +46,7 @@ def test_full_state_maps_onto_the_reduced_state(params):
 @pytest.mark.slow
 def test_mpc_closed_loop_respects_its_hard_constraints():
     s = scenario_by_name("tip-in-traversal-500")
-    ctrl = LinearMpc()
+    ctrl = OracleMpc()
     res = run_closed_loop(s, ctrl)
     assert res.fallbacks == 0
     cmd = res.trace["torque_request"]
@@ -84,7 +84,7 @@ def _robustness_run(params, backlash, stiffness, mass):
 
     t0, a_final = reference_acceleration(s)
     out = {}
-    for name, ctrl in (("none", PassThrough()), ("mpc", LinearMpc())):
+    for name, ctrl in (("none", PassThrough()), ("mpc", OracleMpc())):
         res = run_closed_loop(s, ctrl)
         m = drivability_metrics(res.trace, t_change=t0, a_final=a_final, gear_ratio=1.52)
         osc = oscillation(res.trace.time, res.trace["vehicle_acceleration"])
@@ -425,7 +425,7 @@ def test_four_mode_prediction_follows_the_full_plant_through_both_sub_gaps(param
     # landing at 0.6): on the defaults' commands the step after the impact is 0.48 rad/s (13%
     # of the peak) — the model's gear set leaves the final drive's flank at the impact, the
     # plant's 20 ms later, and the harder the push in between the larger the step
-    ctrl = LinearMpc(MpcSettings(rise_rate=0.0, landing_speed_final_drive=0.6), record=True)
+    ctrl = OracleMpc(MpcSettings(rise_rate=0.0, landing_speed_final_drive=0.6), record=True)
     run_closed_loop(scenario_by_name("tip-in-traversal-500"), ctrl)
     pr, N, k0 = ctrl.problem, ctrl.settings.horizon, 105
     z0, _, req, last = ctrl.recorded[k0][0]
@@ -451,7 +451,7 @@ def test_re_solving_on_the_solutions_schedule_stops_when_it_holds(params):
     from torqueshape.controllers.mpc import step_function
     from torqueshape.controllers.mpc_qp import schedule_function
 
-    ctrl = LinearMpc(record=True)
+    ctrl = OracleMpc(record=True)
     run_closed_loop(scenario_by_name("tip-in-traversal-500"), ctrl)
     pr = ctrl.problem
     assert set(ctrl.solves) == {1}
@@ -476,7 +476,7 @@ def test_a_tip_in_starts_on_the_schedule_of_the_request_when_it_leaves_sooner(pa
     from torqueshape.controllers.mpc import step_function
 
     s = scenario_by_name("tip-in-traversal-1000")
-    ctrl = LinearMpc(record=True)
+    ctrl = OracleMpc(record=True)
     run_closed_loop(s, ctrl)
     pr = ctrl.problem
     z0, plan, ref, last = ctrl.recorded[101][0]  # the first period of the ramp
@@ -490,7 +490,7 @@ def test_a_tip_in_starts_on_the_schedule_of_the_request_when_it_leaves_sooner(pa
     for seed in (True, False):
         from torqueshape.experiments.compare import metrics_row, reference_acceleration
 
-        res = run_closed_loop(s, LinearMpc(MpcSettings(seed_departure=seed)))
+        res = run_closed_loop(s, OracleMpc(MpcSettings(seed_departure=seed)))
         row = metrics_row(res, reference_acceleration(s))
         clunk[seed] = row.metrics["clunk_transmission_rad_s"]
     assert clunk[True] < 0.85 * clunk[False]
@@ -508,7 +508,7 @@ def test_one_compiled_step_serves_the_extreme_gears(gear):
     s = dataclasses.replace(scenario_by_name("tip-in-traversal-500"), gear=gear)
     ref = reference_acceleration(s)
     base = metrics_row(run_closed_loop(s, PassThrough()), ref).metrics
-    res = run_closed_loop(s, LinearMpc())
+    res = run_closed_loop(s, OracleMpc())
     m = metrics_row(res, ref).metrics
     assert res.fallbacks == 0
     assert m["clunk_rad_s"] < 0.5 * base["clunk_rad_s"]
@@ -581,7 +581,7 @@ def _seed_metrics(name: str, settings: MpcSettings | None = None):
     s = scenario_by_name(name)
     ref = reference_acceleration(s)
     base = metrics_row(run_closed_loop(s, PassThrough()), ref).metrics
-    return base, metrics_row(run_closed_loop(s, LinearMpc(settings)), ref).metrics
+    return base, metrics_row(run_closed_loop(s, OracleMpc(settings)), ref).metrics
 
 
 def test_the_mpc_meets_every_target_on_the_1000_nm_s_tip_in():
@@ -621,14 +621,14 @@ def test_the_rise_follows_the_pedals_pace_within_its_bounds(params):
     from torqueshape.controllers.base import ControllerContext
     from torqueshape.controllers.mpc import RISE_RATE_FLOOR
 
-    ctrl = LinearMpc()
+    ctrl = OracleMpc()
     ctrl.reset(ControllerContext(5, 0.01, params, 0.0, build_model(5).state_names))
     assert ctrl.current_rise_rate() == RISE_RATE_FLOOR  # a steady pedal
     ctrl._request_rates.append(500.0)
     assert ctrl.current_rise_rate() == pytest.approx(2.0 * 500.0)
     ctrl._request_rates.append(25000.0)  # a step
     assert ctrl.current_rise_rate() == pytest.approx(1850.0)
-    fixed = LinearMpc(MpcSettings(rise_per_request_rate=0.0))
+    fixed = OracleMpc(MpcSettings(rise_per_request_rate=0.0))
     fixed.reset(ControllerContext(5, 0.01, params, 0.0, build_model(5).state_names))
     assert fixed.current_rise_rate() == pytest.approx(1850.0)
     with pytest.raises(ParameterError, match=r"mpc\.rise_per_request_rate"):
@@ -691,13 +691,13 @@ def test_the_delivered_torque_settles_on_the_request_in_every_gear(gear):
         "name": f"settle-gear{gear}", "gear": gear, "duration_s": 4.0,
         "initial": {"engine_speed_rpm": rpm, "contact": "negative"},
         "request": {"points": [[0.0, -30.0], [1.0, -30.0], [1.5, 220.0], [4.0, 220.0]]}})
-    tr = run_closed_loop(s, LinearMpc()).trace
+    tr = run_closed_loop(s, OracleMpc()).trace
     late = tr.time > 3.7
     top = s.params().si.full_load_torque_at(float(np.mean(tr["engine_speed"][late])))
     want = min(220.0, top)
     assert abs(np.mean(tr["delivered_torque"][late]) - want) <= max(0.01 * want, 2.0)
     if gear == 8:
-        off = run_closed_loop(s, LinearMpc(MpcSettings(disturbance_time_constant=0.0))).trace
+        off = run_closed_loop(s, OracleMpc(MpcSettings(disturbance_time_constant=0.0))).trace
         assert abs(np.mean(off["delivered_torque"][late]) - want) > 0.05 * want
 
 

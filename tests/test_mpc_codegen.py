@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from torqueshape.controllers.mpc import LinearMpc
+from torqueshape.controllers.mpc import OracleMpc
 from torqueshape.controllers.mpc_codegen import FUNCTION_NAME, compile_shared, generate
 from torqueshape.experiments.cli import main
 from torqueshape.experiments.closed_loop import run_closed_loop
@@ -21,7 +21,7 @@ pytestmark = requires_c_compiler
 
 @pytest.fixture(scope="module")
 def recorded():
-    ctrl = LinearMpc(record=True)
+    ctrl = OracleMpc(record=True)
     run_closed_loop(scenario_by_name("tip-in-traversal-500"), ctrl)
     # 200 periods from just before the tip-in through both closures and the settling, with
     # the contact offsets the step's model carried (the disturbance estimate, once settled)
