@@ -61,7 +61,8 @@ class BacklashKalman(Estimator):
         st = self.settings
         self._wheels = WheelCheck(st.frozen_periods)
         floors = np.array([st.fault_floor_speed] * 4 + [st.fault_floor_torque])
-        self._monitor = ChannelMonitor(CHANNELS, st.fault_gate, st.fault_periods, floors)
+        periods = np.array([st.fault_periods] * 4 + [1])  # a torque signal's jump at once
+        self._monitor = ChannelMonitor(CHANNELS, st.fault_gate, periods, floors)
 
     # -- start ------------------------------------------------------------------------------
     def _start(self, measurement: Measurement, applied: float) -> None:

@@ -10,9 +10,9 @@ Per rear wheel speed (before the two are averaged into the hub channel):
 
 Per filter channel (after the averaging): not finite, or a normalized innovation
 abs(ν)/√S above ``gate``, and above the channel's floor (what no model error at an impact
-reaches), for ``periods`` periods in a row (a torque signal that jumps, a speed
+reaches), for the channel's ``periods`` in a row (the torque signal: one, a jump) (a torque signal that jumps, a speed
 that runs away); such a channel is left out until its innovation against the prediction is
-back inside the gate for as many periods. Every new fault is one event "t = … s: what".
+back inside the gate for ``recovery`` periods. Every new fault is one event "t = … s: what".
 """
 
 from __future__ import annotations
@@ -65,8 +65,9 @@ class ChannelMonitor:
 
     names: tuple[str, ...]
     gate: float
-    periods: int
+    periods: np.ndarray  # per channel
     floors: np.ndarray  # the smallest deviation taken as a fault, per channel
+    recovery: int = 20  # periods inside the gate before a channel left out is used again
     _count: np.ndarray = field(init=False)
     _out: np.ndarray = field(init=False)
 
@@ -82,7 +83,7 @@ class ChannelMonitor:
               events: list[str]) -> None:
         """Count each channel's periods outside the gate, abs(y − ŷ⁻) > max(gate·σ⁻, floor) (prior
         prediction and its σ, whether the channel was used or not); leave it out after
-        ``periods`` of them, take it back after as many inside."""
+        ``periods`` of them, take it back after ``recovery`` inside."""
         with np.errstate(invalid="ignore"):
             outside = ~(np.abs(y - predicted) <= np.maximum(self.gate * spread, self.floors))
         for i, name in enumerate(self.names):
@@ -90,12 +91,12 @@ class ChannelMonitor:
                 self._count[i] += 1
             else:
                 self._count[i] = 0
-            if self._count[i] >= self.periods:
+            if self._count[i] >= (self.recovery if self._out[i] else self.periods[i]):
                 self._out[i] = outside[i]
                 self._count[i] = 0
                 if self._out[i]:
                     events.append(f"t = {t:.3f} s: {name} left out (innovation over "
-                                  f"{self.gate:g} σ for {self.periods} periods)")
+                                  f"{self.gate:g} σ for {self.periods[i]} periods)")
 
     @property
     def left_out(self) -> tuple[str, ...]:

@@ -73,15 +73,20 @@ def _controller_settings(args: argparse.Namespace) -> dict:
 
 
 def _run_options(args: argparse.Namespace, scenarios: list) -> list:
-    """The scenarios with ``--sensors`` and ``--controller-model`` applied, when given."""
+    """The scenarios with ``--sensors`` (default: each scenario's ``[sensors]``, else the
+    production sensors) and ``--controller-model`` applied."""
     from dataclasses import replace
 
     from torqueshape.experiments.scenario import sensors_setting
+    from torqueshape.plant.sensors import SensorSettings
 
     if args.sensors:
         chosen = sensors_setting(args.sensors)
         scenarios = [replace(s, sensors=chosen) for s in scenarios]
-    if args.controller_model:
+    else:
+        scenarios = [s if s.sensors is not None else replace(s, sensors=SensorSettings.production())
+                     for s in scenarios]
+    if getattr(args, "controller_model", None):
         model = DrivelineParams.load(args.controller_model)
         scenarios = [s.with_controller_model(model) for s in scenarios]
     return scenarios
@@ -244,6 +249,7 @@ def cmd_limits(args: argparse.Namespace) -> int:
 
     scenarios = [load_scenario(p) for p in args.scenarios] if args.scenarios else [
         scenario_by_name(n) for n in ("tip-in-traversal-500", "tip-out-traversal-150")]
+    scenarios = _run_options(args, scenarios)
     for s in scenarios:
         check_frontier_scenario(s)  # before anything runs
     items = [scenario_limits(s, progress=lambda msg: print(msg, flush=True)) for s in scenarios]
@@ -297,8 +303,9 @@ def _controller_model_option(sp: argparse.ArgumentParser) -> None:
 def _sensors_option(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--sensors", metavar="ideal|production|FILE.toml",
                     help="what the controllers read (default: each scenario's [sensors], "
-                         "else ideal): exact signals, the production sensor models "
-                         "(docs/estimation.md), or a file of sensor settings")
+                         "else production): exact signals, the production sensor models "
+                         "(docs/estimation.md), or a file of sensor settings; reference rows "
+                         "(mpc-oracle, pid-oracle) read exact signals whatever this says")
 
 
 def _out(sp: argparse.ArgumentParser) -> None:
@@ -352,6 +359,7 @@ def _add_design_commands(sub) -> None:
                     help="scenario TOML files, each a request that changes once (default: the "
                          "seed's 500 N·m/s traversal tip-in and its tip-out)")
     _out(sp)
+    _sensors_option(sp)
     sp.set_defaults(func=cmd_limits)
 
     sp = sub.add_parser("pid-design", help="active-damping gains and margins per gear")

@@ -53,7 +53,7 @@ TUNING_LEVELS = (0.05, 0.15, 0.3, 0.45, 0.6, 0.75, 0.9, 1.0)
 #: (experiments/deviation.py), clunk first. The older columns stay in metrics.csv/json.
 HEADLINE = ("clunk_rad_s", "clunk_energy_j", "impacts", "jerk_peak_lp_m_s3",
             "shuffle_dev_p2p_m_s2", "surge_m_s2", "overdelivery_nm", "response_loss_s",
-            "response_delay_s", "vdv_dev_m_s175", "stalled", "fallbacks")
+            "response_delay_s", "vdv_dev_m_s175", "stalled", "fallbacks", "sensor_faults")
 
 
 def reference_acceleration(scenario: Scenario,
@@ -99,10 +99,17 @@ class Row:
     measurement: str  # "ideal signals" | "production sensors" | "oracle (full state)"
     aggressiveness: float | None
     metrics: dict[str, float]
+    estimator: str = "—"
+    reference: bool = False  # a reference row (exact signals, the truck's own model)
+
+    def __post_init__(self) -> None:
+        if self.measurement.startswith("oracle"):  # a full-state row is always a reference
+            self.reference = True
 
     def flat(self) -> dict:
         return {"scenario": self.scenario, "controller": self.controller,
                 "description": self.description, "measurement": self.measurement,
+                "estimator": self.estimator, "reference": self.reference,
                 "aggressiveness": self.aggressiveness, **self.metrics}
 
 
@@ -120,11 +127,12 @@ def metrics_row(res: ClosedLoopResult, ref: tuple[float, float],
     if ideal is not None:
         m |= deviation_metrics(res.trace, ideal.ideal, ideal.window, params=params,
                                gear=s.gear, start_contact=s.contact)
+    m["sensor_faults"] = float(len(res.sensor_faults))
     sensors = res.trace.info.get("sensors", "ideal")
     return Row(s.name, res.controller, res.description,
                "oracle (full state)" if res.uses_oracle else (
                    "production sensors" if sensors == "production" else "ideal signals"),
-               aggressiveness, m)
+               aggressiveness, m, res.estimator, res.reference or res.uses_oracle)
 
 
 class Progress:
@@ -200,7 +208,8 @@ def _rank_key(r: Row) -> tuple:
 def _cell(r: Row, base: Row | None, k: str) -> str:
     v = r.metrics.get(k, math.nan)
     cell = _fmt(v)
-    if base is not None and r is not base and k not in ("fallbacks", "stalled", "impacts",
+    if base is not None and r is not base and k not in ("fallbacks", "sensor_faults", "stalled",
+                                                         "impacts",
                                                          "frontier_gap_s"):
         b = base.metrics.get(k, math.nan)
         if b and not math.isnan(b) and not math.isnan(v):
@@ -216,8 +225,10 @@ def summary_markdown(rows: list[Row], command: str = "torqueshape compare",
              "or the rise short of 90%, a second after the ideal's T90), then by clunk (the "
              "largest relative speed at a closure, at the element's output shaft), then by "
              "response loss (time spent behind the ideal). Each metric with its change against "
-             "`none`; rows marked *reference* read the plant's full state. Definitions: "
-             "`docs/metrics.md`; the older columns are in `metrics.csv`.")
+             "`none`. Rows marked *reference* read exact signals (the MPC's: the plant's full "
+             "state) and run on the truck's own parameters: no truck could run them. Every "
+             "other row reads its sensors through its estimator, on its own nominal model. "
+             "Definitions: `docs/metrics.md`; the older columns are in `metrics.csv`.")
     out = ["# Closed-loop comparison", "", provenance(command), "", intro, ""]
     if failures:
         out += ["## Failed runs", "", "| scenario | controller | error |", "|---|---|---|"]
@@ -227,13 +238,12 @@ def summary_markdown(rows: list[Row], command: str = "torqueshape compare",
     for scn in dict.fromkeys(r.scenario for r in rows):
         rs = sorted((r for r in rows if r.scenario == scn), key=_rank_key)
         base = next((r for r in rs if r.controller == "none"), None)
-        out += [f"## {scn}", "", "| rank | controller | sensors | " + " | ".join(shown) + " |",
-                "|" + "---|" * (3 + len(shown))]
+        out += [f"## {scn}", "", "| rank | controller | sensors | estimator | "
+                + " | ".join(shown) + " |", "|" + "---|" * (4 + len(shown))]
         for i, r in enumerate(rs, 1):
             rank = f"{i} **stalled**" if r.metrics.get("stalled", 0.0) > 0 else str(i)
-            sensors = ("*reference*: " if r.measurement.startswith("oracle") else "") + \
-                r.measurement
-            out.append(f"| {rank} | {r.description} | {sensors} | "
+            sensors = ("*reference*: " if r.reference else "") + r.measurement
+            out.append(f"| {rank} | {r.description} | {sensors} | {r.estimator} | "
                        + " | ".join(_cell(r, base, k) for k in shown) + " |")
         out.append("")
     return "\n".join(out)
@@ -241,8 +251,8 @@ def summary_markdown(rows: list[Row], command: str = "torqueshape compare",
 
 def rows_csv(rows: list[Row]) -> str:
     buf = io.StringIO()
-    fields = ["scenario", "controller", "description", "measurement", "aggressiveness",
-              *METRIC_NAMES, *DEVIATION_METRICS]
+    fields = ["scenario", "controller", "description", "measurement", "estimator", "reference",
+              "aggressiveness", *METRIC_NAMES, "sensor_faults", *DEVIATION_METRICS]
     if any("frontier_gap_s" in r.metrics for r in rows):
         fields.append("frontier_gap_s")
     w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")

@@ -18,7 +18,7 @@ from torqueshape.estimation.model import ESTIMATOR_MODES, EstimatorSettings, bui
 from torqueshape.experiments.closed_loop import HarnessSettings, run_closed_loop
 from torqueshape.experiments.scenario import scenario_by_name
 from torqueshape.plant.parameters import DrivelineParams
-from torqueshape.plant.sensors import SensorSettings
+from torqueshape.plant.sensors import SensorFaults, SensorSettings
 from torqueshape.reduced.discretize import discretize
 from torqueshape.reduced.two_inertia import build_reduced
 
@@ -128,7 +128,7 @@ def test_a_wheel_that_goes_nan_drops_out_or_freezes_is_flagged_and_the_other_use
 
 def test_a_channel_is_left_out_after_its_innovation_stays_outside_the_gate():
     events: list[str] = []
-    mon = ChannelMonitor(("a", "b"), 5.0, 3, np.array([1.0, 1.0]))
+    mon = ChannelMonitor(("a", "b"), 5.0, np.array([3, 3]), np.array([1.0, 1.0]), recovery=4)
     for k in range(2):
         mon.check(k, np.array([0.0, 50.0]), np.zeros(2), np.ones(2), events)
     assert not mon.left_out
@@ -137,6 +137,8 @@ def test_a_channel_is_left_out_after_its_innovation_stays_outside_the_gate():
     assert list(mon.valid(np.array([1.0, 1.0]))) == [1.0, 0.0]
     for k in range(3):
         mon.check(3 + k, np.array([0.0, 0.5]), np.zeros(2), np.ones(2), events)
+    assert mon.left_out == ("b",)  # not yet: recovery takes 4
+    mon.check(6, np.array([0.0, 0.5]), np.zeros(2), np.ones(2), events)
     assert not mon.left_out
 
 
@@ -214,3 +216,44 @@ def test_state_feedback_is_the_reduced_state_of_the_plant():
     np.testing.assert_array_equal(np.array([r[1].x for r in probe.rows]), truth)
     with pytest.raises(ValueError, match="plant's state"):
         probe.estimator.update(0.0, Measurement(1, 1, 1, 1, 1, 0.0), 0.0)
+
+
+@pytest.mark.parametrize("fault", [
+    SensorFaults(wheel="nan", wheel_at_s=1.1), SensorFaults(wheel="dropout", wheel_at_s=1.1),
+    SensorFaults(wheel="freeze", wheel_at_s=1.1),
+    SensorFaults(torque_jump_nm=60.0, torque_jump_at_s=1.1)],
+    ids=["wheel-nan", "wheel-dropout", "wheel-freeze", "torque-jump"])
+@pytest.mark.parametrize("name", ["mpc", "pid"])
+def test_a_sensor_fault_is_found_counted_and_the_controller_degrades_without_raising(
+        fault, name):
+    from dataclasses import replace
+
+    from torqueshape.controllers import registry
+
+    sc = scenario_by_name("tip-in-traversal-500")
+    sensors = replace(SensorSettings.production(), faults=fault)
+    ctrl = registry.make(name)
+    res = run_closed_loop(replace(sc, sensors=sensors), ctrl)
+    assert res.sensor_faults, "the fault is found"
+    first = float(res.sensor_faults[0].split("=")[1].split("s")[0])
+    assert 1.1 - 1e-9 <= first <= 1.1 + (fault.wheel == "freeze") * 0.1 + 1e-9
+    assert not any("raised" in r for r in res.fallback_reasons)
+    assert any("safe shaping" in r for r in res.fallback_reasons) and res.fallbacks >= 1
+    # from the fault on, the command moves at most at the safe rate
+    tr = res.trace
+    cmd = tr.signals["torque_request"][(tr.time > first + 0.011)]
+    step = ctrl.settings.fault_rate * 0.01
+    assert np.max(np.abs(np.diff(cmd))) <= step + 1e-6
+
+
+def test_the_healthy_production_sensors_raise_no_fault_on_drawn_trucks():
+    """The fault checks do not fire on the Monte Carlo's torque-signal bias, gain error and
+    noise, nor on the impacts of a hard tip-in (`none`)."""
+    from dataclasses import replace
+
+    from torqueshape.experiments.draws import draws
+
+    sc = scenario_by_name("tip-in-traversal-1000")
+    for d in draws(4, 11):
+        probe, _, _ = _run(replace(sc, sensors=d.sensors))
+        assert probe.rows[-1][1].healthy and not probe.rows[-1][1].faults, d.factors
