@@ -32,6 +32,7 @@ class Timed(Controller):
     def __init__(self, inner: Controller) -> None:
         self.inner, self.times = inner, []
         self.name, self.uses_oracle = inner.name, inner.uses_oracle
+        self.reference_row, self.estimator_name = inner.reference_row, inner.estimator_name
 
     def reset(self, context) -> None:
         super().reset(context)
@@ -49,6 +50,9 @@ class Timed(Controller):
 
     def own_fallbacks(self):
         return self.inner.own_fallbacks()
+
+    def sensor_faults(self):
+        return self.inner.sensor_faults()
 
     def describe(self):
         return self.inner.describe()

@@ -19,7 +19,9 @@ smaller than α̂ is seen there. Past the flank by ``closure_overrun``·α̂ wit
 closes anyway.
 
 Sensor faults (:mod:`torqueshape.estimation.faults`) remove a channel from the update; the
-estimate is ``healthy`` while no channel is out and the wheel speeds are usable.
+estimate is ``healthy`` while no channel is out and the wheel speeds are usable. While the
+lock-up clutch slips (crank and turbine apart by more than ``slip_limit``) the model does
+not hold and no channel is judged.
 """
 
 from __future__ import annotations
@@ -117,12 +119,8 @@ class BacklashKalman(Estimator):
                 self.events.append(f"t = {t:.3f} s: estimator restarted (non-finite state)")
             self._start(measurement, applied)
             return self.estimate()
-
         applied = self._engine_range(applied, float(self.x[0]))
-        y = self._channels(t, measurement)
-        valid = self._monitor.valid(y)
-        y_used = np.where(valid > 0, y, 0.0)
-        self._advance(t, y_used, valid, applied)
+        self._advance(t, self._channels(t, measurement), applied)
         return self.estimate()
 
     def _channels(self, t: float, me: Measurement) -> np.ndarray:
@@ -144,8 +142,12 @@ class BacklashKalman(Estimator):
     def half_gap(self) -> float:
         return float(self.x[self.model.index("half_gap")])
 
-    def _advance(self, t: float, y, valid, u: float) -> None:
+    def _advance(self, t: float, measured: np.ndarray, u: float) -> None:
+        """One period: the closure test near a flank ahead, the update, the fault checks (on
+        the channels as measured, those left out included, so they can come back)."""
         m = self.model
+        valid = self._monitor.valid(measured)
+        y = np.where(valid > 0, measured, 0.0)
         i_phi = m.index("lash_angle")
         natural = m.mode_of(float(self.x[i_phi]), self.half_gap)
         mode = self._hold(natural)
@@ -158,12 +160,12 @@ class BacklashKalman(Estimator):
             if self._cusum > self.settings.impact_threshold:
                 self.closures.append((t, ahead[1]))
                 self._cusum = 0.0
-                self._check_faults(t, y, out_b[2])
+                self._check_faults(t, measured, out_b[2])
                 self._enter(ahead[1], out_b[0], out_b[1])
                 return
         else:
             self._cusum = 0.0
-        self._check_faults(t, y, prior)
+        self._check_faults(t, measured, prior)
         if natural in _CONTACTS and mode not in _CONTACTS and self._overrun(prior[i_phi]):
             mode = natural
         self._enter(mode, xa, Pa)
@@ -232,7 +234,11 @@ class BacklashKalman(Estimator):
         self.mode, self.x, self.P = mode, x, P
 
     def _check_faults(self, t: float, y, prior: np.ndarray) -> None:
+        """The channel gates, except while the converter slips: the model's locked clutch
+        does not hold then, and its innovations say so, not the sensors."""
         m = self.model
+        if abs(y[0] - y[1]) > self.settings.slip_limit:
+            return
         C = m.C[self.mode]
         predicted = C @ prior
         spread = np.sqrt(np.maximum(np.diag(C @ self.P @ C.T) + np.diag(m.R[self.mode]),

@@ -10,9 +10,10 @@ Per rear wheel speed (before the two are averaged into the hub channel):
 
 Per filter channel (after the averaging): not finite, or a normalized innovation
 abs(ν)/√S above ``gate``, and above the channel's floor (what no model error at an impact
-reaches), for the channel's ``periods`` in a row (the torque signal: one, a jump) (a torque signal that jumps, a speed
-that runs away); such a channel is left out until its innovation against the prediction is
-back inside the gate for ``recovery`` periods. Every new fault is one event "t = … s: what".
+reaches), for the channel's ``periods`` in a row (the torque signal: one, a jump; a speed
+that runs away: a few). Such a channel is left out until its innovation against the
+prediction is back inside the gate for ``recovery`` periods. Every new fault is one event
+"t = … s: what".
 """
 
 from __future__ import annotations

@@ -101,6 +101,9 @@ class EstimatorSettings(Settings):
     closure_overrun: float = number(
         0.5, 0.0, 5.0, doc="past the flank by this × the half gap, the filter closes it "
                            "without a test [-]")
+    slip_limit: float = positive(
+        10.0, "converter slip (crank − turbine speed) past which the locked-clutch model does "
+              "not hold: no channel is judged faulty then [rad/s]")
     fault_gate: float = positive(
         8.0, "a channel whose normalized innovation exceeds this for ``fault_periods`` in a "
              "row is taken as faulty [σ]")

@@ -266,6 +266,50 @@ def cmd_limits(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_monte_carlo(args: argparse.Namespace) -> int:
+    import json
+
+    from torqueshape.controllers import registry
+    from torqueshape.core.atomic import atomic_write_text
+    from torqueshape.core.errors import ParameterError
+    from torqueshape.core.provenance import provenance
+    from torqueshape.experiments.compare import Progress
+    from torqueshape.experiments.draws import draws
+    from torqueshape.experiments.monte_carlo import (
+        monte_carlo,
+        monte_carlo_figure,
+        monte_carlo_markdown,
+        rows_csv,
+        summarize,
+    )
+    from torqueshape.experiments.plots import save_figure
+    from torqueshape.experiments.scenario import load_scenario, scenario_by_name
+
+    scenario = load_scenario(args.scenario) if args.scenario else scenario_by_name(
+        "tip-in-traversal-500")
+    names = tuple(c for c in args.controllers.split(",") if c)
+    if not names:
+        raise ParameterError("--controllers", args.controllers, "one or more names")
+    for name in names:
+        registry.make(name)  # a bad name fails before any run
+    draws(args.draws, args.seed)  # and a bad count or seed
+    progress = Progress(args.draws)
+    rows = monte_carlo(scenario, names, args.draws, args.seed, progress)
+    summary = summarize(rows)
+    text = monte_carlo_markdown(scenario.name, summary, args.draws, args.seed,
+                                provenance(args.command_line))
+    out = Path(args.out)
+    atomic_write_text(out / "draws.csv", rows_csv(rows))
+    atomic_write_text(out / "summary.json", json.dumps(
+        {"scenario": scenario.name, "draws": args.draws, "seed": args.seed,
+         "controllers": summary}, indent=2) + "\n")
+    atomic_write_text(out / "summary.md", text)
+    save_figure(monte_carlo_figure(rows), out / "monte-carlo.png")
+    print(text)
+    print(f"wrote {out}/summary.md, summary.json, draws.csv and monte-carlo.png")
+    return 0
+
+
 def cmd_pid_design(args: argparse.Namespace) -> int:
     from torqueshape.controllers.pid_design import design_gains
     from torqueshape.plant.parameters import validate_gear
@@ -361,6 +405,17 @@ def _add_design_commands(sub) -> None:
     _out(sp)
     _sensors_option(sp)
     sp.set_defaults(func=cmd_limits)
+
+    sp = sub.add_parser("monte-carlo", help="controllers on seeded draws of trucks and sensors, "
+                                            "each paired with none on the same truck")
+    sp.add_argument("scenario", nargs="?",
+                    help="scenario TOML (default: the seed's 500 N·m/s traversal tip-in)")
+    sp.add_argument("--draws", type=int, default=200, help="how many trucks (default 200)")
+    sp.add_argument("--seed", type=int, default=2026, help="the draws' seed (default 2026)")
+    sp.add_argument("--controllers", default="pid,mpc",
+                    help="comma-separated names, paired with none (default: pid,mpc)")
+    _out(sp)
+    sp.set_defaults(func=cmd_monte_carlo)
 
     sp = sub.add_parser("pid-design", help="active-damping gains and margins per gear")
     sp.add_argument("--gear", default="all", help="gear 1..10, R, or all (default)")

@@ -14,18 +14,43 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 __all__ = [
     "ALL_METRICS",
     "DRIVABILITY_SCENARIOS",
     "DRIVABILITY_TARGETS",
+    "OUTPUT_FEEDBACK",
     "TARGETS",
     "DrivabilityTargets",
+    "OutputFeedbackTargets",
     "Targets",
 ]
 
 ALL_METRICS = ("clunk_rad_s", "shuffle_p2p_m_s2", "jerk_peak_m_s3")
+
+
+@dataclass(frozen=True)
+class OutputFeedbackTargets:
+    """The controllers on production sensors, through their estimator, on their own model.
+
+    - ``kept_share``: of its reference row's (exact signals, the truck's model) reduction of
+      clunk and of deviation shuffle against ``none``, the share a controller keeps;
+    - the Monte Carlo's: no stalled run, clunk below that draw's ``none`` in ``below_none`` of
+      the draws, and a median clunk reduction per controller;
+    - the estimator's: the lash angle's RMS error during traversals as a share of the half gap
+      (``lash_rms_share``), and the gap width after three traversals (``gap_width_error``).
+    """
+
+    kept_share: float = 0.8
+    below_none: float = 0.99
+    median_clunk_reduction: Mapping[str, float] = field(
+        default_factory=lambda: {"mpc": 0.60, "pid": 0.40})
+    lash_rms_share: float = 0.10
+    gap_width_error: float = 0.10
+
+
+OUTPUT_FEEDBACK = OutputFeedbackTargets()
 
 
 @dataclass(frozen=True)

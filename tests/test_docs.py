@@ -20,7 +20,7 @@ def test_the_api_reference_builds_without_a_warning(tmp_path):
     assert proc.returncode == 0, proc.stderr[-4000:]
     plant = (tmp_path / "api" / "plant.html").read_text()
     assert "solve_operating_point" in plant and "DrivelineParams" in plant
-    for name in ("pid_design", "mpc_design"):
+    for name in ("pid_design", "mpc_design", "estimator_design"):
         assert (tmp_path / "notebooks" / f"{name}.html").exists()
 
 

@@ -17,6 +17,7 @@ from torqueshape.estimation.kalman_step import kalman_step_function
 from torqueshape.estimation.model import ESTIMATOR_MODES, EstimatorSettings, build_estimator_model
 from torqueshape.experiments.closed_loop import HarnessSettings, run_closed_loop
 from torqueshape.experiments.scenario import scenario_by_name
+from torqueshape.experiments.targets import OUTPUT_FEEDBACK
 from torqueshape.plant.parameters import DrivelineParams
 from torqueshape.plant.sensors import SensorFaults, SensorSettings
 from torqueshape.reduced.discretize import discretize
@@ -191,7 +192,7 @@ def test_the_lash_position_is_tracked_through_a_seed_tip_in_within_a_tenth_of_th
         name):
     probe, truth, est = _run(scenario_by_name(name))
     a = probe.estimator.model.half_gap
-    assert _traversal_rms(truth, est, a) <= 0.1 * a
+    assert _traversal_rms(truth, est, a) <= OUTPUT_FEEDBACK.lash_rms_share * a
     # the speeds and the torque too, over the whole run
     assert np.sqrt(np.mean((est[:, 1] - truth[:, 1]) ** 2)) < 0.5
     assert np.sqrt(np.mean((est[:, 3] - truth[:, 3]) ** 2)) < 2.0
@@ -206,7 +207,7 @@ def test_the_gap_width_is_learned_within_a_tenth_after_three_traversals(backlash
     probe, _, _ = _run(scenario_by_name("tip-in-three-in-a-row-500"), backlash)
     true_half_gap = probe.estimator.model.half_gap * backlash
     learned = probe.rows[-1][1].half_gap
-    assert abs(learned / true_half_gap - 1.0) <= 0.10
+    assert abs(learned / true_half_gap - 1.0) <= OUTPUT_FEEDBACK.gap_width_error
     assert abs(probe.rows[0][1].half_gap / true_half_gap - 1.0) > 0.2  # it had to learn
 
 

@@ -1,5 +1,6 @@
-"""Re-record the golden outputs: ``python tests/golden/record.py`` (about 8 minutes), and with
-``--limits`` the frontier too (about an hour on 2 cores).
+"""Re-record the golden outputs: ``python tests/golden/record.py`` (about 40 minutes), with
+``--limits`` the frontier too (about an hour on 2 cores; ``--limits-only`` for it alone), and
+``--monte-carlo`` the output-feedback Monte Carlo alone (about 15 minutes).
 
 Each file here is what one command wrote (or printed), on every shipped scenario:
 
@@ -13,6 +14,9 @@ Each file here is what one command wrote (or printed), on every shipped scenario
   scenarios (``reports/regenerate.py``'s two runs, their lists joined): each frontier and the
   MPC's and the PID's ``frontier_gap_s``. ``tests/test_targets.py`` reads the gaps, and
   ``tests/test_frontier.py`` replays a recorded point and re-solves one;
+- ``monte-carlo.json`` (``--monte-carlo``): ``torqueshape monte-carlo --draws 200`` (the
+  seed tip-in, seed 2026, ``pid`` and ``mpc`` each paired with ``none``): its
+  ``summary.json``, which ``tests/test_output_feedback.py`` checks the targets on;
 - ``claims.json``: ``torqueshape reproduce``;
 - ``pid-design.txt``: ``torqueshape pid-design --gear all``.
 
@@ -54,9 +58,16 @@ def record_limits(cli, out: Path) -> None:
 def main() -> int:
     from torqueshape.experiments.cli import main as cli
 
-    if "--limits" in sys.argv[1:]:
+    if "--limits" in sys.argv[1:] or "--limits-only" in sys.argv[1:]:
         with tempfile.TemporaryDirectory() as tmp:
             record_limits(cli, Path(tmp))
+        if "--limits-only" in sys.argv[1:]:
+            return 0
+    if "--monte-carlo" in sys.argv[1:]:
+        with tempfile.TemporaryDirectory() as tmp:
+            assert cli(["monte-carlo", "--draws", "200", "--out", tmp]) == 0
+            shutil.copyfile(Path(tmp) / "summary.json", HERE / "monte-carlo.json")
+        return 0
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
