@@ -143,14 +143,16 @@ class BacklashKalman(Estimator):
         return float(self.x[self.model.index("half_gap")])
 
     def _advance(self, t: float, measured: np.ndarray, u: float) -> None:
-        """One period: the closure test near a flank ahead, the update, the fault checks (on
-        the channels as measured, those left out included, so they can come back)."""
+        """One period: the fault checks on this sample against the prior (the channels as
+        measured, those left out included, so they can come back), the closure test near a
+        flank ahead, and the update on the channels still valid."""
         m = self.model
-        valid = self._monitor.valid(measured)
-        y = np.where(valid > 0, measured, 0.0)
         i_phi = m.index("lash_angle")
         natural = m.mode_of(float(self.x[i_phi]), self.half_gap)
         mode = self._hold(natural)
+        self._check_faults(t, measured, self.mode, mode, u)
+        valid = self._monitor.valid(measured)
+        y = np.where(valid > 0, measured, 0.0)
         xa, Pa, prior, _nu, _S, score_a = self._run(self.x, self.P, self.mode, mode, u, y, valid)
         ahead = self._closure_ahead(prior)
         if ahead is not None:
@@ -160,12 +162,10 @@ class BacklashKalman(Estimator):
             if self._cusum > self.settings.impact_threshold:
                 self.closures.append((t, ahead[1]))
                 self._cusum = 0.0
-                self._check_faults(t, measured, out_b[2])
                 self._enter(ahead[1], out_b[0], out_b[1])
                 return
         else:
             self._cusum = 0.0
-        self._check_faults(t, measured, prior)
         if natural in _CONTACTS and mode not in _CONTACTS and self._overrun(prior[i_phi]):
             mode = natural
         self._enter(mode, xa, Pa)
@@ -233,17 +233,20 @@ class BacklashKalman(Estimator):
     def _enter(self, mode: str, x: np.ndarray, P: np.ndarray) -> None:
         self.mode, self.x, self.P = mode, x, P
 
-    def _check_faults(self, t: float, y, prior: np.ndarray) -> None:
-        """The channel gates, except while the converter slips: the model's locked clutch
-        does not hold then, and its innovations say so, not the sensors."""
-        m = self.model
+    def _check_faults(self, t: float, y: np.ndarray, mode_a: str, mode_c: str,
+                      u: float) -> None:
+        """The channel gates on this sample against the prior ŷ⁻ = C (A x + B u + f) and its
+        spread, before the update uses it; except while the converter slips: the model's
+        locked clutch does not hold then, and its innovations say so, not the sensors."""
         if abs(y[0] - y[1]) > self.settings.slip_limit:
             return
-        C = m.C[self.mode]
-        predicted = C @ prior
-        spread = np.sqrt(np.maximum(np.diag(C @ self.P @ C.T) + np.diag(m.R[self.mode]),
-                                            1e-12))
-        self._monitor.check(t, y, predicted, spread, self.events)
+        m = self.model
+        A, C = m.A[mode_a], m.C[mode_c]
+        prior = A @ self.x + m.B * u + m.f[mode_a]
+        P = A @ self.P @ A.T + m.Q
+        spread = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", C, P, C) + np.diag(m.R[mode_c]),
+                                    1e-12))
+        self._monitor.check(t, y, C @ prior, spread, self.events)
 
     def estimate(self) -> Estimate:
         m = self.model

@@ -26,6 +26,7 @@ __all__ = [
     "build_parser",
     "cmd_compare",
     "cmd_limits",
+    "cmd_monte_carlo",
     "cmd_mpc_codegen",
     "cmd_params",
     "cmd_pid_design",
