@@ -12,6 +12,9 @@ commit that produced it:
 - ``limits/tip-ins/``, ``limits/tip-outs/``: what physics allows on the drivability targets
   scenarios (``experiments/targets.py``): each one's frontier and the MPC's and the PID's
   ``frontier_gap_s`` (``limits.md``, ``limits.json``, ``limits.png``; about an hour);
+- ``monte-carlo/``: ``pid`` and ``mpc`` on 200 drawn trucks and sensors, each paired with
+  ``none`` on the same truck (``summary.md``, ``draws.csv``, ``monte-carlo.png``; about 25
+  minutes);
 - ``reproduce/``: the seed's Chapter 3 claims (``report.md``, figures);
 - ``pid-design.md``: the PID's gains and margins in every gear.
 """
@@ -42,6 +45,7 @@ RUNS = [
      "--out", "reports/library"],
     ["limits", *LIMITS_TIP_INS, "--out", "reports/limits/tip-ins"],
     ["limits", *LIMITS_TIP_OUTS, "--out", "reports/limits/tip-outs"],
+    ["monte-carlo", "--draws", "200", "--out", "reports/monte-carlo"],
     ["reproduce", "--out", "reports/reproduce"],
 ]
 
