@@ -221,12 +221,17 @@ def test_compare_with_production_sensors_labels_its_rows(tmp_path, capsys):
 
     out = tmp_path / "cmp"
     path = _scenario_file(tmp_path, "")
-    assert main(["compare", path, "--controllers", "none,pid,mpc", "--sensors", "production",
-                 "--out", str(out)]) == 0
+    assert main(["compare", path, "--controllers", "none,pid,mpc,pid-oracle,mpc-oracle",
+                 "--sensors", "production", "--out", str(out)]) == 0
     rows = list(csv.DictReader(open(out / "metrics.csv", newline="")))
-    assert {r["controller"]: r["measurement"] for r in rows} == {
-        "none": "production sensors", "pid": "production sensors",
-        "mpc": "oracle (full state)"}
+    assert {r["controller"]: (r["measurement"], r["reference"]) for r in rows} == {
+        "none": ("production sensors", "False"), "pid": ("production sensors", "False"),
+        "mpc": ("production sensors", "False"), "pid-oracle": ("ideal signals", "True"),
+        "mpc-oracle": ("oracle (full state)", "True")}
+    estimators = {r["controller"]: r["estimator"] for r in rows}
+    assert estimators["mpc"] == "backlash Kalman filter"
+    assert estimators["mpc-oracle"] == "state feedback (oracle)"
+    assert "*reference*" in (out / "summary.md").read_text()
     bad = tmp_path / "bad.toml"
     bad.write_text("[sensors]\nkind = 'perfect'\n")
     assert main(["compare", path, "--sensors", str(bad), "--out", str(tmp_path / "no")]) == 2
