@@ -102,7 +102,7 @@ class BacklashKalman(Estimator):
         self.P = np.diag([spread.get(k, 0.5) ** 2 for k in m.state_names])
         self.mode = "positive" if side > 0 else "negative"
         self._cusum = 0.0
-        self._step = Buffered(kalman_step_function(len(x), len(CHANNELS)))
+        self._steps: dict[tuple[str, str], Buffered] = {}
 
     def _engine_range(self, command: float, engine_speed: float) -> float:
         """The command clipped to what the engine delivers: motoring … full load at the
@@ -133,9 +133,14 @@ class BacklashKalman(Estimator):
     def _run(self, x: np.ndarray, P: np.ndarray, mode_a: str, mode_c: str, u: float, y, valid):
         """One predict–update with the transition of ``mode_a`` and the measurement rows of
         ``mode_c``: (x⁺, P⁺, x⁻, ν, S, ℓ)."""
-        m = self.model
-        xn, Pn, prior, nu, S, score = self._step(x, P, u, y, valid, m.A[mode_a], m.B,
-                                                 m.f[mode_a], m.Q, m.C[mode_c], m.R[mode_c])
+        step = self._steps.get((mode_a, mode_c))
+        if step is None:  # one bound Function per mode pair: its tables are written once
+            m = self.model
+            step = self._steps[(mode_a, mode_c)] = Buffered(
+                kalman_step_function(len(self.x), len(CHANNELS)))
+            step(x, P, u, y, valid, m.A[mode_a], m.B, m.f[mode_a], m.Q, m.C[mode_c],
+                 m.R[mode_c])
+        xn, Pn, prior, nu, S, score = step(x, P, u, y, valid)
         return xn.ravel(), Pn, prior.ravel(), nu.ravel(), S, float(score.ravel()[0])
 
     @property
