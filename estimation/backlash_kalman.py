@@ -255,7 +255,7 @@ class BacklashKalman(Estimator):
 
     def estimate(self) -> Estimate:
         m = self.model
-        healthy = not self._monitor.left_out and not any(self._wheels._bad)
+        healthy = not self._monitor.left_out and not self._wheels.faulty
         return Estimate(self.x[:4].copy(), self.P[:4, :4].copy(),
                         float(self.x[m.index("signal_offset")]), self.half_gap, self.mode,
                         tuple(self.events), healthy)

@@ -49,6 +49,11 @@ class WheelCheck:
         good = [v for v, b in zip(values, bad, strict=True) if not b]
         return float(np.mean(good)) if good else math.nan
 
+    @property
+    def faulty(self) -> bool:
+        """Whether either wheel was faulty at the last sample."""
+        return any(self._bad)
+
     def _why(self, i: int, values: list[float]) -> str:
         v, other = values[i], values[1 - i]
         if not math.isfinite(v):
