@@ -63,7 +63,8 @@ ESTIMATOR_MODES = ("negative", "gap_transmission", "gap_final_drive", "positive"
 
 @dataclass(frozen=True)
 class EstimatorSettings(Settings):
-    """The filter's tuning (``[estimator]``): process noise as the model error it stands for."""
+    """The filter's tuning: process noise as the model error it stands for, the closure test,
+    the fault checks (built in code, ``BacklashKalman(EstimatorSettings(...))``)."""
 
     group = "estimator"
     speed_model_error_nm: float = positive(
@@ -113,10 +114,10 @@ class EstimatorSettings(Settings):
     fault_floor_torque: float = positive(
         25.0, "… the torque signal by more than this [N·m]")
     fault_periods: int = integer(
-        3, 1, 100, doc="… for this many periods in a row [-]")
+        3, 1, 100, doc="… for this many periods in a row, a speed (the torque signal: one) [-]")
     frozen_periods: int = integer(
         8, 2, 1000, doc="a wheel speed that repeats the same value this many periods while the "
-                        "model moves it is taken as frozen [-]")
+                        "other wheel's reading changes is taken as frozen [-]")
 
 
 @dataclass(frozen=True)
