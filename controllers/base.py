@@ -16,16 +16,18 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 from torqueshape.core.settings import positive
-from torqueshape.estimation.base import Measurement
+from torqueshape.estimation.base import Estimate, EstimatorContext, Measurement
 from torqueshape.plant.parameters import DrivelineParams
 from torqueshape.plant.sensors import SensorSettings
 
 __all__ = [
     "Controller",
     "ControllerContext",
+    "FaultGuard",
     "Measurement",
     "SlipGuard",
     "converter_slip",
+    "fault_rate_setting",
     "rate_limit",
     "slip_limit_setting",
 ]
@@ -47,6 +49,12 @@ class ControllerContext:
     @property
     def total_ratio(self) -> float:
         return self.params.total_ratio(self.gear)
+
+    def estimator_context(self) -> EstimatorContext:
+        """What the controller's estimator is reset with: the same model, gear, period,
+        held command and sensors."""
+        return EstimatorContext(self.params, self.gear, self.sample_time, self.initial_request,
+                                self.sensors, self.state_names)
 
 
 class Controller(ABC):
@@ -149,3 +157,31 @@ class SlipGuard:
                                "request passed through")
         self.active = now
         return now
+
+
+def fault_rate_setting():
+    """The ``fault_rate`` field of a feedback controller's settings (:class:`FaultGuard`)."""
+    return positive(
+        400.0, "while a sensor is faulty: the request at this rate, slow enough to cross the "
+               "lash gently without knowing where it is [N·m/s]")
+
+
+class FaultGuard:
+    """Whether the estimator reports a faulty sensor. While it does, a feedback controller
+    hands over to its safe shaping (the request at its ``fault_rate``). Each faulty episode is
+    one hand-over, recorded in ``events`` as "t = … s: why"; the harness counts those as
+    fallbacks."""
+
+    def __init__(self) -> None:
+        self.active = False
+        self.events: list[str] = []
+
+    def degraded(self, t: float, estimate: Estimate | None) -> bool:
+        if estimate is None or estimate.healthy:
+            self.active = False
+            return False
+        if not self.active:
+            why = estimate.faults[-1] if estimate.faults else "unknown"
+            self.events.append(f"t = {t:.3f} s: sensor fault ({why}): safe shaping")
+            self.active = True
+        return True

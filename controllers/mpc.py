@@ -49,8 +49,10 @@ import numpy as np
 from torqueshape.controllers.base import (
     Controller,
     ControllerContext,
+    FaultGuard,
     Measurement,
     SlipGuard,
+    fault_rate_setting,
     rate_limit,
     slip_limit_setting,
 )
@@ -69,13 +71,7 @@ from torqueshape.controllers.mpc_qp import (
 from torqueshape.core.jit import Buffered, compile_external
 from torqueshape.core.settings import Settings, choice, flag, integer, number, positive
 from torqueshape.estimation.backlash_kalman import BacklashKalman
-from torqueshape.estimation.base import (
-    Estimate,
-    Estimator,
-    EstimatorContext,
-    StateFeedback,
-    reduced_state,
-)
+from torqueshape.estimation.base import Estimate, Estimator, StateFeedback, reduced_state
 from torqueshape.reduced.discretize import DiscretePWA, discretize
 from torqueshape.reduced.two_inertia import TwoInertiaParams, build_reduced
 
@@ -154,9 +150,7 @@ class MpcSettings(Settings):
             "model's one-step prediction errors, added to every mode's affine term: what the "
             "reduced model gets wrong at steady state no longer offsets the torque (0: off) [s]")
     slip_limit: float = slip_limit_setting()
-    fault_rate: float = positive(
-        400.0, "while a sensor is faulty: the request at this rate, slow enough to cross the "
-               "lash gently without knowing where it is [N·m/s]")
+    fault_rate: float = fault_rate_setting()
 
 
 def solver_options(solver: str) -> dict:
@@ -402,12 +396,9 @@ class LinearMpc(Controller):
         # per recorded step, the (positive, negative) contact offsets the QP's model carried
         self.recorded_offsets: list[tuple[np.ndarray, np.ndarray]] = []
         self.last_inputs: tuple | None = None
-        self.estimator.reset(EstimatorContext(context.params, context.gear, context.sample_time,
-                                              context.initial_request, context.sensors,
-                                              context.state_names))
+        self.estimator.reset(context.estimator_context())
         self.estimate: Estimate | None = None
-        self._faulted: list[str] = []  # the hand-overs to the safe shaping
-        self._in_fault = False
+        self._faults = FaultGuard()
 
     def observe(self, t: float, measurement: Measurement) -> Estimate:
         """The estimator's update with this sample and the command applied last period."""
@@ -517,7 +508,7 @@ class LinearMpc(Controller):
         return model
 
     def own_fallbacks(self) -> list[str]:
-        return list(self._slip.events) + self._faulted
+        return list(self._slip.events) + self._faults.events
 
     def applied(self, command: float, own: bool) -> None:
         """A refused or failed step: the delay line holds the fallback's command, and there is
@@ -540,25 +531,12 @@ class LinearMpc(Controller):
         self._last_request = driver_request
         return u
 
-    def _safe(self, t: float, estimate: Estimate, driver_request: float) -> float | None:
-        """While a sensor is faulty: the request at ``fault_rate`` (a slow, lash-safe pace),
-        one hand-over counted per episode; None while the sensors are healthy."""
-        if estimate.healthy:
-            self._in_fault = False
-            return None
-        if not self._in_fault:
-            why = estimate.faults[-1] if estimate.faults else "unknown"
-            self._faulted.append(f"t = {t:.3f} s: sensor fault ({why}): safe shaping")
-            self._in_fault = True
-        return self._pass_through(driver_request, self.settings.fault_rate)
-
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
         estimate = self.observe(t, measurement)
         if self._slip.slipping(t, measurement):  # the model's locked clutch does not hold
             return self._pass_through(driver_request)
-        safe = self._safe(t, estimate, driver_request)
-        if safe is not None:
-            return safe
+        if self._faults.degraded(t, estimate):  # a faulty sensor: the request, slowly
+            return self._pass_through(driver_request, self.settings.fault_rate)
         z0 = self.state(estimate)
         self.update_disturbance(z0)
         plan = np.concatenate([self._plan[1:], self._plan[-1:]])

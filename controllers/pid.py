@@ -68,8 +68,11 @@ from enum import StrEnum
 from torqueshape.controllers.base import (
     Controller,
     ControllerContext,
+    FaultGuard,
     Measurement,
     SlipGuard,
+    fault_rate_setting,
+    rate_limit,
     slip_limit_setting,
 )
 from torqueshape.controllers.pid_design import PidDesign, design_gains
@@ -77,7 +80,7 @@ from torqueshape.controllers.pid_plan import CrossingModel, Plan, pedal_landing,
 from torqueshape.core.settings import Settings, choice, flag, nonnegative, number, positive
 from torqueshape.core.units import REFERENCE_ENGINE_SPEED
 from torqueshape.estimation.backlash_kalman import BacklashKalman
-from torqueshape.estimation.base import Estimate, Estimator, EstimatorContext
+from torqueshape.estimation.base import Estimate, Estimator
 from torqueshape.plant.modes import transmission_open_ring
 from torqueshape.reduced.two_inertia import TwoInertiaParams, build_reduced
 
@@ -111,9 +114,7 @@ class PidSettings(Settings):
                              "a zero-vibration shaper")
     rise_rate: float = positive(1500.0, "the delivered torque's rise from contact ('rate') [N·m/s]")
     slip_limit: float = slip_limit_setting()
-    fault_rate: float = positive(
-        400.0, "while a sensor is faulty: the request at this rate, slow enough to cross the "
-               "lash gently without knowing where it is [N·m/s]")
+    fault_rate: float = fault_rate_setting()
     push_torque: float = positive(120.0, "torque above the hold torque while pushing [N·m]")
     anticipation: float = positive(
         30.0, "start the traversal this far before the request's zero crossing [N·m]")
@@ -355,13 +356,10 @@ class ActiveDampingPid(Controller):
         self._slip = SlipGuard(self.settings.slip_limit)
         self.mode = Mode.DAMPING
         self.estimate: Estimate | None = None
-        self._faulted: list[str] = []
-        self._in_fault = False
+        self._faults = FaultGuard()
         self._filtering = self.estimator is not None and context.sensors.kind != "ideal"
         if self._filtering:  # exact signals have nothing to filter
-            self.estimator.reset(EstimatorContext(context.params, context.gear,
-                                                  context.sample_time, r0, context.sensors,
-                                                  context.state_names))
+            self.estimator.reset(context.estimator_context())
         self._crossing = (self._crossing_model(context)
                           if self.settings.landing_guard > 0 else None)
 
@@ -399,7 +397,7 @@ class ActiveDampingPid(Controller):
         return self._crossing
 
     def own_fallbacks(self) -> list[str]:
-        return [*self._timeouts, *self._slip.events, *self._faulted]
+        return [*self._timeouts, *self._slip.events, *self._faults.events]
 
     def sensor_faults(self) -> list[str]:
         return list(self.estimate.faults) if self.estimate is not None else []
@@ -416,18 +414,12 @@ class ActiveDampingPid(Controller):
                        wheel_speed_right=wheel, delivered_torque_estimate=float(e.x[3]))
 
     def _safe(self, t: float, driver_request: float) -> float | None:
-        """While a sensor is faulty: the request at ``fault_rate``, one hand-over counted per
-        episode; None while the sensors are healthy."""
-        if self.estimate is None or self.estimate.healthy:
-            self._in_fault = False
+        """While a sensor is faulty: the request at ``fault_rate`` from the last command
+        (:class:`FaultGuard`); None while the sensors are healthy."""
+        if not self._faults.degraded(t, self.estimate):
             return None
-        if not self._in_fault:
-            why = self.estimate.faults[-1] if self.estimate.faults else "unknown"
-            self._faulted.append(f"t = {t:.3f} s: sensor fault ({why}): safe shaping")
-            self._in_fault = True
-        T = self.context.sample_time
-        step = self.settings.fault_rate * T
-        return self._last + min(max(driver_request - self._last, -step), step)
+        return rate_limit(self._last, driver_request, self.settings.fault_rate,
+                          self.context.sample_time)
 
     def applied(self, command: float, own: bool) -> None:
         """A refused or failed step: the pipeline (the engine delay's commands) holds the
