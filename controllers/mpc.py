@@ -68,6 +68,7 @@ from torqueshape.controllers.mpc_qp import (
     schedule_function,
     shape_of,
 )
+from torqueshape.controllers.stall import StallGuard
 from torqueshape.core.jit import Buffered, compile_external
 from torqueshape.core.settings import Settings, choice, flag, integer, number, positive
 from torqueshape.estimation.backlash_kalman import BacklashKalman
@@ -151,6 +152,15 @@ class MpcSettings(Settings):
             "reduced model gets wrong at steady state no longer offsets the torque (0: off) [s]")
     slip_limit: float = slip_limit_setting()
     fault_rate: float = fault_rate_setting()
+    stall_time: float = number(
+        0.5, 0.05, 10.0,
+        doc="a tip-in whose request has been above stall_request this long without the "
+            "driveline reaching the drive flank has stalled in the gap (a closure too slow "
+            "to show in the speeds): the estimator takes the flank ahead as closed, each "
+            "time counted as a fallback [s]")
+    stall_request: float = number(
+        20.0, 0.0, 1e4, doc="the drive torque asked for above which a gap's dwell counts "
+                            "towards stall_time [N·m]")
 
 
 def solver_options(solver: str) -> dict:
@@ -399,6 +409,10 @@ class LinearMpc(Controller):
         self.estimator.reset(context.estimator_context())
         self.estimate: Estimate | None = None
         self._faults = FaultGuard()
+        self._stall = StallGuard(st.stall_request,
+                                 max(1, round(st.stall_time / context.sample_time)))
+        self._stall_events: list[str] = []
+        self._stall_ramp = False  # a stall the estimator could not resolve: safe shaping
 
     def observe(self, t: float, measurement: Measurement) -> Estimate:
         """The estimator's update with this sample and the command applied last period."""
@@ -445,6 +459,13 @@ class LinearMpc(Controller):
         elif code == -side:
             self._in_contact = 0
         return self._in_contact
+
+    def _on_drive_flank(self, z0: np.ndarray, estimate: Estimate) -> bool:
+        """The drive (positive) flank reached, by the lash angle the QP sees or by the
+        estimator's mode."""
+        L = self.problem.lumped
+        code = mode_code(float(z0[self.problem.pwa.lash_index]), L.half_gap, L.sub_gap_flank)
+        return code == 2 or estimate.mode == "positive"
 
     def current_rise_rate(self) -> float:
         """The ramp's rate [N·m/s]: ``rise_per_request_rate`` × the fastest request rate of
@@ -508,7 +529,7 @@ class LinearMpc(Controller):
         return model
 
     def own_fallbacks(self) -> list[str]:
-        return list(self._slip.events) + self._faults.events
+        return list(self._slip.events) + self._faults.events + self._stall_events
 
     def applied(self, command: float, own: bool) -> None:
         """A refused or failed step: the delay line holds the fallback's command, and there is
@@ -518,11 +539,34 @@ class LinearMpc(Controller):
             self._previous = None
 
     def _pass_through(self, driver_request: float, rate: float | None = None) -> float:
-        """The request, rate limited (at ``rate``, else the command's limit), with the delay
-        line and the plan following it; nothing is learned across the slip (the disturbance
-        estimate skips these steps)."""
+        """The request, rate limited (at ``rate``, else the command's limit)."""
         u = rate_limit(self._last, driver_request, rate or self.settings.torque_rate_limit,
                        self.context.sample_time)
+        return self._issue(u, driver_request)
+
+    def _stalled(self, t: float, z0: np.ndarray, estimate: Estimate,
+                 driver_request: float) -> bool:
+        """A stalled tip-in (:mod:`torqueshape.controllers.stall`): the estimator takes the
+        flank ahead as closed, and the QP carries on from there; where it cannot, the request
+        at ``fault_rate`` until the drive flank is reached. Each stall is one fallback."""
+        on_flank = self._on_drive_flank(z0, estimate)
+        if on_flank or driver_request <= self.settings.stall_request:
+            self._stall_ramp = False
+        if not self._stall.stalled(driver_request, on_flank):
+            return self._stall_ramp
+        closed = self.estimator.assume_closed(t, 1.0)
+        if closed is not None:
+            self.estimate = closed
+            self._stall_events.append(
+                f"t = {t:.3f} s: tip-in stalled in the gap: the flank ahead taken as closed")
+            return False
+        self._stall_events.append(f"t = {t:.3f} s: tip-in stalled in the gap: safe shaping")
+        self._stall_ramp = True
+        return True
+
+    def _issue(self, u: float, driver_request: float) -> float:
+        """A command not from the QP, with the delay line and the plan following it; nothing
+        is learned across it (the disturbance estimate skips these steps)."""
         self._plan = np.full(self.settings.horizon, u)
         self._previous = None
         self._past.append(u)
@@ -538,6 +582,9 @@ class LinearMpc(Controller):
         if self._faults.degraded(t, estimate):  # a faulty sensor: the request, slowly
             return self._pass_through(driver_request, self.settings.fault_rate)
         z0 = self.state(estimate)
+        if self._stalled(t, z0, estimate, driver_request):
+            return self._pass_through(driver_request, self.settings.fault_rate)
+        z0 = self.state(self.estimate)  # the estimator may have taken a flank as closed
         self.update_disturbance(z0)
         plan = np.concatenate([self._plan[1:], self._plan[-1:]])
         self._request_rates.append(abs(driver_request - self._last_request)

@@ -18,6 +18,13 @@ this sample's measurement, (a) the gap goes on, (b) it has closed (the pseudo-me
 smaller than α̂ is seen there. Past the flank by ``closure_overrun``·α̂ without it, the filter
 closes anyway.
 
+A closure at a relative speed too low to show in the speeds can go unseen: the controller then
+finds the driveline stalled short of the flank it believes ahead and says so
+(:meth:`BacklashKalman.assume_closed`). The filter takes that flank as closed and puts φ̂ on
+it, φ = w·α̂ with φ's covariance that of w·α̂; α̂ is left as it was, because the controllers
+place their flanks at their model's gap, and a smaller α̂ alone would leave them short of
+their own flank still.
+
 Sensor faults (:mod:`torqueshape.estimation.faults`) remove a channel from the update; the
 estimate is ``healthy`` while no channel is out and the wheel speeds are usable. While the
 lock-up clutch slips (crank and turbine apart by more than ``slip_limit``) the model does
@@ -196,6 +203,27 @@ class BacklashKalman(Estimator):
         x = self.x + k * (z - float(h @ self.x))
         P = self.P - np.outer(k, h @ self.P)
         return x, 0.5 * (P + P.T)
+
+    def assume_closed(self, t: float, direction: float) -> Estimate | None:
+        """The flank ahead in ``direction`` taken as closed (module docstring); None in a
+        contact or when φ̂ is past that flank already."""
+        if self.model is None or self.mode in _CONTACTS:
+            return None
+        lo, hi = self._weights()[self.mode]
+        weight = hi if direction > 0 else lo
+        m = self.model
+        i_phi, i_a = m.index("lash_angle"), m.index("half_gap")
+        if direction * (weight * self.x[i_a] - self.x[i_phi]) <= 0:
+            return None
+        x, P = self.x.copy(), self.P.copy()
+        x[i_phi] = weight * x[i_a]  # φ = w·α: φ̂ on the flank, α̂ as it was
+        P[i_phi, :] = P[:, i_phi] = weight * P[i_a, :]
+        P[i_phi, i_phi] = weight**2 * P[i_a, i_a] + 1e-6
+        beyond = ESTIMATOR_MODES[ESTIMATOR_MODES.index(self.mode) + (1 if direction > 0 else -1)]
+        self.closures.append((t, beyond))
+        self._cusum = 0.0
+        self._enter(beyond, x, 0.5 * (P + P.T))
+        return self.estimate()
 
     def _direction(self) -> float:
         return 1.0 if self.x[0] - self.x[1] >= 0 else -1.0

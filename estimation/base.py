@@ -91,6 +91,12 @@ class Estimator(ABC):
     def update(self, t: float, measurement: Measurement, applied: float) -> Estimate:
         """The estimate at this sample, ``applied`` the command [N·m] of the last period."""
 
+    def assume_closed(self, t: float, direction: float) -> Estimate | None:
+        """Told by the controller that the driveline has stalled short of the flank it believes
+        ahead in ``direction`` (±1), take that flank as closed: the new estimate, or None when
+        nothing changed (an estimator that knows where the lash is ignores it)."""
+        return None
+
 
 def reduced_state(model_names: tuple[str, ...], x: np.ndarray, params, gear) -> np.ndarray:
     """Full plant state → reduced (ω₁, ω₂, φ, T), engine-side frame.

@@ -92,7 +92,7 @@ def test_a_controller_on_sensors_keeps_most_of_its_references_gain(ctrl, scenari
 
 MONTE_CARLO = json.loads((GOLDEN / "monte-carlo.json").read_text())
 #: (controller, figure) the recorded Monte Carlo misses.
-MC_SHORT: set[tuple[str, str]] = {("mpc", "stalled")}
+MC_SHORT: set[tuple[str, str]] = set()
 
 
 def _mc_cases():
