@@ -109,7 +109,9 @@ class BacklashKalman(Estimator):
         self.P = np.diag([spread.get(k, 0.5) ** 2 for k in m.state_names])
         self.mode = "positive" if side > 0 else "negative"
         self._cusum = 0.0
-        self._steps: dict[tuple[str, str], Buffered] = {}
+        self._age = m.hub_age(w)  # the hub speed's age this period [periods]
+        self._steps: dict[tuple[str, str, float], Buffered] = {}
+        self._C: dict[tuple[str, float], np.ndarray] = {}
 
     def _engine_range(self, command: float, engine_speed: float) -> float:
         """The command clipped to what the engine delivers: motoring … full load at the
@@ -139,16 +141,23 @@ class BacklashKalman(Estimator):
 
     def _run(self, x: np.ndarray, P: np.ndarray, mode_a: str, mode_c: str, u: float, y, valid):
         """One predict–update with the transition of ``mode_a`` and the measurement rows of
-        ``mode_c``: (x⁺, P⁺, x⁻, ν, S, ℓ)."""
-        step = self._steps.get((mode_a, mode_c))
-        if step is None:  # one bound Function per mode pair: its tables are written once
+        ``mode_c`` (the hub read at this period's age): (x⁺, P⁺, x⁻, ν, S, ℓ)."""
+        key = (mode_a, mode_c, self._age)
+        step = self._steps.get(key)
+        if step is None:  # one bound Function per mode pair and age: tables written once
             m = self.model
-            step = self._steps[(mode_a, mode_c)] = Buffered(
-                kalman_step_function(len(self.x), len(CHANNELS)))
-            step(x, P, u, y, valid, m.A[mode_a], m.B, m.f[mode_a], m.Q, m.C[mode_c],
+            step = self._steps[key] = Buffered(kalman_step_function(len(self.x), len(CHANNELS)))
+            step(x, P, u, y, valid, m.A[mode_a], m.B, m.f[mode_a], m.Q, self._rows(mode_c),
                  m.R[mode_c])
         xn, Pn, prior, nu, S, score = step(x, P, u, y, valid)
         return xn.ravel(), Pn, prior.ravel(), nu.ravel(), S, float(score.ravel()[0])
+
+    def _rows(self, mode: str) -> np.ndarray:
+        """C of ``mode`` at this period's hub age, each built once."""
+        key = (mode, self._age)
+        if key not in self._C:
+            self._C[key] = self.model.measurement_rows(mode, self._age)
+        return self._C[key]
 
     @property
     def half_gap(self) -> float:
@@ -159,6 +168,7 @@ class BacklashKalman(Estimator):
         measured, those left out included, so they can come back), the closure test near a
         flank ahead, and the update on the channels still valid."""
         m = self.model
+        self._age = m.hub_age(float(self.x[1]))
         i_phi = m.index("lash_angle")
         natural = m.mode_of(float(self.x[i_phi]), self.half_gap)
         mode = self._hold(natural)
@@ -274,7 +284,7 @@ class BacklashKalman(Estimator):
         if abs(y[0] - y[1]) > self.settings.slip_limit:
             return
         m = self.model
-        A, C = m.A[mode_a], m.C[mode_c]
+        A, C = m.A[mode_a], self._rows(mode_c)
         prior = A @ self.x + m.B * u + m.f[mode_a]
         P = A @ self.P @ A.T + m.Q
         spread = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", C, P, C) + np.diag(m.R[mode_c]),

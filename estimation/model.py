@@ -20,8 +20,12 @@ State (engine-side frame, SI)::
   only φ ± α (the twist) is observable; across a traversal φ travels by the integral of the
   speeds, so the next contact's twist tells α.
 - S₁ … S_a: the torque signal's values over its delay (a = round(τ_s/T)), S₁⁺ = T + d_T.
-- H₁ … H_b: the hub speed's values over the wheel speeds' delay (b periods: bus latency, half a
-  bus period of message age, half the tone ring's averaging span), H₁⁺ = c_hub·x.
+- H₁ … H_b: the hub speed's values over the wheel speeds' delay, H₁⁺ = c_hub·x, H₀ = c_hub·x.
+  The speeds' mean age b(ω) is the bus latency, half a bus period of message age and half the
+  tone ring's averaging span at the wheel speed ω, so it falls as the truck speeds up. The hub
+  channel reads the line at that fractional age, (1 − μ)·H_k + μ·H_{k+1}, with k + μ = b(ω̂)
+  (:meth:`EstimatorModel.measurement_rows`). The line is long enough for the age at 0.7× the
+  start speed.
 
 Over one period, mode m: x⁺ = A_m x + B_m u + f_m. Measurements y = (crank ω₁, turbine,
 output × i_t, mean rear hub × i_t·i_fd, torque signal): in contact each speed is its node's
@@ -51,6 +55,7 @@ __all__ = [
     "EstimatorModel",
     "EstimatorSettings",
     "build_estimator_model",
+    "hub_age_periods",
     "measurement_noise",
     "wheel_delay_periods",
 ]
@@ -138,9 +143,35 @@ class EstimatorModel:
     gear_ratio: float
     delay_steps: int
     lumped: object  # TwoInertiaParams
+    sensors: SensorSettings | None = None  # as designed, for the hub speed's age
+    hub_node: dict[str, np.ndarray] | None = None  # H₀ = c_hub per mode
 
     def index(self, name: str) -> int:
         return self.state_names.index(name)
+
+    def hub_age(self, wheel_speed_reflected: float) -> float:
+        """b(ω): the hub speed's age at this engine-side wheel speed [periods], quantized to
+        an eighth of a period (one measurement table per step)."""
+        if self.sensors is None:
+            return 0.0
+        age = hub_age_periods(self.sensors, wheel_speed_reflected / self.total_ratio,
+                              self.sample_time)
+        return round(8.0 * age) / 8.0
+
+    def measurement_rows(self, mode: str, age: float) -> np.ndarray:
+        """C of ``mode`` with the hub row read at ``age`` [periods] along the line H₀ … H_b,
+        (1 − μ)·H_k + μ·H_{k+1}, k + μ = age, clipped to the line's length."""
+        C = self.C[mode]
+        lags = [i for i, k in enumerate(self.state_names) if k.startswith("hub_speed_lag_")]
+        if not lags or self.hub_node is None:
+            return C
+        taps = np.vstack([self.hub_node[mode], np.eye(len(self.state_names))[lags]])
+        age = min(max(age, 0.0), float(len(lags)))
+        k = min(math.floor(age), len(lags) - 1)
+        mu = age - k
+        C = C.copy()
+        C[3] = (1.0 - mu) * taps[k] + mu * taps[k + 1]
+        return C
 
     def sub_gap_flank(self, half_gap: float) -> float:
         """φ_f = −α + 2·b_tx, b_tx the transmission's share of the nominal gap kept as the
@@ -160,14 +191,18 @@ def _tooth_span(wheel: ToothWheel, speed: float) -> float:
     return wheel.edges * 2.0 * math.pi / wheel.teeth / max(abs(speed), 1.0)
 
 
-def wheel_delay_periods(sensors: SensorSettings, wheel_speed: float, period: float) -> int:
-    """b: the ABS speeds' mean age at the controller, latency + half a bus period + half the
-    ring's averaging span, in whole periods."""
+def hub_age_periods(sensors: SensorSettings, wheel_speed: float, period: float) -> float:
+    """b(ω): the ABS speeds' mean age at the controller, latency + half a bus period + half the
+    ring's averaging span at ``wheel_speed`` [rad/s], in periods (0: ideal sensors)."""
     if sensors.kind == "ideal":
-        return 0
-    age = (sensors.bus_latency_s + 0.5 * sensors.bus_period_s
-           + 0.5 * _tooth_span(sensors.abs_ring, wheel_speed))
-    return max(0, round(age / period))
+        return 0.0
+    return (sensors.bus_latency_s + 0.5 * sensors.bus_period_s
+            + 0.5 * _tooth_span(sensors.abs_ring, wheel_speed)) / period
+
+
+def wheel_delay_periods(sensors: SensorSettings, wheel_speed: float, period: float) -> int:
+    """b(ω) (:func:`hub_age_periods`) in whole periods, rounded up."""
+    return max(0, math.ceil(hub_age_periods(sensors, wheel_speed, period) - 1e-9))
 
 
 def measurement_noise(sensors: SensorSettings, speeds: dict[str, float], ratios: dict[str, float],
@@ -298,7 +333,7 @@ def build_estimator_model(params: DrivelineParams, gear, sample_time: float,
     i_t = abs(params.gear_ratio(gear))
     n_ratio = L.total_ratio
     a = 0 if sensors.kind == "ideal" else round(sensors.torque.delay_s / sample_time)
-    b = wheel_delay_periods(sensors, engine_speed / n_ratio, sample_time)
+    b = wheel_delay_periods(sensors, 0.7 * engine_speed / n_ratio, sample_time)
     names = _layout(pwa.delay_steps, a, b)
     s = twist_fractions(params, gear)
     discrete = dict(pwa.modes)
@@ -307,10 +342,12 @@ def build_estimator_model(params: DrivelineParams, gear, sample_time: float,
     else:
         discrete["gap_transmission"] = discrete["gap_final_drive"] = pwa.modes["gap"]
     continuous = _continuous(red)
-    A, f, C = {}, {}, {}
+    A, f, C, hub = {}, {}, {}, {}
     for m in ESTIMATOR_MODES:
         A[m], f[m], C[m] = _mode_matrices(m, discrete[m], continuous[m], names, s, settings,
                                           sample_time, L.half_gap)
+        hub[m] = np.zeros(len(names))
+        hub[m][:2] = _node_rows(m, s)["hub"]
     B = np.zeros(len(names))
     B[:pwa.modes["positive"].B.shape[0]] = pwa.modes["positive"].B.ravel()
     Q = _process_noise(names, L, settings, sample_time)
@@ -321,7 +358,8 @@ def build_estimator_model(params: DrivelineParams, gear, sample_time: float,
     R0 = measurement_noise(sensors, speeds, ratios, settings.speed_acceleration_rating)
     R = {k: R0 + np.diag(_node_ringing(k, settings)) for k in ESTIMATOR_MODES}
     return EstimatorModel(sample_time, names, A, B, f, C, Q, R, L.half_gap,
-                          L.transmission_half_gap, n_ratio, i_t, pwa.delay_steps, L)
+                          L.transmission_half_gap, n_ratio, i_t, pwa.delay_steps, L,
+                          None if sensors.kind == "ideal" else sensors, hub)
 
 
 def _node_ringing(mode: str, settings: EstimatorSettings) -> np.ndarray:

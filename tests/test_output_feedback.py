@@ -128,17 +128,17 @@ OFF_SIGNAL = replace(SensorSettings.production(),
                      torque=TorqueSignal(bias_nm=7.0, gain_error=0.04, noise_nm=1.5), seed=3)
 
 
-#: The low gears, where the engine's speed climbs most in the test: the filter's wheel-speed
-#: delay is set in whole periods at the start speed, and the ABS rings' averaging span
-#: shortens as the truck speeds up, so the estimated twist rate is biased and the MPC's
-#: twist-rate weight holds the torque back.
+#: First gear, where the truck speeds up most. The filter reads the hub speed at the age the
+#: wheel speed implies (fractional, along a delay line), which settles gear 2, but gear 1
+#: still misses the bound (the figure: CHANGELOG.md). The reference row on exact signals
+#: settles there, so what is left is in the estimate; the cause is not isolated.
 _UNSETTLED = pytest.mark.xfail(strict=True, reason=(
-    "the wheel-speed delay is fixed at the start speed: in the low gears the truck speeds up "
-    "far enough that the estimated twist rate is biased and the MPC holds the torque back"))
+    "first gear: the torque signal settles under the request by more than the bound; the "
+    "reference on exact signals settles, so the rest is in the estimate"))
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("gear", [pytest.param(g, marks=_UNSETTLED) if g <= 2 else g
+@pytest.mark.parametrize("gear", [pytest.param(g, marks=_UNSETTLED) if g == 1 else g
                                   for g in range(1, 11)])
 def test_the_mpcs_torque_signal_settles_on_the_request_in_every_gear(gear):
     """After a tip-in with the pedal held, the torque signal the MPC reads settles within

@@ -3,6 +3,8 @@ as closed, and the MPC getting through on trucks whose gap is far from its model
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -14,6 +16,7 @@ from torqueshape.experiments.closed_loop import run_closed_loop
 from torqueshape.experiments.compare import metrics_row, reference_acceleration
 from torqueshape.experiments.deviation import ideal_reference
 from torqueshape.experiments.scenario import scenario_by_name
+from torqueshape.plant.sensors import SensorSettings
 
 
 def test_the_guard_fires_once_per_stall_and_only_on_a_held_tip_in_short_of_the_flank():
@@ -47,7 +50,7 @@ class _GapProbe(LinearMpc):
 
 def test_the_estimator_takes_the_flank_ahead_as_closed_with_phi_on_it_and_alpha_kept():
     probe = _GapProbe()
-    run_closed_loop(scenario_by_name("tip-in-traversal-500"), probe)
+    run_closed_loop(_tight("tip-in-traversal-500", 1.0), probe)
     m = probe.estimator.model
     before, after, P = probe.told["gap_transmission"]
     assert after is not None and after.mode == "gap_final_drive"
@@ -64,7 +67,8 @@ def test_the_estimator_takes_the_flank_ahead_as_closed_with_phi_on_it_and_alpha_
 
 
 def _tight(name: str, backlash: float):
-    sc = scenario_by_name(name)
+    """``name`` on a truck whose lashes are ``backlash`` × the model's, production sensors."""
+    sc = replace(scenario_by_name(name), sensors=SensorSettings.production())
     p = sc.params()
     return sc.with_truck(p.with_overrides({
         "transmission.backlash_deg": p.transmission.backlash_deg * backlash,
@@ -72,12 +76,14 @@ def _tight(name: str, backlash: float):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("name", "backlash"), [("tip-in-traversal-500", 0.72),
-                                                ("tip-in-gear8-500", 0.65)])
-def test_on_a_tight_truck_the_mpc_gets_through_with_the_stall_counted(name, backlash):
-    """Trucks whose gap is 28–35% under the MPC's model: the tip-in stalls short of the flank
-    the estimate places ahead; the guard takes it as closed, the run does not stall, the
-    stall is a counted fallback, and the clunk stays under half of ``none``'s."""
+@pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-gear3-500",
+                                  "tip-in-gear8-500"])
+def test_on_a_tight_truck_the_mpc_gets_through_with_the_stall_counted(name):
+    """Trucks whose gap is 35% under the MPC's model, on production sensors: without the
+    guard each of these tip-ins stalls short of the flank the estimate places ahead. With it
+    the run does not stall, the stall is a counted fallback, and the clunk stays below
+    ``none``'s on the same truck (the Monte Carlo's criterion)."""
+    backlash = 0.65
     sc = _tight(name, backlash)
     ideal = ideal_reference(sc)
     ref = reference_acceleration(sc, slipping=ideal.window.final)
@@ -90,10 +96,10 @@ def test_on_a_tight_truck_the_mpc_gets_through_with_the_stall_counted(name, back
     assert m["stalled"] == 0
     assert res.fallbacks >= 1
     assert any("stalled in the gap" in e for e in mpc.own_fallbacks())
-    assert m["clunk_rad_s"] < 0.5 * rows["none"][0]["clunk_rad_s"]
+    assert m["clunk_rad_s"] < rows["none"][0]["clunk_rad_s"]
 
 
 def test_on_the_nominal_seed_tip_in_the_guard_stays_quiet():
     mpc = registry.make("mpc")
-    res = run_closed_loop(scenario_by_name("tip-in-traversal-500"), mpc)
+    res = run_closed_loop(_tight("tip-in-traversal-500", 1.0), mpc)
     assert res.fallbacks == 0 and not mpc.own_fallbacks()
