@@ -29,7 +29,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -39,6 +38,7 @@ import tomli_w
 
 from torqueshape.core.atomic import atomic_write_bytes
 from torqueshape.core.errors import ParameterError
+from torqueshape.core.tomlfile import TomlFileError, load_toml_file
 
 __all__ = [
     "Settings",
@@ -174,19 +174,12 @@ def numbers(default: Sequence[float], lo: float | None = None, hi: float | None 
 
 
 def read_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """A TOML file as a table; any reading problem is a ParameterError naming the file."""
-    p = Path(path)
-    if p.is_dir():
-        raise ParameterError(str(p), "<directory>", "a TOML file")
+    """A TOML file as a table; any reading problem is a ParameterError naming the file
+    (:func:`torqueshape.core.tomlfile.load_toml_file`)."""
     try:
-        with open(p, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ParameterError(str(p), "<missing>", "an existing TOML file") from None
-    except UnicodeDecodeError:
-        raise ParameterError(str(p), "<file>", "a UTF-8 TOML file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(str(p), "<file>", f"valid TOML ({exc})") from None
+        return load_toml_file(path)
+    except TomlFileError as exc:
+        raise ParameterError(str(path), "<file>", f"a UTF-8 TOML file: {exc.reason}") from None
 
 
 class Settings:

@@ -1,8 +1,13 @@
-"""The ``torqueshape`` command line.
+"""The ``torqueshape`` command line (its contract: ``docs/cli.md``).
 
-Bad input (unknown option, invalid parameter or scenario, an operating point the plant cannot
-hold) prints one ``error: ...`` line naming the field and exits with code 2, without a
-traceback and without writing anything. Outputs are written atomically.
+- Bad input (an unknown option, an invalid parameter, scenario or file, an operating point the
+  plant cannot hold, an ``--out`` that cannot be written) prints one ``error: ...`` line
+  naming the field or the file and exits with code 2, without a traceback and before any
+  work, writing nothing. ``--check`` validates every input the same way and stops there.
+- A command writes into a staging folder inside ``--out`` (:mod:`torqueshape.core.outdir`);
+  its files move into place when it completes (exit 0, or 1 when a run inside it failed and
+  is reported in its outputs). An interrupt exits with 130 and leaves nothing staged; a
+  closed stdout (``| head``) ends the command quietly (141, as for SIGPIPE).
 
 Each command imports what it runs when it runs, so ``--help`` and a bad option answer before
 CasADi and matplotlib load.
@@ -11,6 +16,7 @@ CasADi and matplotlib load.
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
 import tomllib
@@ -23,6 +29,8 @@ from torqueshape.plant.parameters import DrivelineParams
 
 __all__ = [
     "EXIT_BAD_INPUT",
+    "EXIT_CLOSED_PIPE",
+    "EXIT_INTERRUPTED",
     "build_parser",
     "cmd_compare",
     "cmd_limits",
@@ -37,6 +45,8 @@ __all__ = [
 ]
 
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT
+EXIT_CLOSED_PIPE = 141  # 128 + SIGPIPE
 
 
 class _Parser(argparse.ArgumentParser):
@@ -90,11 +100,27 @@ def _run_options(args: argparse.Namespace, scenarios: list) -> list:
     if getattr(args, "controller_model", None):
         model = DrivelineParams.load(args.controller_model)
         scenarios = [s.with_controller_model(model) for s in scenarios]
+    for s in scenarios:
+        _warn_clipped_request(s)
     return scenarios
+
+
+def _warn_clipped_request(scenario) -> None:
+    """A request above the full-load curve's top is clipped by the engine, as on the truck;
+    say so on stderr (docs/cli.md). One below the motoring torque is a lifted pedal (the
+    seed's coast requests): the engine motors, and that needs no warning."""
+    top = max(scenario.params().engine.full_load_torque)
+    asked = max(r for _, r in scenario.request_points)
+    if asked > top:
+        print(f"warning: {scenario.source or scenario.name}: request.points reach {asked:g} "
+              f"N·m, above the engine's full load ({top:g} N·m): the engine delivers at most "
+              "that", file=sys.stderr)
 
 
 def cmd_params(args: argparse.Namespace) -> int:
     params = _load_params(args)
+    if args.check:
+        return _checked()
     if args.save:
         params.save(args.save)
         print(f"wrote {args.save}")
@@ -126,8 +152,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
         ctrl = registry.make(args.controller, _controller_settings(args))
         scenario = scenario.with_parameters(base)
+        if args.check:
+            return _checked()
         trace = run_closed_loop(scenario, ctrl, HarnessSettings(
             simulation=settings or SimulationSettings())).trace
+    elif args.check:
+        return _checked()
     else:
         trace = simulate_scenario(scenario, settings, base_params=base)
     out = Path(args.out)
@@ -138,20 +168,22 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     save_figure(fig, out / "figure.png")
     n_close = len(trace.closures())
     print(f"{scenario.name}: {trace.time[-1]:.2f} s simulated, {len(trace.events)} backlash "
-          f"events ({n_close} closures); wrote {out}/trace.csv, events.csv, figure.png")
+          f"events ({n_close} closures); wrote {_shown(args)}/trace.csv, events.csv, figure.png")
     return 0
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from torqueshape.experiments.reproduce import run_all, write_outputs
 
+    if args.check:
+        return _checked()
     runs, claims, extra = run_all(progress=lambda msg: print(msg, flush=True))
     out = Path(args.out)
     write_outputs(out, runs, claims, extra, args.command_line)
     for c in claims:
         print(f"claim {c.number}: {'PASS' if c.passed else 'FAIL'} — {c.measured}")
     n_pass = sum(c.passed for c in claims)
-    print(f"{n_pass}/{len(claims)} claims hold; wrote {out}/report.md")
+    print(f"{n_pass}/{len(claims)} claims hold; wrote {_shown(args)}/report.md")
     return 0 if n_pass == len(claims) else 1
 
 
@@ -167,6 +199,8 @@ def cmd_reduce(args: argparse.Namespace) -> int:
     speed = rpm_to_rad_s(args.engine_speed_rpm)
     # the operating point must exist: the full linearization there is the reference
     full = linearize_plant(params, args.gear, speed, args.torque, contact=args.contact)
+    if args.check:
+        return _checked()
     model = build_reduced(params, args.gear, speed)
     dpwa = discretize(model, args.sample_time)
     out = Path(args.out)
@@ -179,24 +213,50 @@ def cmd_reduce(args: argparse.Namespace) -> int:
           f"kg·m², k = {L.stiffness:.1f} N·m/rad, c = {L.damping:.3f} N·m·s/rad, "
           f"half gap = {rad_to_deg(L.half_gap):.2f}°, shuffle {L.shuffle_frequency_hz:.2f} Hz;"
           f" Ts = {dpwa.sample_time} s, {dpwa.delay_steps} delay states")
-    print(f"wrote {len(written)} files to {out}" + (" and report.md" if args.report else ""))
+    print(f"wrote {len(written)} files to {_shown(args)}"
+          + (" and report.md" if args.report else ""))
     return 0 if ok else 1
 
 
 def cmd_mpc_codegen(args: argparse.Namespace) -> int:
     from torqueshape.controllers.mpc import MpcSettings
     from torqueshape.controllers.mpc_codegen import generate
+    from torqueshape.plant.parameters import validate_gear
 
     params = _load_params(args)
     settings = MpcSettings(horizon=args.horizon)
+    validate_gear(args.gear)
+    if args.check:
+        return _checked()
     written = generate(Path(args.out), args.gear, solver=args.solver, settings=settings,
                        params=params, sample_time=args.sample_time)
     top = [w for w in written if w.parent == Path(args.out)]
     headers = len(written) - len(top)
+    shown = _shown(args)
     print(f"gear {args.gear}: one MPC step (N = {args.horizon}, {args.solver}) as C; wrote "
-          + ", ".join(str(w) for w in top)
-          + (f" and {headers} DAQP headers in {Path(args.out) / 'daqp'}" if headers else ""))
+          + ", ".join(str(shown / w.name) for w in top)
+          + (f" and {headers} DAQP headers in {shown / 'daqp'}" if headers else ""))
     return 0
+
+
+def _controller_names(text: str) -> list[str]:
+    """``--controllers``: one or more comma-separated names, each once."""
+    names = [c.strip() for c in text.split(",")]
+    if not text.strip() or any(not n for n in names):
+        raise ParameterError("--controllers", text, "one or more comma-separated names")
+    if len(set(names)) < len(names):
+        raise ParameterError("--controllers", text, "each name once")
+    return names
+
+
+def _distinct_names(scenarios: list) -> None:
+    """Two scenarios of one name would give indistinguishable rows and one overlay."""
+    seen: dict[str, str] = {}
+    for s in scenarios:
+        if s.name in seen:
+            raise ParameterError("scenario name", s.name,
+                                 f"a name of its own (also {seen[s.name] or 'a shipped one'})")
+        seen[s.name] = s.source
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -205,15 +265,18 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from torqueshape.experiments.compare import default_scenarios, run_comparison, write_outputs
     from torqueshape.experiments.scenario import load_scenario
 
-    names = [c.strip() for c in args.controllers.split(",")] if args.controllers else (
-        registry.names())
+    names = (_controller_names(args.controllers) if args.controllers is not None
+             else registry.names())
     controller_settings = _controller_settings(args)
     for n in names:
         registry.make(n, controller_settings)  # unknown names fail here, before anything runs
     scenarios = [load_scenario(p) for p in args.scenarios] if args.scenarios else (
         default_scenarios())
+    _distinct_names(scenarios)
     scenarios = _run_options(args, scenarios)
     settings = HarnessSettings(period=args.period)
+    if args.check:
+        return _checked()
     results, rows, tuning_rows, failures = run_comparison(
         scenarios, names, tuning=args.tuning, settings=settings,
         controller_settings=controller_settings)
@@ -233,7 +296,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
               f"shuffle {m['shuffle_dev_p2p_m_s2']:5.2f} m/s²  "
               f"loss {m['response_loss_s']:.3f} s  fallbacks {int(m['fallbacks'])}{stalled}"
               + (f"  frontier gap {m['frontier_gap_s']:.3f} s" if "frontier_gap_s" in m else ""))
-    print(f"wrote {out}/summary.md, metrics.csv, metrics.json, overlays and pareto.png")
+    print(f"wrote {_shown(args)}/summary.md, metrics.csv, metrics.json, overlays and "
+          "pareto.png")
     for f in failures:
         print(f"error: {f.scenario} × {f.controller} failed: {f.error}", file=sys.stderr)
     return 1 if failures else 0
@@ -253,6 +317,8 @@ def cmd_limits(args: argparse.Namespace) -> int:
     scenarios = _run_options(args, scenarios)
     for s in scenarios:
         check_frontier_scenario(s)  # before anything runs
+    if args.check:
+        return _checked()
     items = [scenario_limits(s, progress=lambda msg: print(msg, flush=True)) for s in scenarios]
     text = limits_markdown(items, args.command_line)
     data = json.dumps([i.as_dict() for i in items], indent=2,
@@ -263,7 +329,7 @@ def cmd_limits(args: argparse.Namespace) -> int:
     atomic_write_text(out / "limits.json", data)
     save_figure(fig, out / "limits.png")
     print(text)
-    print(f"wrote {out}/limits.md, limits.json and limits.png")
+    print(f"wrote {_shown(args)}/limits.md, limits.json and limits.png")
     return 0
 
 
@@ -294,6 +360,8 @@ def cmd_monte_carlo(args: argparse.Namespace) -> int:
     for name in names:
         registry.make(name)  # a bad name fails before any run
     draws(args.draws, args.seed)  # and a bad count or seed
+    if args.check:
+        return _checked()
     progress = Progress(args.draws)
     rows = monte_carlo(scenario, names, args.draws, args.seed, progress)
     summary = summarize(rows)
@@ -307,7 +375,7 @@ def cmd_monte_carlo(args: argparse.Namespace) -> int:
     atomic_write_text(out / "summary.md", text)
     save_figure(monte_carlo_figure(rows), out / "monte-carlo.png")
     print(text)
-    print(f"wrote {out}/summary.md, summary.json, draws.csv and monte-carlo.png")
+    print(f"wrote {_shown(args)}/summary.md, summary.json, draws.csv and monte-carlo.png")
     return 0
 
 
@@ -317,6 +385,8 @@ def cmd_pid_design(args: argparse.Namespace) -> int:
 
     params = _load_params(args)
     gears = range(1, 11) if args.gear == "all" else [validate_gear(args.gear)]
+    if args.check:
+        return _checked()
     print("gear  Kp [N·m·s/rad]  Kd [N·m·s²/rad]  GM [dB]  PM [deg]  ζ open  ζ closed  shuffle")
     for g in gears:
         d = design_gains(params, g, args.sample_time)
@@ -454,10 +524,51 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_run_commands(sub)
     _add_design_commands(sub)
+    for sp in sub.choices.values():
+        sp.add_argument("--check", action="store_true",
+                        help="validate every input (and --out), run nothing, write nothing; "
+                             "exit 0 or 2")
     return p
 
 
+def _checked() -> int:
+    """``--check``: every input valid; nothing run or written."""
+    print("check: the inputs are valid; nothing was run or written")
+    return 0
+
+
+def _shown(args: argparse.Namespace) -> Path:
+    """The output folder as the user named it (``args.out`` is its staging folder)."""
+    return Path(getattr(args, "out_shown", args.out))
+
+
+def _run(func: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
+    """``func(args)``, its outputs staged inside ``--out`` (checked first) and moved into
+    place when it returns; ``--check``: the output folder checked, nothing run or written
+    past the command's own validation."""
+    from torqueshape.core.outdir import check_out, staged
+
+    out = getattr(args, "out", None)
+    if out is None:
+        return func(args)
+    final = check_out(out)
+    args.out_shown = str(final)
+    if getattr(args, "check", False):
+        return func(args)
+    with staged(final) as stage:
+        args.out = str(stage)
+        return func(args)
+
+
+def _quiet_stdout() -> None:
+    """After the reader closed stdout: send the rest to /dev/null, so the interpreter's own
+    flush at exit does not raise again."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    from torqueshape.core.outdir import OutputError
     from torqueshape.experiments.scenario import ScenarioError
 
     parser = build_parser()
@@ -465,10 +576,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.command_line = "torqueshape " + shlex.join(sys.argv[1:] if argv is None else argv)
     func: Callable[[argparse.Namespace], int] = args.func
     try:
-        return func(args)
-    except (ParameterError, ScenarioError, OperatingPointError, FileNotFoundError) as exc:
+        return _run(func, args)
+    except (ParameterError, ScenarioError, OperatingPointError, OutputError,
+            FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("interrupted: nothing written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        _quiet_stdout()
+        return EXIT_CLOSED_PIPE
 
 
 if __name__ == "__main__":  # pragma: no cover

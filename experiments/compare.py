@@ -15,6 +15,7 @@ from pathlib import Path
 from torqueshape.controllers import registry
 from torqueshape.core.atomic import atomic_write_text
 from torqueshape.core.errors import OperatingPointError
+from torqueshape.core.outdir import safe_name
 from torqueshape.core.provenance import provenance
 from torqueshape.core.settings import Settings
 from torqueshape.experiments.closed_loop import ClosedLoopResult, HarnessSettings, run_closed_loop
@@ -138,8 +139,9 @@ def metrics_row(res: ClosedLoopResult, ref: tuple[float, float],
 class Progress:
     """A one-line text progress bar on stderr."""
 
-    def __init__(self, total: int, stream=sys.stderr) -> None:
-        self.total, self.done, self.stream = total, 0, stream
+    def __init__(self, total: int, stream=None) -> None:
+        # stderr as it is now, not as it was at import (a test's capture, since closed)
+        self.total, self.done, self.stream = total, 0, stream or sys.stderr
 
     def __call__(self, label: str) -> None:
         self.done += 1
@@ -343,7 +345,7 @@ def write_outputs(out: Path, results, rows: list[Row], tuning_rows: list[Row],
                               default=lambda v: None if isinstance(v, float) and math.isnan(v)
                               else float(v))
     metrics_csv = rows_csv(rows)
-    figures = {f"overlay_{s}.png": overlay_figure(s, results)
+    figures = {f"overlay_{safe_name(s)}.png": overlay_figure(s, results)
                for s in dict.fromkeys(r.scenario for r in rows)}
     figures["pareto.png"] = pareto_figure(rows, tuning_rows, frontiers or {})
     atomic_write_text(out / "metrics.csv", metrics_csv)

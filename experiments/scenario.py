@@ -31,7 +31,6 @@ from __future__ import annotations
 import functools
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from torqueshape.core.errors import ParameterError
+from torqueshape.core.tomlfile import TomlFileError, load_toml_file
 from torqueshape.core.units import rpm_to_rad_s
 from torqueshape.plant.parameters import DrivelineParams, validate_gear
 from torqueshape.plant.sensors import SensorSettings
@@ -331,12 +331,9 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     """Read and validate a scenario file."""
     source = str(path)
     try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ScenarioError("<file>", "no such file", source) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError("<file>", f"not valid TOML: {exc}", source) from None
+        data = load_toml_file(path)
+    except TomlFileError as exc:
+        raise ScenarioError("<file>", exc.reason, source) from None
     return scenario_from_dict(data, source)
 
 

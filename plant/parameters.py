@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
+import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -323,7 +324,7 @@ def validate_gear(gear: Any) -> int | str:
             gear = int(gear)
         except ValueError:
             raise ParameterError("gear", gear, "1..10 or 'R' (reverse)") from None
-    if isinstance(gear, bool) or not isinstance(gear, (int, float)):
+    if isinstance(gear, bool) or not isinstance(gear, (int, float)) or not math.isfinite(gear):
         raise ParameterError("gear", gear, "1..10 or 'R' (reverse)")
     if gear == -1:
         return REVERSE

@@ -1,0 +1,182 @@
+"""The command line's output contract (``docs/cli.md``): ``--check`` on every command, the
+output folder checked before any work and written through a staging folder, names from input
+kept inside it, files that are not TOML refused by name, an interrupt and a closed stdout."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from torqueshape.experiments import cli
+from torqueshape.experiments.cli import EXIT_BAD_INPUT, EXIT_CLOSED_PIPE, EXIT_INTERRUPTED, main
+
+#: A short scenario, quick to run closed loop.
+SHORT = '''name = "{name}"
+gear = 5
+duration_s = 1.2
+[initial]
+engine_speed_rpm = 2090
+contact = "negative"
+[request]
+points = [[0.0, -30.0], [0.5, -30.0], [0.8, 120.0], [1.2, 120.0]]
+'''
+
+#: Every command with an ``--out``, with the arguments it needs.
+COMMANDS = {
+    "simulate": [],
+    "compare": ["--controllers", "none"],
+    "reproduce": [],
+    "limits": [],
+    "monte-carlo": ["--draws", "2"],
+    "reduce": [],
+    "mpc-codegen": [],
+}
+
+
+def _files(root: Path) -> set[Path]:
+    return {p for p in root.rglob("*") if p.is_file()}
+
+
+def _bad(capsys, argv: list[str], needle: str) -> None:
+    assert main(argv) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and needle in err and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_check_validates_runs_nothing_and_writes_nothing(tmp_path, capsys, command):
+    out = tmp_path / "out"
+    assert main([command, *COMMANDS[command], "--out", str(out), "--check"]) == 0
+    assert "inputs are valid" in capsys.readouterr().out
+    assert not out.exists() and _files(tmp_path) == set()
+
+
+@pytest.mark.parametrize("command", ["params", "pid-design"])
+def test_check_on_a_command_without_out(capsys, command):
+    assert main([command, "--check"]) == 0
+    assert main([command, "--set", "vehicle.mass=-1", "--check"]) == EXIT_BAD_INPUT
+    assert "vehicle.mass" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_an_out_that_is_a_file_is_refused_before_any_work(tmp_path, capsys, command):
+    f = tmp_path / "taken"
+    f.write_text("mine")
+    _bad(capsys, [command, *COMMANDS[command], "--out", str(f)], "is a file")
+    _bad(capsys, [command, *COMMANDS[command], "--out", str(f / "below")], "is a file")
+    assert f.read_text() == "mine" and _files(tmp_path) == {f}
+
+
+@pytest.mark.parametrize(("content", "needle"), [
+    (b"\xef\xbb\xbfname = 'x'\n", "byte-order mark"),
+    (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR", "not UTF-8"),
+    (b"name = \x00\n", "NUL"),
+    (b"name = \n", "not valid TOML"),
+])
+def test_a_file_that_is_not_toml_text_is_named_with_why(tmp_path, capsys, content, needle):
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(content)
+    out = tmp_path / "out"
+    _bad(capsys, ["compare", str(bad), "--out", str(out)], needle)
+    _bad(capsys, ["simulate", "--params", str(bad), "--out", str(out)], needle)
+    _bad(capsys, ["compare", "--controller-settings", str(bad), "--out", str(out)], needle)
+    assert not out.exists()
+
+
+def test_a_folder_given_as_a_file_is_refused(tmp_path, capsys):
+    out = tmp_path / "out"
+    _bad(capsys, ["compare", str(tmp_path), "--out", str(out)], "is a folder")
+    _bad(capsys, ["simulate", "--params", str(tmp_path), "--out", str(out)], "is a folder")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("value", "needle"), [("", "--controllers"),
+                                               (",", "--controllers"),
+                                               ("none,none", "each name once")])
+def test_an_empty_or_repeated_controller_list_is_bad_input(tmp_path, capsys, value, needle):
+    _bad(capsys, ["compare", "--controllers", value, "--out", str(tmp_path / "o")], needle)
+
+
+def test_two_scenarios_of_one_name_are_bad_input(tmp_path, capsys):
+    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
+    a.write_text(SHORT.format(name="same"))
+    b.write_text(SHORT.format(name="same"))
+    _bad(capsys, ["compare", str(a), str(b), "--controllers", "none", "--out",
+                  str(tmp_path / "o")], "scenario name")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["a/../../../ESCAPED", "x" * 300, ".hidden", "tab\there"])
+def test_a_name_from_input_never_leaves_out(tmp_path, name):
+    scen = tmp_path / "in" / "s.toml"
+    scen.parent.mkdir()
+    scen.write_text(SHORT.format(name=name.replace("\t", "\\t")))
+    out = tmp_path / "deep" / "out"
+    assert main(["compare", str(scen), "--controllers", "none", "--out", str(out)]) == 0
+    written = _files(tmp_path) - {scen}
+    assert written and all(out.resolve() in p.resolve().parents for p in written)
+    assert all(len(p.name) <= 255 and not p.name.startswith(".") for p in written)
+    assert not any(p.name.startswith(".torqueshape-staging") for p in out.iterdir())
+
+
+def test_an_interrupt_exits_130_and_leaves_nothing(tmp_path, capsys, monkeypatch):
+    def interrupted(args):
+        (Path(args.out) / "half.csv").write_text("half")  # into the staging folder
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "cmd_simulate", interrupted)  # the parser binds it when built
+    out = tmp_path / "out"
+    assert main(["simulate", "--out", str(out)]) == EXIT_INTERRUPTED
+    assert "interrupted" in capsys.readouterr().err
+    assert not out.exists()
+
+
+_CLOSED = """
+import os, sys
+r, w = os.pipe()
+os.close(r)  # the reader is gone before the first line
+os.dup2(w, 1)
+sys.stdout = open(1, "w", buffering=1)
+from torqueshape.experiments.cli import main
+sys.exit(main(["params"]))
+"""
+
+
+def test_a_closed_stdout_ends_quietly():
+    """``torqueshape params | head -1`` after ``head`` has gone: no traceback, exit 141."""
+    proc = subprocess.run([sys.executable, "-c", _CLOSED], capture_output=True, text=True,
+                          timeout=120, check=False)
+    assert proc.returncode == EXIT_CLOSED_PIPE, proc.stderr
+    assert proc.stderr == ""
+
+
+def test_docs_cli_names_every_command_and_option():
+    text = (Path(__file__).resolve().parents[1] / "docs" / "cli.md").read_text()
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    for name, sp in sub.choices.items():
+        assert f"### `{name}" in text, name
+        for action in sp._actions:
+            for opt in action.option_strings:
+                if opt.startswith("--") and opt != "--help":
+                    assert f"`{opt}" in text, (name, opt)
+
+
+@pytest.mark.parametrize("gear", ["inf", "nan", "-inf", "1e400"])
+def test_a_gear_that_is_not_a_finite_number_is_named(tmp_path, capsys, gear):
+    scen = tmp_path / "s.toml"
+    scen.write_text(SHORT.format(name="g").replace("gear = 5", f"gear = {gear}"))
+    _bad(capsys, ["compare", str(scen), "--controllers", "none", "--out", str(tmp_path / "o"),
+                  "--check"], "gear")
+
+
+def test_a_request_above_full_load_is_run_clipped_with_a_warning(tmp_path, capsys):
+    scen = tmp_path / "s.toml"
+    scen.write_text(SHORT.format(name="big").replace("120.0]", "90000.0]"))
+    assert main(["compare", str(scen), "--controllers", "none", "--out", str(tmp_path / "o"),
+                 "--check"]) == 0
+    err = capsys.readouterr().err
+    assert "warning:" in err and "90000" in err and "full load" in err
