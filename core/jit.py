@@ -8,6 +8,7 @@ conversion that would otherwise dominate a sub-millisecond call.
 from __future__ import annotations
 
 import atexit
+import functools
 import os
 import shutil
 import subprocess
@@ -43,8 +44,19 @@ def c_compiler() -> str | None:
     return shutil.which("gcc") or shutil.which("cc")
 
 
+@functools.cache
+def _say_no_compiler() -> None:
+    """Once per process."""
+    warnings.warn("no C compiler (gcc or cc on PATH): CasADi's VM evaluates the model, "
+                  "slower, with the same results", stacklevel=4)
+
+
 def compile_function(name: str, ins: list, outs: list, jit: bool) -> ca.Function:
-    """``casadi.Function(name, ins, outs)``, compiled to C when ``jit`` and a compiler works."""
+    """``casadi.Function(name, ins, outs)``, compiled to C when ``jit`` and a compiler works;
+    without a C compiler on PATH, CasADi's VM, said once per process."""
+    if jit and c_compiler() is None:
+        _say_no_compiler()
+        jit = False
     if jit:
         try:
             return ca.Function(name, ins, outs, _JIT_OPTS)

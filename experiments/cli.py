@@ -188,7 +188,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_reduce(args: argparse.Namespace) -> int:
-
+    from torqueshape.core.jit import c_compiler
     from torqueshape.reduced.discretize import discretize
     from torqueshape.reduced.export import export_all
     from torqueshape.reduced.linearize import linearize_plant
@@ -207,7 +207,12 @@ def cmd_reduce(args: argparse.Namespace) -> int:
     ok = True
     if args.report:
         ok = write_report(params, args.gear, out, args.command_line)
-    written = export_all(model, dpwa, out, full.operating_point.as_dict(), fmu=not args.no_fmu)
+    fmu = not args.no_fmu
+    if fmu and c_compiler() is None:  # gcc is optional (README): the FMU is built with it
+        print("warning: no C compiler (gcc or cc on PATH): reduced.fmu not built",
+              file=sys.stderr)
+        fmu = False
+    written = export_all(model, dpwa, out, full.operating_point.as_dict(), fmu=fmu)
     L = model.lumped
     print(f"gear {args.gear}: J1 = {L.inertia_engine:.4f} kg·m², J2 = {L.inertia_wheel:.3f} "
           f"kg·m², k = {L.stiffness:.1f} N·m/rad, c = {L.damping:.3f} N·m·s/rad, "

@@ -4,6 +4,7 @@ kept inside it, files that are not TOML refused by name, an interrupt and a clos
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -180,3 +181,22 @@ def test_a_request_above_full_load_is_run_clipped_with_a_warning(tmp_path, capsy
                  "--check"]) == 0
     err = capsys.readouterr().err
     assert "warning:" in err and "90000" in err and "full load" in err
+
+
+@pytest.mark.slow
+def test_reduce_report_without_a_c_compiler_skips_the_fmu_and_writes_the_rest(tmp_path):
+    """gcc is optional (README): on a PATH without one, the model runs on CasADi's VM and the
+    FMU, which needs a compiler, is skipped with a warning."""
+    bindir = Path(sys.executable).parent
+    if any((bindir / cc).exists() for cc in ("gcc", "cc")):
+        pytest.skip("the interpreter's own folder holds a C compiler")
+    out = tmp_path / "red"
+    proc = subprocess.run([sys.executable, "-m", "torqueshape.experiments.cli", "reduce",
+                           "--report", "--out", str(out)], capture_output=True, text=True,
+                          env={**os.environ, "PATH": str(bindir)}, timeout=900,
+                          check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "reduced.fmu not built" in proc.stderr and "Traceback" not in proc.stderr
+    names = {p.name for p in out.iterdir()}
+    assert {"report.md", "reduced.json", "reduced.mat", "reduced_c"} <= names
+    assert "reduced.fmu" not in names
