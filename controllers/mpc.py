@@ -30,7 +30,9 @@ State: the estimator's (:mod:`torqueshape.estimation`): by default the backlash 
 the production sensors, reset with the controller's own model; the past commands come from the
 controller's own memory. The QP tracks the request less the torque signal's estimated offset,
 so the signal settles on the request. While the estimator reports a faulty sensor the command
-is the request at ``fault_rate``, one hand-over counted per episode. :class:`OracleMpc`
+is the request at ``fault_rate``, one hand-over counted per episode. A tip-in that stalls in the
+gap (:mod:`torqueshape.controllers.stall`) has the estimator take the flank ahead as closed,
+one fallback counted per stall. :class:`OracleMpc`
 (``mpc-oracle``) is the same MPC on the plant's true state (:class:`StateFeedback`), a
 reference row.
 """
