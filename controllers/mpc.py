@@ -413,8 +413,6 @@ class LinearMpc(Controller):
         self._faults = FaultGuard()
         self._stall = StallGuard(st.stall_request,
                                  max(1, round(st.stall_time / context.sample_time)))
-        self._stall_events: list[str] = []
-        self._stall_ramp = False  # a stall the estimator could not resolve: safe shaping
 
     def observe(self, t: float, measurement: Measurement) -> Estimate:
         """The estimator's update with this sample and the command applied last period."""
@@ -531,7 +529,7 @@ class LinearMpc(Controller):
         return model
 
     def own_fallbacks(self) -> list[str]:
-        return list(self._slip.events) + self._faults.events + self._stall_events
+        return list(self._slip.events) + self._faults.events + self._stall.events
 
     def applied(self, command: float, own: bool) -> None:
         """A refused or failed step: the delay line holds the fallback's command, and there is
@@ -541,34 +539,11 @@ class LinearMpc(Controller):
             self._previous = None
 
     def _pass_through(self, driver_request: float, rate: float | None = None) -> float:
-        """The request, rate limited (at ``rate``, else the command's limit)."""
+        """The request, rate limited (at ``rate``, else the command's limit), with the delay
+        line and the plan following it; nothing is learned across it (the disturbance
+        estimate skips these steps)."""
         u = rate_limit(self._last, driver_request, rate or self.settings.torque_rate_limit,
                        self.context.sample_time)
-        return self._issue(u, driver_request)
-
-    def _stalled(self, t: float, z0: np.ndarray, estimate: Estimate,
-                 driver_request: float) -> bool:
-        """A stalled tip-in (:mod:`torqueshape.controllers.stall`): the estimator takes the
-        flank ahead as closed, and the QP carries on from there; where it cannot, the request
-        at ``fault_rate`` until the drive flank is reached. Each stall is one fallback."""
-        on_flank = self._on_drive_flank(z0, estimate)
-        if on_flank or driver_request <= self.settings.stall_request:
-            self._stall_ramp = False
-        if not self._stall.stalled(driver_request, on_flank):
-            return self._stall_ramp
-        closed = self.estimator.assume_closed(t, 1.0)
-        if closed is not None:
-            self.estimate = closed
-            self._stall_events.append(
-                f"t = {t:.3f} s: tip-in stalled in the gap: the flank ahead taken as closed")
-            return False
-        self._stall_events.append(f"t = {t:.3f} s: tip-in stalled in the gap: safe shaping")
-        self._stall_ramp = True
-        return True
-
-    def _issue(self, u: float, driver_request: float) -> float:
-        """A command not from the QP, with the delay line and the plan following it; nothing
-        is learned across it (the disturbance estimate skips these steps)."""
         self._plan = np.full(self.settings.horizon, u)
         self._previous = None
         self._past.append(u)
@@ -576,6 +551,23 @@ class LinearMpc(Controller):
         self._last = u
         self._last_request = driver_request
         return u
+
+    def _stalled(self, t: float, z0: np.ndarray, estimate: Estimate,
+                 driver_request: float) -> bool:
+        """A stalled tip-in (:mod:`torqueshape.controllers.stall`): the estimator takes the
+        flank ahead as closed, and the QP carries on from there; where it cannot, the request
+        at ``fault_rate`` until the drive flank is reached. Each stall is one fallback."""
+        if not self._stall.stalled(driver_request, self._on_drive_flank(z0, estimate)):
+            return self._stall.unresolved
+        closed = self.estimator.assume_closed(t, 1.0)
+        if closed is not None:
+            self.estimate = closed
+            self._stall.events.append(
+                f"t = {t:.3f} s: tip-in stalled in the gap: the flank ahead taken as closed")
+            return False
+        self._stall.events.append(f"t = {t:.3f} s: tip-in stalled in the gap: safe shaping")
+        self._stall.unresolved = True
+        return True
 
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
         estimate = self.observe(t, measurement)
@@ -586,7 +578,8 @@ class LinearMpc(Controller):
         z0 = self.state(estimate)
         if self._stalled(t, z0, estimate, driver_request):
             return self._pass_through(driver_request, self.settings.fault_rate)
-        z0 = self.state(self.estimate)  # the estimator may have taken a flank as closed
+        if self.estimate is not estimate:  # the estimator took a flank as closed
+            z0 = self.state(self.estimate)
         self.update_disturbance(z0)
         plan = np.concatenate([self._plan[1:], self._plan[-1:]])
         self._request_rates.append(abs(driver_request - self._last_request)

@@ -20,15 +20,19 @@ class StallGuard:
     the drive flank. :meth:`stalled` is true once per stall, in the period it is declared;
     the count then starts again, so a stall at the next flank is its own. Tip-ins only: in a
     tip-out the gap's slow crossing under engine braking is what the driver asked for, and
-    the truck coasts on."""
+    the truck coasts on. ``unresolved``: set by a controller whose estimator could not take the
+    flank as closed, cleared with the count; ``events``: "t = … s: why" per stall (the
+    harness counts those as fallbacks)."""
 
     def __init__(self, request: float, periods: int) -> None:
         self.request, self.periods = request, periods
         self.count = 0
+        self.unresolved = False
+        self.events: list[str] = []
 
     def stalled(self, driver_request: float, on_drive_flank: bool) -> bool:
         if on_drive_flank or driver_request <= self.request:
-            self.count = 0
+            self.count, self.unresolved = 0, False
             return False
         self.count += 1
         if self.count < self.periods:

@@ -219,8 +219,7 @@ class BacklashKalman(Estimator):
         contact or when φ̂ is past that flank already."""
         if self.model is None or self.mode in _CONTACTS:
             return None
-        lo, hi = self._weights()[self.mode]
-        weight = hi if direction > 0 else lo
+        weight, beyond = self._flank_ahead(direction)
         m = self.model
         i_phi, i_a = m.index("lash_angle"), m.index("half_gap")
         if direction * (weight * self.x[i_a] - self.x[i_phi]) <= 0:
@@ -229,7 +228,6 @@ class BacklashKalman(Estimator):
         x[i_phi] = weight * x[i_a]  # φ = w·α: φ̂ on the flank, α̂ as it was
         P[i_phi, :] = P[:, i_phi] = weight * P[i_a, :]
         P[i_phi, i_phi] = weight**2 * P[i_a, i_a] + 1e-6
-        beyond = ESTIMATOR_MODES[ESTIMATOR_MODES.index(self.mode) + (1 if direction > 0 else -1)]
         self.closures.append((t, beyond))
         self._cusum = 0.0
         self._enter(beyond, x, 0.5 * (P + P.T))
@@ -243,6 +241,13 @@ class BacklashKalman(Estimator):
         w = self.model.sub_gap_flank(1.0)
         return {"negative": (-math.inf, -1.0), "gap_transmission": (-1.0, w),
                 "gap_final_drive": (w, 1.0), "positive": (1.0, math.inf)}
+
+    def _flank_ahead(self, direction: float) -> tuple[float, str]:
+        """(the flank ahead's weight on α̂, the mode beyond it) from this gap mode, moving in
+        ``direction`` (±1)."""
+        lo, hi = self._weights()[self.mode]
+        step = 1 if direction > 0 else -1
+        return (hi if step > 0 else lo), ESTIMATOR_MODES[ESTIMATOR_MODES.index(self.mode) + step]
 
     def _hold(self, natural: str) -> str:
         """The mode this period: the natural one (from φ̂), unless that closes a flank from a
@@ -259,13 +264,12 @@ class BacklashKalman(Estimator):
             return None
         lo, hi = self._weights()[self.mode]
         d = self._direction()
-        weight = hi if d > 0 else lo
-        i = ESTIMATOR_MODES.index(self.mode) + (1 if d > 0 else -1)
+        weight, beyond = self._flank_ahead(d)
         a = self.half_gap
         phi = float(prior[self.model.index("lash_angle")])
         if d * (weight * a - phi) > self.settings.closure_window * (hi - lo) * a:
             return None
-        return weight, ESTIMATOR_MODES[i]
+        return weight, beyond
 
     def _overrun(self, phi: float) -> bool:
         lo, hi = self._weights()[self.mode]

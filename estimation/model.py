@@ -287,8 +287,9 @@ def _lag_line(A: np.ndarray, names, prefix: str, row: np.ndarray) -> np.ndarray:
 
 
 def _mode_matrices(name, discrete, continuous, names, s, settings, T, half_gap):
-    """(A, f, C) of one mode on the layout ``names``; the contact modes' affine term, linear in
-    the half gap, moves into A's ``half_gap`` column (``discrete.f`` is at ``half_gap``)."""
+    """(A, f, C, c_hub) of one mode on the layout ``names``, c_hub the hub node's own row (H₀,
+    the line's first tap); the contact modes' affine term, linear in the half gap, moves into
+    A's ``half_gap`` column (``discrete.f`` is at ``half_gap``)."""
     n, ix = len(names), {k: i for i, k in enumerate(names)}
     nz = discrete.A.shape[0]
     Ac, _fc, E = continuous
@@ -319,7 +320,7 @@ def _mode_matrices(name, discrete, continuous, names, s, settings, T, half_gap):
     C[0, 0] = 1.0
     C[1, :2], C[2, :2] = rows["turbine"], rows["gear_set"]
     C[3], C[4] = hub_row, torque_row
-    return A, f, C
+    return A, f, C, hub
 
 
 def build_estimator_model(params: DrivelineParams, gear, sample_time: float,
@@ -344,10 +345,8 @@ def build_estimator_model(params: DrivelineParams, gear, sample_time: float,
     continuous = _continuous(red)
     A, f, C, hub = {}, {}, {}, {}
     for m in ESTIMATOR_MODES:
-        A[m], f[m], C[m] = _mode_matrices(m, discrete[m], continuous[m], names, s, settings,
-                                          sample_time, L.half_gap)
-        hub[m] = np.zeros(len(names))
-        hub[m][:2] = _node_rows(m, s)["hub"]
+        A[m], f[m], C[m], hub[m] = _mode_matrices(m, discrete[m], continuous[m], names, s,
+                                                  settings, sample_time, L.half_gap)
     B = np.zeros(len(names))
     B[:pwa.modes["positive"].B.shape[0]] = pwa.modes["positive"].B.ravel()
     Q = _process_noise(names, L, settings, sample_time)
