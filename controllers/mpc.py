@@ -40,6 +40,7 @@ reference row.
 from __future__ import annotations
 
 import functools
+import math
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -150,8 +151,15 @@ class MpcSettings(Settings):
     disturbance_time_constant: float = number(
         0.25, 0.0, 10.0,
         doc="time constant of the additive state disturbance estimated in contact from the "
-            "model's one-step prediction errors, added to every mode's affine term: what the "
-            "reduced model gets wrong at steady state no longer offsets the torque (0: off) [s]")
+            "model's one-step prediction errors of its speeds and torque, added to every "
+            "mode's affine term: what the reduced model gets wrong at steady state no longer "
+            "offsets the torque (0: off) [s]")
+    twist_rate_dead_band: float = number(
+        0.05, 0.0, 10.0,
+        doc="settled in one contact (the request unchanged, the last schedule in that contact "
+            "over the whole horizon) on production sensors, the QP acts only on the estimated "
+            "twist rate beyond this: the scatter tooth-period speeds leave in ω̂₁ − ω̂₂, which "
+            "would otherwise move the command at rest (0: off) [rad/s]")
     slip_limit: float = slip_limit_setting()
     fault_rate: float = fault_rate_setting()
     stall_time: float = number(
@@ -508,7 +516,27 @@ class LinearMpc(Controller):
         error = z0 - (m.A @ z + m.B.ravel() * u + m.f + d)
         gain = min(1.0, self.context.sample_time / tau)
         n = len(pwa.state_names) - pwa.delay_steps
-        d[:n] += gain * error[:n]
+        dynamic = np.arange(n) != li  # φ⁺ = φ + ∫Δω is kinematics: no model error to learn
+        d[:n][dynamic] += gain * error[:n][dynamic]
+
+    def settled_state(self, z0: np.ndarray, driver_request: float) -> np.ndarray:
+        """z0 with the twist rate Δω = ω₁ − ω₂ soft-thresholded by ``twist_rate_dead_band``
+        while settled (the request unchanged since the last period, the last schedule in one
+        contact over the whole horizon) on production sensors: Δω' = sign(Δω)·max(|Δω| − δ, 0),
+        moved about the momentum-weighted mean speed (J₁ω₁ + J₂ω₂)/(J₁ + J₂), which stays."""
+        delta = self.settings.twist_rate_dead_band
+        settled = (driver_request == self._last_request and abs(self._modes[0]) == 2.0
+                   and bool(np.all(self._modes == self._modes[0])))
+        if delta <= 0 or not settled or self.context.sensors.kind == "ideal":
+            return z0
+        L = self.problem.lumped
+        j1, j2 = L.inertia_engine, L.inertia_wheel
+        dw = float(z0[0] - z0[1])
+        mean = (j1 * z0[0] + j2 * z0[1]) / (j1 + j2)
+        kept = math.copysign(max(abs(dw) - delta, 0.0), dw)
+        z = z0.copy()
+        z[0], z[1] = mean + j2 / (j1 + j2) * kept, mean - j1 / (j1 + j2) * kept
+        return z
 
     def model_with_disturbance(self) -> list[np.ndarray]:
         """The QP's model arguments, with the contact's d̂ added to its affine term while the
@@ -585,11 +613,13 @@ class LinearMpc(Controller):
         self._request_rates.append(abs(driver_request - self._last_request)
                                    / self.context.sample_time)
         ref = self.tracked_request(self.physical(self.reference(driver_request), estimate), z0)
+        start_state = self.settled_state(z0, driver_request)
         self._last_request = driver_request
-        self.last_inputs = (z0, plan, ref, self._last)
+        self.last_inputs = (start_state, plan, ref, self._last)
         start = time.perf_counter()
         model = self.model_with_disturbance()
-        commands, modes, solves = self._step(z0, plan, ref, self._last, *model, self.problem.p)
+        commands, modes, solves = self._step(start_state, plan, ref, self._last, *model,
+                                             self.problem.p)
         self._times.append(1e3 * (time.perf_counter() - start))
         commands = commands.ravel()
         u = float(commands[0])

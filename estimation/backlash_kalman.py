@@ -110,8 +110,9 @@ class BacklashKalman(Estimator):
         self.mode = "positive" if side > 0 else "negative"
         self._cusum = 0.0
         self._age = m.hub_age(w)  # the hub speed's age this period [periods]
-        self._steps: dict[tuple[str, str, float], Buffered] = {}
-        self._C: dict[tuple[str, float], np.ndarray] = {}
+        self._ages = m.speed_ages(self.mode, x)  # the tooth speeds' ages [periods]
+        self._steps: dict[tuple, Buffered] = {}
+        self._C: dict[tuple, np.ndarray] = {}
 
     def _engine_range(self, command: float, engine_speed: float) -> float:
         """The command clipped to what the engine delivers: motoring … full load at the
@@ -141,22 +142,24 @@ class BacklashKalman(Estimator):
 
     def _run(self, x: np.ndarray, P: np.ndarray, mode_a: str, mode_c: str, u: float, y, valid):
         """One predict–update with the transition of ``mode_a`` and the measurement rows of
-        ``mode_c`` (the hub read at this period's age): (x⁺, P⁺, x⁻, ν, S, ℓ)."""
-        key = (mode_a, mode_c, self._age)
+        ``mode_c`` (the hub and the tooth speeds read at this period's ages; the rows' constant
+        taken off ``y``): (x⁺, P⁺, x⁻, ν, S, ℓ)."""
+        key = (mode_a, mode_c, self._age, self._ages)
         step = self._steps.get(key)
         if step is None:  # one bound Function per mode pair and age: tables written once
             m = self.model
             step = self._steps[key] = Buffered(kalman_step_function(len(self.x), len(CHANNELS)))
             step(x, P, u, y, valid, m.A[mode_a], m.B, m.f[mode_a], m.Q, self._rows(mode_c),
                  m.R[mode_c])
+        y = y - self.model.measurement_offset(mode_c, self._ages)
         xn, Pn, prior, nu, S, score = step(x, P, u, y, valid)
         return xn.ravel(), Pn, prior.ravel(), nu.ravel(), S, float(score.ravel()[0])
 
     def _rows(self, mode: str) -> np.ndarray:
-        """C of ``mode`` at this period's hub age, each built once."""
-        key = (mode, self._age)
+        """C of ``mode`` at this period's ages, each built once."""
+        key = (mode, self._age, self._ages)
         if key not in self._C:
-            self._C[key] = self.model.measurement_rows(mode, self._age)
+            self._C[key] = self.model.measurement_rows(mode, self._age, self._ages)
         return self._C[key]
 
     @property
@@ -171,6 +174,7 @@ class BacklashKalman(Estimator):
         self._age = m.hub_age(float(self.x[1]))
         i_phi = m.index("lash_angle")
         natural = m.mode_of(float(self.x[i_phi]), self.half_gap)
+        self._ages = m.speed_ages(self.mode, self.x)
         mode = self._hold(natural)
         self._check_faults(t, measured, self.mode, mode, u)
         valid = self._monitor.valid(measured)
@@ -293,7 +297,8 @@ class BacklashKalman(Estimator):
         P = A @ self.P @ A.T + m.Q
         spread = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", C, P, C) + np.diag(m.R[mode_c]),
                                     1e-12))
-        self._monitor.check(t, y, C @ prior, spread, self.events)
+        self._monitor.check(t, y, C @ prior + m.measurement_offset(mode_c, self._ages), spread,
+                            self.events)
 
     def estimate(self) -> Estimate:
         m = self.model

@@ -158,10 +158,29 @@ class EstimatorModel:
                               self.sample_time)
         return round(8.0 * age) / 8.0
 
-    def measurement_rows(self, mode: str, age: float) -> np.ndarray:
+    def speed_ages(self, mode: str, x: np.ndarray) -> tuple[float, float, float]:
+        """(crank, turbine, output) speeds' ages at the estimate ``x`` [periods]: half each
+        wheel's averaging span at its shaft's speed (the node's row of ``mode``, the output's
+        over the gear ratio), quantized to an eighth of a period; zeros on ideal sensors."""
+        if self.sensors is None:
+            return (0.0, 0.0, 0.0)
+        wheels = (self.sensors.crank, self.sensors.turbine, self.sensors.output)
+        ratios = (1.0, 1.0, self.gear_ratio)
+        return tuple(
+            round(8.0 * _tooth_span(w, float(self.C[mode][i] @ x) / r) / 2.0
+                  / self.sample_time) / 8.0
+            for i, (w, r) in enumerate(zip(wheels, ratios, strict=True)))
+
+    def measurement_rows(self, mode: str, age: float,
+                         speed_ages: tuple[float, ...] = (0.0, 0.0, 0.0)) -> np.ndarray:
         """C of ``mode`` with the hub row read at ``age`` [periods] along the line H₀ … H_b,
-        (1 − μ)·H_k + μ·H_{k+1}, k + μ = age, clipped to the line's length."""
-        C = self.C[mode]
+        (1 − μ)·H_k + μ·H_{k+1}, k + μ = age, clipped to the line's length; and each tooth
+        speed i read ``speed_ages[i]`` = a periods late, to first order along the mode's own
+        period, s(t − a·T) ≈ c·x − a·c·((A − I)·x + f): the row c − a·c·(A − I) here, the
+        constant −a·c·f in :meth:`measurement_offset`."""
+        C = self.C[mode].copy()
+        for i, a in enumerate(speed_ages):
+            C[i] -= a * (C[i] @ (self.A[mode] - np.eye(len(C[i]))))
         lags = [i for i, k in enumerate(self.state_names) if k.startswith("hub_speed_lag_")]
         if not lags or self.hub_node is None:
             return C
@@ -169,9 +188,16 @@ class EstimatorModel:
         age = min(max(age, 0.0), float(len(lags)))
         k = min(math.floor(age), len(lags) - 1)
         mu = age - k
-        C = C.copy()
         C[3] = (1.0 - mu) * taps[k] + mu * taps[k + 1]
         return C
+
+    def measurement_offset(self, mode: str, speed_ages: tuple[float, ...]) -> np.ndarray:
+        """The measurement's constant in ``mode``: y = C·x + c, c_i = −a_i·C_i·f for the
+        tooth speeds read a_i periods late (:meth:`measurement_rows`), 0 elsewhere."""
+        c = np.zeros(len(CHANNELS))
+        for i, a in enumerate(speed_ages):
+            c[i] = -a * float(self.C[mode][i] @ self.f[mode])
+        return c
 
     def sub_gap_flank(self, half_gap: float) -> float:
         """φ_f = −α + 2·b_tx, b_tx the transmission's share of the nominal gap kept as the

@@ -80,6 +80,49 @@ def test_every_speed_channel_reads_the_common_speed_when_the_shafts_turn_togethe
         np.testing.assert_allclose((m.C[mode] @ x)[:4], 210.0)
 
 
+@pytest.mark.parametrize(("gear", "age"), [(1, 1.0), (1, 0.5), (4, 1.375), (9, 0.25)])
+def test_a_tooth_speed_read_late_is_the_nodes_speed_that_many_periods_ago_at_steady_acceleration(
+        gear, age):
+    """Under a held torque in contact the model settles to a steady acceleration, each node's
+    speed rising linearly; a tooth speed averaged over its span is the node's speed half a span
+    ago, and the age-corrected row plus its constant reads exactly that: C'x_k + c = C x_{k−a}
+    (a linear trend between whole periods)."""
+    m = _model(gear)
+    x = np.zeros(len(m.state_names))
+    x[:4] = (200.0, 200.0, m.half_gap + 0.02, 150.0)
+    x[4:4 + m.delay_steps] = 150.0
+    x[m.index("half_gap")] = m.half_gap
+    past = []
+    for _ in range(3000):
+        past.append(x.copy())
+        x = m.A["positive"] @ x + m.B * 150.0 + m.f["positive"]
+    ages = (age, age, age)
+    C, c = m.measurement_rows("positive", 0.0, ages), m.measurement_offset("positive", ages)
+    now, before = m.C["positive"] @ x, m.C["positive"] @ past[-math.ceil(age)]
+    later = m.C["positive"] @ past[-math.floor(age)] if age >= 1 else now
+    want = before + (math.ceil(age) - age) * (later - before)
+    moved = np.abs(now - want)[:3]
+    assert np.all(moved > 1e-4)  # the speeds do move over the age
+    # first order along the period: what is left is the acceleration's slow change (the road
+    # load rising with speed), far below what the age moved
+    assert np.all(np.abs((C @ x + c - want)[:3]) <= 1e-3 * moved)
+    np.testing.assert_array_equal(C[3:], m.measurement_rows("positive", 0.0)[3:])
+
+
+def test_the_tooth_speeds_age_with_their_span_and_not_on_ideal_signals():
+    """a = edges·2π/teeth/|ω| / 2 at each wheel's shaft, in periods: the output shaft, slower
+    by the gear ratio, reads oldest; exact signals have no age."""
+    m = _model(1)
+    x = np.zeros(len(m.state_names))
+    x[:2] = 200.0
+    crank, turbine, output = m.speed_ages("positive", x)
+    s = SensorSettings.production()
+    span = s.output.edges * 2.0 * math.pi / s.output.teeth / (200.0 / m.gear_ratio)
+    assert output == round(8.0 * span / 2.0 / 0.01) / 8.0
+    assert output > turbine >= crank >= 0.0
+    assert _model(1, SensorSettings.ideal()).speed_ages("positive", x) == (0.0, 0.0, 0.0)
+
+
 def _numpy_kalman(x, P, u, y, v, A, B, f, Q, C, R):
     """An independent filter: sequential scalar updates, skipping the invalid channels."""
     x = A @ x + B * u + f

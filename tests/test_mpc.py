@@ -635,6 +635,50 @@ def test_the_rise_follows_the_pedals_pace_within_its_bounds(params):
         MpcSettings(rise_per_request_rate=-1.0)
 
 
+def _settled_mpc(params, sensors):
+    from torqueshape.controllers.base import ControllerContext
+    from torqueshape.controllers.mpc import LinearMpc
+
+    ctrl = LinearMpc()
+    ctrl.reset(ControllerContext(5, 0.01, params, -10.0, build_model(5).state_names, sensors))
+    ctrl._modes[:] = -2.0  # the last schedule: the coast flank over the whole horizon
+    ctrl._last_request = -10.0
+    return ctrl
+
+
+def test_settled_in_a_contact_the_qp_sees_only_the_twist_rate_beyond_the_dead_band(params):
+    """Δω' = sign(Δω)·max(|Δω| − δ, 0) about the momentum-weighted mean speed, which stays;
+    the angle, torque and delay line untouched."""
+    from torqueshape.plant.sensors import SensorSettings
+
+    ctrl = _settled_mpc(params, SensorSettings.production())
+    L, delta = ctrl.problem.lumped, ctrl.settings.twist_rate_dead_band
+    j1, j2 = L.inertia_engine, L.inertia_wheel
+    z0 = np.concatenate([[200.0, 200.0 - 0.6 * delta, -0.3, -10.0], np.full(5, -10.0)])
+    for dw, kept in ((0.6 * delta, 0.0), (-0.6 * delta, 0.0), (3 * delta, 2 * delta),
+                     (-3 * delta, -2 * delta)):
+        z0[1] = 200.0 - dw
+        z = ctrl.settled_state(z0, -10.0)
+        assert z[0] - z[1] == pytest.approx(kept, abs=1e-12)
+        assert j1 * z[0] + j2 * z[1] == pytest.approx(j1 * z0[0] + j2 * z0[1], rel=1e-14)
+        np.testing.assert_array_equal(z[2:], z0[2:])
+
+
+def test_the_dead_band_is_off_when_the_request_moves_the_plan_leaves_contact_or_signals_are_exact(
+        params):
+    from torqueshape.plant.sensors import SensorSettings
+
+    z0 = np.concatenate([[200.0, 199.99, -0.3, -10.0], np.full(5, -10.0)])
+    ctrl = _settled_mpc(params, SensorSettings.production())
+    assert ctrl.settled_state(z0, -10.0)[0] != z0[0]
+    assert ctrl.settled_state(z0, 40.0) is z0  # the pedal moved this period
+    ctrl._modes[-1] = -1.0  # the schedule reaches the transmission's gap
+    assert ctrl.settled_state(z0, -10.0) is z0
+    assert _settled_mpc(params, SensorSettings.ideal()).settled_state(z0, -10.0) is z0
+    with pytest.raises(ParameterError, match=r"mpc\.twist_rate_dead_band"):
+        MpcSettings(twist_rate_dead_band=-0.1)
+
+
 _MODES = {name: [1.0 if n == name else 0.0 for n in MODE_ORDER] for name in MODE_ORDER}
 
 

@@ -128,18 +128,8 @@ OFF_SIGNAL = replace(SensorSettings.production(),
                      torque=TorqueSignal(bias_nm=7.0, gain_error=0.04, noise_nm=1.5), seed=3)
 
 
-#: First gear, where the truck speeds up most. The filter reads the hub speed at the age the
-#: wheel speed implies (fractional, along a delay line), which settles gear 2, but gear 1
-#: still misses the bound (the figure: CHANGELOG.md). The reference row on exact signals
-#: settles there, so what is left is in the estimate; the cause is not isolated.
-_UNSETTLED = pytest.mark.xfail(strict=True, reason=(
-    "first gear: the torque signal settles under the request by more than the bound; the "
-    "reference on exact signals settles, so the rest is in the estimate"))
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("gear", [pytest.param(g, marks=_UNSETTLED) if g == 1 else g
-                                  for g in range(1, 11)])
+@pytest.mark.parametrize("gear", range(1, 11))
 def test_the_mpcs_torque_signal_settles_on_the_request_in_every_gear(gear):
     """After a tip-in with the pedal held, the torque signal the MPC reads settles within
     max(1%, 2 N·m) of the request clipped to the engine's range, although the signal is
@@ -176,9 +166,15 @@ def test_from_a_settled_coast_the_mpc_commands_the_clipped_request_on_exact_sign
     assert _start_deviation(scenario_by_name(name), SensorSettings.ideal()) <= 1.0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the estimator's speed noise reaches the MPC's twist-rate weight: the command leaves the "
-    "motoring torque by more than 1 N·m in the first periods"))
-@pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-gear3-500"])
+#: a coast the repository's scenarios do not have: 6th gear, slower, another noise seed
+_OTHER_COAST = {"name": "coast-gear6", "gear": 6, "duration_s": 1.5,
+                "initial": {"engine_speed_rpm": 1500.0, "contact": "negative"},
+                "request": {"points": [[0.0, -40.0], [1.2, -40.0], [1.3, 120.0]]}}
+
+
+@pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-gear3-500",
+                                  "tip-in-gear8-500", "coast-gear6"])
 def test_from_a_settled_coast_the_mpc_commands_the_clipped_request_on_production_sensors(name):
-    assert _start_deviation(scenario_by_name(name), SensorSettings.production()) <= 1.0
+    scenario = (scenario_from_dict(_OTHER_COAST) if name == "coast-gear6"
+                else scenario_by_name(name))
+    assert _start_deviation(scenario, replace(SensorSettings.production(), seed=11)) <= 1.0
