@@ -155,7 +155,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         if args.check:
             return _checked()
         trace = run_closed_loop(scenario, ctrl, HarnessSettings(
-            simulation=settings or SimulationSettings())).trace
+            simulation=settings or SimulationSettings(), realtime=args.realtime)).trace
     elif args.check:
         return _checked()
     else:
@@ -279,7 +279,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         default_scenarios())
     _distinct_names(scenarios)
     scenarios = _run_options(args, scenarios)
-    settings = HarnessSettings(period=args.period)
+    settings = HarnessSettings(period=args.period, realtime=args.realtime)
     if args.check:
         return _checked()
     results, rows, tuning_rows, failures = run_comparison(
@@ -401,6 +401,13 @@ def cmd_pid_design(args: argparse.Namespace) -> int:
     return 0
 
 
+def _realtime(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument("--realtime", action="store_true",
+                    help="hold each controller step to the harness's wall-clock budget (a "
+                         "step over it gets the safe fallback): results then depend on the "
+                         "machine's load; off, two identical runs give identical outputs")
+
+
 def _common(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--params", metavar="FILE.toml", help="parameter file (default: F-150)")
     sp.add_argument("--set", action="append", metavar="GROUP.FIELD=VALUE",
@@ -444,6 +451,7 @@ def _add_run_commands(sub) -> None:
     _out(sp)
     sp.add_argument("--step", type=float, help="RK4 sub-step [s] (default 5e-4)")
     sp.add_argument("--controller", help="run closed loop with this controller")
+    _realtime(sp)
     _sensors_option(sp)
     _controller_model_option(sp)
     _controller_settings_option(sp)
@@ -458,6 +466,7 @@ def _add_run_commands(sub) -> None:
                     help="also run each tunable controller at its tuning levels (tuning.csv, "
                          "pareto.png)")
     sp.add_argument("--period", type=float, default=0.01, help="controller period [s]")
+    _realtime(sp)
     _sensors_option(sp)
     _controller_model_option(sp)
     sp.add_argument("--frontier", action="store_true",

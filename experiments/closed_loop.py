@@ -2,12 +2,12 @@
 
 Every period T (default 10 ms): measure, call the controller, hold its command (ZOH); the
 command then passes through the engine's delay and lag while the plant advances T/h RK4
-sub-steps. Deterministic: the same scenario and controller give bit-identical traces (the
-time budget is the one exception, and its default is generous enough never to trigger on a
-healthy controller).
+sub-steps. Deterministic: the same scenario and controller give bit-identical traces. A
+wall-clock time budget per step is applied only when asked for (``realtime``, the CLI's
+``--realtime``), because it makes a result depend on the machine's load.
 
-A controller that raises, returns a non-finite or non-number command, or overruns its time
-budget is contained: the harness applies the safe fallback instead — the driver request,
+A controller that raises, returns a non-finite or non-number command, or (``realtime``) overruns
+its time budget is contained: the harness applies the safe fallback instead — the driver request,
 rate limited from the last applied command — counts it, and carries on.
 """
 
@@ -21,7 +21,7 @@ import numpy as np
 
 from torqueshape.controllers.base import Controller, ControllerContext, Measurement, rate_limit
 from torqueshape.core.errors import ParameterError
-from torqueshape.core.settings import Settings, positive
+from torqueshape.core.settings import Settings, flag, positive
 from torqueshape.experiments.open_loop import initial_point
 from torqueshape.experiments.scenario import Scenario
 from torqueshape.plant.sensors import SensorFaults, SensorSettings, SensorSuite
@@ -45,7 +45,9 @@ class HarnessSettings(Settings):
     group = "harness"
     period: float = positive(0.01, "controller period [s]")
     fallback_rate: float = positive(1000.0, "rate limit of the safe fallback [N·m/s]")
-    time_budget: float = positive(0.5, "wall time a controller step may take [s]")
+    time_budget: float = positive(0.5, "wall time a controller step may take under realtime [s]")
+    realtime: bool = flag(False, doc="apply time_budget: a step over it is replaced by the safe "
+                                     "fallback (the result then depends on the machine's load)")
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
     # what a controller reads (plant/sensors.py); reference rows read exact signals
     sensors: SensorSettings = field(default_factory=SensorSettings)
@@ -108,9 +110,9 @@ def measure(sim: Simulator, x: np.ndarray, with_state: bool,
 
 
 def _step(controller: Controller, t: float, meas: Measurement, r: float,
-          time_budget: float) -> tuple[object, str | None]:
+          time_budget: float | None) -> tuple[object, str | None]:
     """(command, None), or (anything, why it cannot be used): a raise, a non-number, a
-    non-finite number, or a step over its wall-time budget."""
+    non-finite number, or a step over its wall-time budget (None: no budget)."""
     reason = None
     cmd: object = None
     start = time.perf_counter()
@@ -122,7 +124,7 @@ def _step(controller: Controller, t: float, meas: Measurement, r: float,
             reason = f"returned {cmd}"
     except Exception as exc:  # a failing controller must not stop the closed loop
         reason = f"raised {type(exc).__name__}: {exc}"
-    if reason is None and time.perf_counter() - start > time_budget:
+    if reason is None and time_budget is not None and time.perf_counter() - start > time_budget:
         reason = "over its time budget"
     return cmd, reason
 
@@ -219,7 +221,8 @@ def run_closed_loop(scenario: Scenario, controller: Controller,
         t = k * settings.period
         r = float(request(t))
         meas = measure(sim, session.x, controller.uses_oracle, sensors, t)
-        cmd, reason = _step(controller, t, meas, r, settings.time_budget)
+        cmd, reason = _step(controller, t, meas, r,
+                            settings.time_budget if settings.realtime else None)
         if reason is not None:
             fallbacks += 1
             reasons.append(f"t = {t:.3f} s: {reason}")

@@ -25,7 +25,12 @@ from torqueshape.experiments.deviation import (
     deviation_metrics,
     ideal_reference,
 )
-from torqueshape.experiments.metrics import METRIC_NAMES, drivability_metrics
+from torqueshape.experiments.metrics import (
+    METRIC_NAMES,
+    TIMING_NAMES,
+    drivability_metrics,
+    solve_time_summary,
+)
 from torqueshape.experiments.plots import save_figure
 from torqueshape.experiments.scenario import Scenario, scenario_by_name
 from torqueshape.plant.steady_state import solve_operating_point
@@ -102,6 +107,8 @@ class Row:
     metrics: dict[str, float]
     estimator: str = "—"
     reference: bool = False  # a reference row (exact signals, the truck's own model)
+    #: wall-clock figures (TIMING_NAMES): ``timing.csv`` only, so the metrics reproduce
+    timing: dict[str, float] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.measurement.startswith("oracle"):  # a full-state row is always a reference
@@ -124,7 +131,7 @@ def metrics_row(res: ClosedLoopResult, ref: tuple[float, float],
     params = s.params()
     m = drivability_metrics(res.trace, t_change=ref[0], a_final=ref[1],
                             gear_ratio=params.gear_ratio(s.gear), window=s.metrics_window,
-                            fallbacks=res.fallbacks, solve_ms=res.solve_times_ms)
+                            fallbacks=res.fallbacks)
     if ideal is not None:
         m |= deviation_metrics(res.trace, ideal.ideal, ideal.window, params=params,
                                gear=s.gear, start_contact=s.contact)
@@ -133,7 +140,8 @@ def metrics_row(res: ClosedLoopResult, ref: tuple[float, float],
     return Row(s.name, res.controller, res.description,
                "oracle (full state)" if res.uses_oracle else (
                    "production sensors" if sensors == "production" else "ideal signals"),
-               aggressiveness, m, res.estimator, res.reference or res.uses_oracle)
+               aggressiveness, m, res.estimator, res.reference or res.uses_oracle,
+               solve_time_summary(res.solve_times_ms))
 
 
 class Progress:
@@ -264,6 +272,20 @@ def rows_csv(rows: list[Row]) -> str:
     return buf.getvalue()
 
 
+def timing_csv(rows: list[Row]) -> str:
+    """The runs' wall-clock step times (TIMING_NAMES), one row per run: what two identical
+    runs do not reproduce."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=["scenario", "controller", "aggressiveness",
+                                        *TIMING_NAMES], lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({"scenario": r.scenario, "controller": r.controller,
+                    "aggressiveness": r.aggressiveness,
+                    **{k: f"{v:.6g}" for k, v in r.timing.items()}})
+    return buf.getvalue()
+
+
 def overlay_figure(scn: str, results: dict[tuple[str, str], ClosedLoopResult]):
     import matplotlib
 
@@ -352,6 +374,7 @@ def write_outputs(out: Path, results, rows: list[Row], tuning_rows: list[Row],
     atomic_write_text(out / "metrics.json", metrics_json)
     if tuning_rows:
         atomic_write_text(out / "tuning.csv", rows_csv(tuning_rows))
+    atomic_write_text(out / "timing.csv", timing_csv([*rows, *tuning_rows]))
     if frontiers:
         atomic_write_text(out / "frontier.json", json.dumps(
             {k: f.as_dict() for k, f in frontiers.items()}, indent=2,

@@ -24,6 +24,7 @@ __all__ = [
     "RESPONSE_FRACTION",
     "SETTLING_FRACTION",
     "SHUFFLE_WINDOW_S",
+    "TIMING_NAMES",
     "after_last_closure",
     "dominant_frequency",
     "drivability_metrics",
@@ -33,6 +34,7 @@ __all__ = [
     "response_time",
     "settling_time",
     "shuffle_p2p",
+    "solve_time_summary",
     "vdv",
     "zero_phase_butterworth",
 ]
@@ -123,8 +125,11 @@ METRIC_NAMES = (
     "impact_torque_rate_nm_s", "jerk_peak_m_s3", "jerk_rms_m_s3", "vdv_m_s175",
     "shuffle_p2p_m_s2", "shuffle_residual_p2p_m_s2", "shuffle_settling_s", "response_time_s",
     "traversal_time_s",
-    "fallbacks", "solve_ms_median", "solve_ms_p99",
+    "fallbacks",
 )
+#: wall-clock figures: kept out of the metrics (which two identical runs reproduce byte for
+#: byte), written to their own ``timing.csv``
+TIMING_NAMES = ("solve_ms_median", "solve_ms_p99")
 IMPACT_WINDOW_S = 0.05
 SHUFFLE_WINDOW_S = 1.0
 # the residual shuffle leaves out the first 250 ms after the last closure: the acceleration's
@@ -193,8 +198,8 @@ def settling_time(time: np.ndarray, osc: np.ndarray, t0: float, t_end: float) ->
 
 
 def drivability_metrics(trace: Trace, *, t_change: float, a_final: float, gear_ratio: float,
-                        window: tuple[float, float] | None = None, fallbacks: int = 0,
-                        solve_ms: list[float] | None = None) -> dict[str, float]:
+                        window: tuple[float, float] | None = None,
+                        fallbacks: int = 0) -> dict[str, float]:
     """Every metric of METRIC_NAMES for one run (formulas in each helper's docstring).
 
     Window [t0, t1] (default: request change → end). Clunk: the largest abs(relative speed)
@@ -227,7 +232,6 @@ def drivability_metrics(trace: Trace, *, t_change: float, a_final: float, gear_r
     openings = [e.time for e in trace.events if e.kind == "opening" and e.time >= t0]
     traversal = max(closures[-1].time - openings[0], 0.0) if closures and openings else 0.0
     a_start = float(np.interp(t_change, t, accel))
-    solve = np.asarray(solve_ms or [], dtype=float)
     return {
         "clunk_rad_s": max(tx + fd, default=0.0),
         "clunk_transmission_rad_s": max(tx, default=0.0),
@@ -242,6 +246,12 @@ def drivability_metrics(trace: Trace, *, t_change: float, a_final: float, gear_r
         "response_time_s": response_time(t, accel, t_change, a_start, a_final),
         "traversal_time_s": float(traversal),
         "fallbacks": float(fallbacks),
-        "solve_ms_median": float(np.median(solve)) if solve.size else float("nan"),
-        "solve_ms_p99": float(np.percentile(solve, 99)) if solve.size else float("nan"),
     }
+
+
+def solve_time_summary(solve_ms: list[float] | None) -> dict[str, float]:
+    """The controller steps' wall-clock times [ms]: median and 99th percentile (NaN without
+    any), the keys of TIMING_NAMES."""
+    solve = np.asarray(solve_ms or [], dtype=float)
+    return {"solve_ms_median": float(np.median(solve)) if solve.size else float("nan"),
+            "solve_ms_p99": float(np.percentile(solve, 99)) if solve.size else float("nan")}

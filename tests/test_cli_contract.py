@@ -110,6 +110,27 @@ def test_two_scenarios_of_one_name_are_bad_input(tmp_path, capsys):
 
 
 @pytest.mark.slow
+def test_two_identical_runs_write_identical_files_but_the_timings(tmp_path):
+    """metrics.csv, metrics.json, summary.md and every figure byte for byte; the wall-clock
+    step times only in timing.csv, one row per run."""
+    scen = tmp_path / "s.toml"
+    scen.write_text(SHORT.format(name="twice"))
+    out, runs = tmp_path / "out", []
+    for _ in range(2):  # the same command twice (summary.md names it, --out included)
+        assert main(["compare", str(scen), "--controllers", "none,mpc", "--out", str(out)]) == 0
+        runs.append({p.name: p.read_bytes() for p in out.iterdir()})
+    assert runs[0].keys() == runs[1].keys()
+    want = {"metrics.csv", "metrics.json", "summary.md", "timing.csv", "pareto.png"}
+    assert want <= runs[0].keys()
+    for name in sorted(runs[0].keys() - {"timing.csv"}):
+        assert runs[0][name] == runs[1][name], name
+    assert b"solve_ms" not in runs[0]["metrics.csv"] + runs[0]["metrics.json"]
+    timing = runs[0]["timing.csv"].decode().splitlines()
+    assert timing[0] == "scenario,controller,aggressiveness,solve_ms_median,solve_ms_p99"
+    assert len(timing) == 3 and timing[2].startswith("twice,mpc,,")
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["a/../../../ESCAPED", "x" * 300, ".hidden", "tab\there"])
 def test_a_name_from_input_never_leaves_out(tmp_path, name):
     scen = tmp_path / "in" / "s.toml"

@@ -398,15 +398,21 @@ def test_traversal_counts_openings_inside_the_window_before_the_last_closure():
     assert traversal([opening(t0 + 0.1)]) == 0.0  # never closed
 
 
-def test_fallbacks_and_solve_times_are_passed_through():
+def test_fallbacks_are_passed_through_and_solve_times_summarised_apart():
+    from torqueshape.experiments.metrics import TIMING_NAMES, solve_time_summary
+
     m = _m(_trace10())
     assert m["fallbacks"] == 0.0
-    assert math.isnan(m["solve_ms_median"]) and math.isnan(m["solve_ms_p99"])
-    m = _m(_trace10(), fallbacks=3, solve_ms=[float(x) for x in range(1, 101)])
+    assert not set(TIMING_NAMES) & set(m)  # wall-clock figures are not metrics
+    m = _m(_trace10(), fallbacks=3)
     assert m["fallbacks"] == 3.0
+    s = solve_time_summary([])
+    assert math.isnan(s["solve_ms_median"]) and math.isnan(s["solve_ms_p99"])
+    s = solve_time_summary([float(x) for x in range(1, 101)])
+    assert tuple(s) == TIMING_NAMES
     # reference: NumPy's linear-interpolation percentiles of 1 … 100
-    assert m["solve_ms_median"] == 50.5
-    assert m["solve_ms_p99"] == pytest.approx(99.01)
+    assert s["solve_ms_median"] == 50.5
+    assert s["solve_ms_p99"] == pytest.approx(99.01)
 
 
 def test_the_response_starts_from_the_acceleration_at_the_change():
