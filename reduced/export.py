@@ -9,8 +9,8 @@
 - ``reduced_f.casadi`` / ``reduced_h.casadi`` / ``reduced_step.casadi``: serialized
   ``casadi.Function`` s (continuous ODE, outputs, one discrete PWA step).
 - ``reduced_c/``: C source of the same three functions (CasADi code generation) with a header.
-- ``reduced.fmu``: an FMI 3.0 model-exchange FMU of the nonlinear reduced ODE (CasADi's
-  ``DaeBuilder.export_fmu`` + ``compile_fmu``, the FMI 3 headers from the FMPy package).
+- ``reduced.fmu``: an FMI 3.0 co-simulation FMU stepping the discrete PWA model, engine delay
+  included (:mod:`torqueshape.reduced.fmu`): at the sample instants it is ``reduced_step``.
 
 Everything is built in a temporary folder and each file is moved into place atomically.
 """
@@ -22,7 +22,6 @@ import json
 import math
 import os
 import tempfile
-import zipfile
 from pathlib import Path
 
 import casadi as ca
@@ -30,15 +29,16 @@ import numpy as np
 import scipy.io
 
 from torqueshape.core.atomic import atomic_write_bytes
-from torqueshape.plant import components as cp
+from torqueshape.core.provenance import code_version
 from torqueshape.reduced.discretize import DiscretePWA
+from torqueshape.reduced.fmu import build_cosim_fmu
 from torqueshape.reduced.two_inertia import TwoInertiaModel
 
 __all__ = [
     "MODE_EQUATIONS",
-    "build_fmu",
     "discrete_step_function",
     "export_all",
+    "fmu_start",
     "model_dict",
 ]
 
@@ -118,40 +118,14 @@ def _npz_bytes(model: TwoInertiaModel, dpwa: DiscretePWA) -> bytes:
     return buf.getvalue()
 
 
-def build_fmu(model: TwoInertiaModel, workdir: Path, name: str = "torqueshape_reduced") -> bytes:
-    """The nonlinear reduced ODE as an FMI 3.0 model-exchange FMU (zipped bytes)."""
-    import fmpy  # the FMI 3 headers ship with FMPy
-
+def fmu_start(model: TwoInertiaModel, dpwa: DiscretePWA) -> tuple[np.ndarray, float]:
+    """The FMU's default start: cruise at the reference wheel speed in positive contact, the
+    delay line holding the cruise torque (z₀ [SI], u₀ [N·m]); settable in the FMU."""
     L = model.lumped
-    dae = ca.DaeBuilder(name)
-    # states start, by default, at cruise at the reference speed (settable: initial="exact")
     w_ref = model.wheel_speed_ref
     cruise = float(L.road_torque(w_ref)) + L.engine_damping * w_ref
-    start = model.steady_state(w_ref, cruise, "positive")
-    u = dae.add("engine_torque_demand", "input", {"start": cruise})
-    x = [dae.add(n, "output", {"start": float(s0), "initial": "exact"})
-         for n, s0 in zip(model.state_names, start, strict=True)]
-    w1, w2, phi, tq = x
-    ts = cp.elastic_backlash(phi, w1 - w2, L.half_gap, L.stiffness, L.damping)
-    road = L.road_torque(w2)
-    dtq = cp.engine_torque_rate(tq, u, L.time_constant, L.motoring_torque, L.max_torque)
-    dae.eq(dae.der(w1), (tq - ts - L.engine_damping * w1) / L.inertia_engine)
-    dae.eq(dae.der(w2), (ts - road) / L.inertia_wheel)
-    dae.eq(dae.der(phi), w1 - w2)
-    dae.eq(dae.der(tq), dtq)
-    cwd = os.getcwd()
-    os.chdir(workdir)  # export_fmu writes into the working folder
-    try:
-        files = dae.export_fmu()
-        include = os.path.join(os.path.dirname(fmpy.__file__), "c-code")
-        files = dae.compile_fmu(files, {"include_dirs": [include]})
-        buf = io.BytesIO()
-        with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-            for local, arc in files.items():
-                z.write(os.path.join(workdir, local), arc.lstrip("./") or local)
-    finally:
-        os.chdir(cwd)
-    return buf.getvalue()
+    x0 = np.asarray(model.steady_state(w_ref, cruise, "positive"), dtype=float).ravel()
+    return np.concatenate([x0, np.full(len(dpwa.state_names) - len(x0), cruise)]), cruise
 
 
 def export_all(model: TwoInertiaModel, dpwa: DiscretePWA, out: Path, operating_point: dict,
@@ -182,7 +156,9 @@ def export_all(model: TwoInertiaModel, dpwa: DiscretePWA, out: Path, operating_p
         if fmu:
             fdir = tmpd / "fmu"
             fdir.mkdir()
-            blobs["reduced.fmu"] = build_fmu(model, fdir)
+            z0, u0 = fmu_start(model, dpwa)
+            blobs["reduced.fmu"] = build_cosim_fmu(step, dpwa, z0, u0, fdir,
+                                                   generator=f"torqueshape {code_version()}")
         written = []
         for rel, data in blobs.items():
             atomic_write_bytes(out / rel, data)

@@ -14,6 +14,7 @@ import fmpy
 import numpy as np
 import pytest
 import scipy.io
+from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
 from torqueshape.core.errors import OperatingPointError, ParameterError
@@ -26,7 +27,6 @@ from torqueshape.reduced.linearize import LinearModel, linearize_plant, shuffle_
 from torqueshape.reduced.validate import (
     build_reduced,
     frequency_table,
-    simulate_reduced,
     tip_in_comparison,
 )
 
@@ -308,26 +308,57 @@ int main(void) {
     np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
-def test_fmu_simulated_by_fmpy_matches_our_simulation(exported, reduced5):
-    out, _ = exported
-    L = reduced5.lumped
-    x0 = reduced5.steady_state(SPEED, 60.0, "positive")
-    t = np.arange(0.0, 1.5 + 1e-9, 1e-3)
-    demand = np.where(t < 0.3, 60.0, 160.0)  # a step, held: stays in positive contact
-    X, _ = simulate_reduced(reduced5, x0, t, demand, tol=1e-9)
-    names = list(reduced5.state_names)
-    start = dict(zip(names, x0, strict=True))
-    sig = np.array([(0.0, 60.0), (0.3, 60.0), (0.3, 160.0), (1.5, 160.0)],
+def _mat_pwa(mat: dict, z: np.ndarray, u: float) -> np.ndarray:
+    """An independent step of the exported .mat: the mode by the lash angle against ±half_gap
+    (strictly: on a surface the gap's), then A z + B u + f in NumPy."""
+    phi, a = z[list(mat["state_names"]).index("lash_angle")], float(mat["half_gap"].item())
+    mode = "positive" if phi > a else ("negative" if phi < -a else "gap")
+    return mat[f"A_{mode}"] @ z + mat[f"B_{mode}"].ravel() * u + mat[f"f_{mode}"].ravel()
+
+
+@requires_c_compiler
+@pytest.mark.parametrize("points", [
+    [(0.0, None), (0.3, None), (0.3, 160.0), (1.5, 160.0)],  # a step, held: in contact
+    [(0.0, None), (0.2, None), (0.2, -30.0), (0.7, -30.0), (0.7, 150.0), (1.5, 150.0)],  # lash
+], ids=["torque-step", "tip-out-and-in"])
+def test_the_fmu_co_simulated_by_fmpy_steps_as_the_mat_model_with_its_engine_delay(
+        exported, points):
+    """FMPy's co-simulation master, communication step = the sample time (10 ms), the input a
+    step at a sample instant: at every sample instant the FMU's states are the .mat model's
+    discrete PWA stepped in NumPy (same arithmetic: 1e-9 relative, far inside the 1e-6 the
+    issue allows), and its delay line holds the demand as the other exports'."""
+    import scipy.io
+
+    out, d = exported
+    assert validate_fmu(str(out / "reduced.fmu")) == []
+    mat = scipy.io.loadmat(out / "reduced.mat")
+    mat["state_names"] = [str(np.asarray(n).item()) for n in mat["state_names"].ravel()]
+    md = fmpy.read_model_description(str(out / "reduced.fmu"))
+    start = {v.name: float(v.start) for v in md.modelVariables if v.causality == "output"}
+    u0 = float(next(v.start for v in md.modelVariables if v.causality == "input"))
+    names = list(d.state_names)
+    sig = np.array([(t, u0 if u is None else u) for t, u in points],
                    dtype=[("time", float), ("engine_torque_demand", float)])
-    res = fmpy.simulate_fmu(str(out / "reduced.fmu"), fmi_type="ModelExchange", start_values=start,
-                            input=sig, stop_time=1.5, output_interval=1e-3, solver="CVode",
-                            relative_tolerance=1e-9, output=names)
-    assert res["time"][-1] == pytest.approx(1.5)
-    for i, n in enumerate(names):
-        ours = np.interp(res["time"], t, X[i])
-        scale = np.max(np.abs(ours))
-        assert np.max(np.abs(res[n] - ours)) <= 1e-6 * scale, n
-    assert np.ptp(X[0]) > 1.0 and L.half_gap > 0  # the step really moved the model
+    res = fmpy.simulate_fmu(str(out / "reduced.fmu"), fmi_type="CoSimulation", input=sig,
+                            stop_time=1.5, output_interval=0.01, output=names)
+    z = np.array([start[n] for n in names])
+    want = [z]
+    for k in range(len(res) - 1):
+        z = _mat_pwa(mat, z, float(np.interp(k * 0.01 + 1e-9, sig["time"],
+                                              sig["engine_torque_demand"])))
+        want.append(z)
+    got = np.array([[r[n] for n in names] for r in res])
+    want = np.array(want)
+    np.testing.assert_allclose(res["time"], 0.01 * np.arange(len(res)), atol=1e-12)
+    scale = np.maximum(np.max(np.abs(want), axis=0), 1.0)
+    assert np.all(np.abs(got - want) <= 1e-9 * scale)
+    k = round(points[2][0] / 0.01)  # the input's step reaches T only after the delay
+    assert got[k + 1, names.index("demand_delayed_1")] == pytest.approx(points[2][1])
+    assert got[k + 1, names.index("delivered_torque")] == pytest.approx(u0)
+    assert np.ptp(got[:, names.index("engine_speed")]) > 1.0  # the model really moved
+    phi, a = got[:, names.index("lash_angle")], d.half_gap
+    crossed = bool(np.any(phi < -a)) and bool(np.any(np.abs(phi) <= a))
+    assert crossed == any(u is not None and u < 0 for _, u in points)  # the tip-out: every mode
 
 
 def test_reduce_cli_writes_everything_and_refuses_bad_input(tmp_path, capsys):
