@@ -522,7 +522,7 @@ class LinearMpc(Controller):
     def settled_state(self, z0: np.ndarray, driver_request: float) -> np.ndarray:
         """z0 with the twist rate Δω = ω₁ − ω₂ soft-thresholded by ``twist_rate_dead_band``
         while settled (the request unchanged since the last period, the last schedule in one
-        contact over the whole horizon) on production sensors: Δω' = sign(Δω)·max(|Δω| − δ, 0),
+        contact over the whole horizon) on production sensors: Δω' = sign(Δω)·max(abs(Δω) − δ, 0),
         moved about the momentum-weighted mean speed (J₁ω₁ + J₂ω₂)/(J₁ + J₂), which stays."""
         delta = self.settings.twist_rate_dead_band
         settled = (driver_request == self._last_request and abs(self._modes[0]) == 2.0

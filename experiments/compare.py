@@ -50,6 +50,7 @@ __all__ = [
     "rows_csv",
     "run_comparison",
     "summary_markdown",
+    "timing_csv",
     "write_outputs",
 ]
 

@@ -27,10 +27,8 @@ from torqueshape.core.errors import ParameterError
 from torqueshape.core.settings import (
     Settings,
     flag,
-    nonnegative,
     number,
     numbers,
-    positive,
 )
 from torqueshape.core.units import RPM_PER_RAD_S, deg_to_rad
 
@@ -48,10 +46,18 @@ __all__ = [
     "TransmissionParams",
     "VehicleParams",
     "is_reverse",
+    "physical",
     "validate_gear",
 ]
 
 # Gears are numbered 1..10 forward; reverse is named "R" (also accepted: "reverse", -1).
+def physical(default: float, lo: float, hi: float, doc: str = "") -> float:
+    """A finite real in [lo, hi]: the envelope of road vehicles from a small car to a
+    medium-duty truck, with room for ±30% studies about any value inside it (the ranges and
+    their reasons: docs/parameters.md)."""
+    return number(default, lo, hi, doc=doc)
+
+
 FORWARD_GEARS = tuple(range(1, 11))
 REVERSE = "R"
 
@@ -60,19 +66,24 @@ class EngineParams(Settings):
     """Engine torque actuator and crank-side inertia (seed eqs. 1-2)."""
 
     group = "engine"
-    inertia: float = positive(0.25, "engine + flexplate + converter cover + impeller [kg·m²]")
-    time_constant: float = positive(0.08, "first-order torque lag (manifold filling) [s]")
-    delay: float = nonnegative(0.05, "transport delay of the torque request (combustion) [s]")
-    delay_crank_angle_deg: float = nonnegative(
-        0.0, "extra speed-dependent delay, as crank angle: adds angle/engine speed [deg]"
+    inertia: float = physical(
+        0.25, 0.05, 3.0, "engine + flexplate + converter cover + impeller [kg·m²]")
+    time_constant: float = physical(
+        0.08, 0.005, 1.0, "first-order torque lag (manifold filling) [s]")
+    delay: float = physical(
+        0.05, 0.0, 0.3, "transport delay of the torque request (combustion) [s]")
+    delay_crank_angle_deg: float = physical(
+        0.0, 0.0, 1440.0,
+        "extra speed-dependent delay, as crank angle: adds angle/engine speed [deg]"
     )
     motoring_torque: float = number(-10.0, -500.0, 0.0,
                                     doc="lowest delivered torque (motoring) [N·m]")
     full_load_speed_rpm: tuple[float, ...] = numbers(
-        (600.0, 1000.0, 2000.0, 3000.0, 4500.0, 6000.0, 7000.0), min_length=2,
+        (600.0, 1000.0, 2000.0, 3000.0, 4500.0, 6000.0, 7000.0), 100.0, 12000.0, min_length=2,
         doc="full-load curve breakpoints [rpm]")
     full_load_torque: tuple[float, ...] = numbers(
-        (250.0, 380.0, 470.0, 510.0, 542.0, 469.0, 380.0), min_length=2,
+        (250.0, 380.0, 470.0, 510.0, 542.0, 469.0, 380.0), 0.0, 5000.0, lo_open=True,
+        min_length=2,
         doc="full-load torque at the breakpoints [N·m]")
 
     def check(self) -> None:
@@ -92,24 +103,27 @@ class TorqueConverterParams(Settings):
     """Hydraulic converter, lock-up clutch and lock-up damper (seed eqs. 3-9, Fig. 2.9)."""
 
     group = "torque_converter"
-    turbine_inertia: float = positive(0.05, "turbine + transmission input shaft [kg·m²]")
+    turbine_inertia: float = physical(
+        0.05, 0.005, 1.0, "turbine + transmission input shaft [kg·m²]")
     fluid_coupling: bool = flag(True, doc="include the hydraulic torque path")
-    stall_k_factor_rpm_per_sqrt_nm: float = positive(
-        100.0, "capacity factor K = N_impeller/sqrt(T_impeller) at stall [rpm/sqrt(N·m)]"
+    stall_k_factor_rpm_per_sqrt_nm: float = physical(
+        100.0, 30.0, 500.0,
+        "capacity factor K = N_impeller/sqrt(T_impeller) at stall [rpm/sqrt(N·m)]"
     )
     stall_torque_ratio: float = number(2.0, 1.0, 5.0, doc="torque ratio TR at stall [-]")
     coupling_speed_ratio: float = number(0.85, 0.3, 0.99,
                                          doc="speed ratio where TR reaches 1 [-]")
-    damper_stiffness: float = positive(2500.0, "lock-up damper spring stiffness [N·m/rad]")
-    damper_damping: float = nonnegative(5.0, "lock-up damper viscous damping [N·m·s/rad]")
-    damper_clearance_deg: float = nonnegative(
-        10.0, "damper travel before the stop (rotary clearance), each side [deg]"
+    damper_stiffness: float = physical(
+        2500.0, 100.0, 1e5, "lock-up damper spring stiffness [N·m/rad]")
+    damper_damping: float = physical(5.0, 0.0, 1000.0, "lock-up damper viscous damping [N·m·s/rad]")
+    damper_clearance_deg: float = physical(
+        10.0, 0.0, 60.0, "damper travel before the stop (rotary clearance), each side [deg]"
     )
-    damper_stop_stiffness: float = nonnegative(20000.0, "damper stop stiffness [N·m/rad]")
-    hysteresis_torque: float = nonnegative(
-        8.0, "damper friction hysteresis, half loop height [N·m]")
-    hysteresis_stiffness: float = nonnegative(
-        1500.0, "initial slope of the Dahl hysteresis loop [N·m/rad]"
+    damper_stop_stiffness: float = physical(20000.0, 0.0, 1e7, "damper stop stiffness [N·m/rad]")
+    hysteresis_torque: float = physical(
+        8.0, 0.0, 200.0, "damper friction hysteresis, half loop height [N·m]")
+    hysteresis_stiffness: float = physical(
+        1500.0, 0.0, 1e6, "initial slope of the Dahl hysteresis loop [N·m/rad]"
     )
 
 
@@ -120,16 +134,22 @@ class TransmissionParams(Settings):
     group = "transmission"
     ratios: tuple[float, ...] = numbers(
         (4.696, 2.985, 2.146, 1.769, 1.520, 1.275, 1.000, 0.854, 0.689, 0.636),
-        0.0, None, lo_open=True, length=len(FORWARD_GEARS),
+        0.2, 10.0, length=len(FORWARD_GEARS),
         doc="forward gear ratios, 1st..10th [-]")
-    reverse_ratio: float = positive(4.866, "reverse gear ratio (magnitude) [-]")
-    input_inertia: float = positive(0.03, "gear-node inertia on the input side [kg·m²]")
-    output_inertia: float = positive(0.04, "gear-node inertia at the output shaft [kg·m²]")
-    backlash_deg: float = nonnegative(5.0, "half gap at the input side: flanks at ±backlash [deg]")
-    stiffness: float = positive(15000.0, "input shaft + mesh stiffness at the input [N·m/rad]")
-    damping: float = nonnegative(2.0, "input shaft + mesh damping at the input [N·m·s/rad]")
-    drag_torque: float = nonnegative(3.0, "spin loss, speed-independent part, at the input [N·m]")
-    drag_damping: float = nonnegative(0.01, "spin loss, viscous part, at the input [N·m·s/rad]")
+    reverse_ratio: float = physical(4.866, 0.2, 10.0, "reverse gear ratio (magnitude) [-]")
+    input_inertia: float = physical(0.03, 0.001, 1.0, "gear-node inertia on the input side [kg·m²]")
+    output_inertia: float = physical(
+        0.04, 0.001, 1.0, "gear-node inertia at the output shaft [kg·m²]")
+    backlash_deg: float = physical(
+        5.0, 0.0, 30.0, "half gap at the input side: flanks at ±backlash [deg]")
+    stiffness: float = physical(
+        15000.0, 500.0, 1e6, "input shaft + mesh stiffness at the input [N·m/rad]")
+    damping: float = physical(
+        2.0, 0.0, 1000.0, "input shaft + mesh damping at the input [N·m·s/rad]")
+    drag_torque: float = physical(
+        3.0, 0.0, 100.0, "spin loss, speed-independent part, at the input [N·m]")
+    drag_damping: float = physical(
+        0.01, 0.0, 1.0, "spin loss, viscous part, at the input [N·m·s/rad]")
 
 
 @dataclass(frozen=True)
@@ -137,9 +157,9 @@ class PropshaftParams(Settings):
     """Propeller shaft as a damped torsional flexibility with inertia (seed eq. 12)."""
 
     group = "propshaft"
-    inertia: float = positive(0.03, "propshaft (output half) + pinion [kg·m²]")
-    stiffness: float = positive(30000.0, "torsional stiffness [N·m/rad]")
-    damping: float = nonnegative(5.0, "torsional damping [N·m·s/rad]")
+    inertia: float = physical(0.03, 0.001, 1.0, "propshaft (output half) + pinion [kg·m²]")
+    stiffness: float = physical(30000.0, 500.0, 1e6, "torsional stiffness [N·m/rad]")
+    damping: float = physical(5.0, 0.0, 1000.0, "torsional damping [N·m·s/rad]")
 
 
 @dataclass(frozen=True)
@@ -147,12 +167,15 @@ class FinalDriveParams(Settings):
     """Axle: ratio, backlash at the output, locked differential (seed eqs. 13-15)."""
 
     group = "final_drive"
-    ratio: float = positive(3.55, "axle ratio [-]")
-    backlash_deg: float = nonnegative(2.0, "half gap at the output: flanks at ±backlash [deg]")
-    stiffness: float = positive(200000.0, "mesh/spline contact stiffness at the output [N·m/rad]")
-    damping: float = nonnegative(20.0, "contact damping at the output [N·m·s/rad]")
-    output_inertia: float = positive(0.15, "ring gear + differential case + side gears [kg·m²]")
-    bearing_damping: float = nonnegative(0.02, "pinion bearing viscous loss [N·m·s/rad]")
+    ratio: float = physical(3.55, 1.0, 10.0, "axle ratio [-]")
+    backlash_deg: float = physical(
+        2.0, 0.0, 20.0, "half gap at the output: flanks at ±backlash [deg]")
+    stiffness: float = physical(
+        200000.0, 1000.0, 1e7, "mesh/spline contact stiffness at the output [N·m/rad]")
+    damping: float = physical(20.0, 0.0, 10000.0, "contact damping at the output [N·m·s/rad]")
+    output_inertia: float = physical(
+        0.15, 0.01, 5.0, "ring gear + differential case + side gears [kg·m²]")
+    bearing_damping: float = physical(0.02, 0.0, 1.0, "pinion bearing viscous loss [N·m·s/rad]")
 
 
 @dataclass(frozen=True)
@@ -160,10 +183,10 @@ class DriveshaftParams(Settings):
     """Two axle half-shafts, each a damped torsional flexibility (seed eq. 16)."""
 
     group = "driveshaft"
-    stiffness_left: float = positive(18500.0, "left half-shaft stiffness [N·m/rad]")
-    stiffness_right: float = positive(18500.0, "right half-shaft stiffness [N·m/rad]")
-    damping: float = nonnegative(30.0, "half-shaft damping, each [N·m·s/rad]")
-    hub_inertia: float = positive(1.0, "hub + rotor + rim, each side [kg·m²]")
+    stiffness_left: float = physical(18500.0, 500.0, 1e6, "left half-shaft stiffness [N·m/rad]")
+    stiffness_right: float = physical(18500.0, 500.0, 1e6, "right half-shaft stiffness [N·m/rad]")
+    damping: float = physical(30.0, 0.0, 1000.0, "half-shaft damping, each [N·m·s/rad]")
+    hub_inertia: float = physical(1.0, 0.05, 20.0, "hub + rotor + rim, each side [kg·m²]")
 
 
 @dataclass(frozen=True)
@@ -171,10 +194,12 @@ class TireParams(Settings):
     """Tires as torsional spring-dampers between hub and road (seed eq. 17)."""
 
     group = "tire"
-    stiffness: float = positive(100000.0, "torsional (carcass) stiffness, each [N·m/rad]")
-    damping: float = nonnegative(200.0, "torsional damping, each [N·m·s/rad]")
-    tread_inertia: float = positive(1.5, "tread + belt inertia, each, moves with the road [kg·m²]")
-    rolling_radius: float = positive(0.386, "effective rolling radius [m]")
+    stiffness: float = physical(
+        100000.0, 1000.0, 1e7, "torsional (carcass) stiffness, each [N·m/rad]")
+    damping: float = physical(200.0, 0.0, 10000.0, "torsional damping, each [N·m·s/rad]")
+    tread_inertia: float = physical(
+        1.5, 0.05, 20.0, "tread + belt inertia, each, moves with the road [kg·m²]")
+    rolling_radius: float = physical(0.386, 0.2, 0.7, "effective rolling radius [m]")
 
 
 @dataclass(frozen=True)
@@ -182,15 +207,16 @@ class VehicleParams(Settings):
     """Longitudinal vehicle and road load (seed eqs. 18-22)."""
 
     group = "vehicle"
-    mass: float = positive(2400.0, "vehicle mass [kg]")
-    rolling_resistance: float = nonnegative(0.010, "rolling coefficient a in m·g·(a + b·v²) [-]")
-    rolling_resistance_quadratic: float = nonnegative(
-        4.0e-6, "rolling coefficient b in m·g·(a + b·v²) [s²/m²]"
+    mass: float = physical(2400.0, 500.0, 20000.0, "vehicle mass [kg]")
+    rolling_resistance: float = physical(
+        0.010, 0.0, 0.05, "rolling coefficient a in m·g·(a + b·v²) [-]")
+    rolling_resistance_quadratic: float = physical(
+        4.0e-6, 0.0, 1e-4, "rolling coefficient b in m·g·(a + b·v²) [s²/m²]"
     )
-    drag_coefficient: float = nonnegative(0.40, "aerodynamic drag coefficient Cd [-]")
-    frontal_area: float = positive(3.4, "frontal area [m²]")
-    air_density: float = positive(1.2, "air density [kg/m³]")
-    gravity: float = positive(9.81, "gravitational acceleration [m/s²]")
+    drag_coefficient: float = physical(0.40, 0.0, 1.5, "aerodynamic drag coefficient Cd [-]")
+    frontal_area: float = physical(3.4, 0.5, 15.0, "frontal area [m²]")
+    air_density: float = physical(1.2, 0.5, 1.6, "air density [kg/m³]")
+    gravity: float = physical(9.81, 9.7, 9.9, "gravitational acceleration [m/s²]")
 
 
 @dataclass(frozen=True)
@@ -208,7 +234,7 @@ class DrivelineParams(Settings):
     >>> DrivelineParams.from_dict({"vehicle": {"mass": -1}})
     Traceback (most recent call last):
     ...
-    torqueshape.core.errors.ParameterError: vehicle.mass = -1 is invalid: expected ... (0, inf)
+    torqueshape.core.errors.ParameterError: vehicle.mass = -1 is invalid: expected ... [500, 20000]
     """
 
     engine: EngineParams = field(default_factory=EngineParams)

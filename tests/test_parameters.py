@@ -12,14 +12,15 @@ from hypothesis import strategies as st
 from torqueshape.core.errors import ParameterError
 from torqueshape.plant.parameters import DrivelineParams, validate_gear
 
-# (dotted name, allowed-range text) for every field that must be positive or non-negative
-_RANGED = [
-    (f"{g.name}.{f.name}", f.metadata["spec"].interval())
+# (dotted name, spec) for every real-valued field: each has a physical range
+_SPECS = [
+    (f"{g.name}.{f.name}", f.metadata["spec"])
     for g in dataclasses.fields(DrivelineParams)
     for f in dataclasses.fields(g.default_factory())
     if f.metadata["spec"].kind == "number"
-    and f.metadata["spec"].interval() in ("(0, inf)", "[0, inf)")
 ]
+# (dotted name, allowed-range text) for every field bounded below at 0
+_RANGED = [(n, sp.interval()) for n, sp in _SPECS if sp.lo == 0.0]
 
 
 def test_defaults_are_the_seed_truck(params):
@@ -80,7 +81,44 @@ def test_every_invalid_value_names_its_field_value_and_range(field, bad):
     assert rng in msg
 
 
-@given(field=st.sampled_from([n for n, r in _RANGED if r == "(0, inf)"]))
+def test_every_real_parameter_has_a_finite_physical_range_holding_its_default_and_studies():
+    """Both ends finite; the default inside, and ±30% about it (the sensitivity studies'
+    spread) too, except where physics pins the value (gravity, the coupling point's ratio)."""
+    defaults = DrivelineParams()
+    for name, sp in _SPECS:
+        group, field = name.split(".")
+        v = getattr(getattr(defaults, group), field)
+        assert sp.lo is not None and sp.hi is not None and math.isfinite(sp.hi), name
+        assert sp.lo <= v <= sp.hi, name
+        if name not in ("vehicle.gravity", "torque_converter.coupling_speed_ratio"):
+            assert sp.lo <= 0.7 * v and 1.3 * v <= sp.hi, name
+
+
+@pytest.mark.parametrize(("name", "value"), [("transmission.backlash_deg", 1e9),
+                                             ("vehicle.mass", 1e-9),
+                                             ("final_drive.stiffness", 1e12),
+                                             ("tire.rolling_radius", 40.0)])
+def test_a_value_far_out_of_physics_is_refused_naming_the_field_and_its_range(name, value):
+    """Before: a backlash of 1e9° or a mass of 1e-9 kg ran into the solver ("Newton did not
+    converge") without naming the field."""
+    with pytest.raises(ParameterError) as err:
+        DrivelineParams().with_overrides({name: value})
+    spec = dict(_SPECS)[name]
+    assert err.value.field == name and spec.interval() in str(err.value)
+
+
+@given(data=st.data())
+def test_just_outside_either_end_of_a_range_is_refused(data):
+    name, sp = data.draw(st.sampled_from(_SPECS))
+    span = sp.hi - sp.lo
+    bad = data.draw(st.sampled_from([sp.lo - 1e-3 * span - 1e-12, sp.hi + 1e-3 * span]))
+    with pytest.raises(ParameterError, match=name.replace(".", r"\.")):
+        DrivelineParams().with_overrides({name: bad})
+    for ok in (sp.lo if not sp.lo_open else sp.lo + 1e-3 * span, sp.hi):
+        DrivelineParams().with_overrides({name: ok})
+
+
+@given(field=st.sampled_from([n for n, sp in _SPECS if sp.lo > 0.0 or sp.lo_open]))
 def test_zero_is_invalid_where_a_positive_value_is_needed(field):
     with pytest.raises(ParameterError, match=field.replace(".", r"\.")):
         DrivelineParams().with_overrides({field: 0.0})

@@ -256,7 +256,7 @@ _MESSAGES = [
      "'tcc.points': capacities must be ≥ 0 N·m"),
     (("parameters",), 5, "'parameters': expected a table of \"group.field\" = value"),
     (("parameters",), {"vehicle.mass": -1.0},
-     "'parameters.\"vehicle.mass\"': -1.0 is invalid: expected a number in (0, inf)"),
+     "'parameters.\"vehicle.mass\"': -1.0 is invalid: expected a number in [500, 20000]"),
     (("metrics",), {"start_s": 1.5, "end_s": 1.0},
      "'metrics.end_s': 1 s must be after metrics.start_s = 1.5 s"),
     (("metrics",), {"start_s": 2.0}, "'metrics.end_s': 2 s must be after metrics.start_s = 2 s"),
