@@ -8,6 +8,7 @@ conversion that would otherwise dominate a sub-millisecond call.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import functools
 import os
 import shutil
@@ -51,15 +52,65 @@ def _say_no_compiler() -> None:
                   "slower, with the same results", stacklevel=4)
 
 
+#: CasADi runs the JIT's compiler through ``system()``, which ignores SIGINT in the caller:
+#: a Ctrl-C kills the compiler and CasADi only sees a failed compile. The compiler is called
+#: through this wrapper instead, which leaves a marker when SIGINT reached it (a trap, not an
+#: ignore, so the compiler itself still stops at once); the marker turns the failure back into
+#: the KeyboardInterrupt it was.
+_WRAPPER = """#!/bin/sh
+trap 'touch "$TORQUESHAPE_JIT_INTERRUPTED"' INT
+"$TORQUESHAPE_JIT_CC" "$@"
+"""
+
+
+@functools.cache
+def _compiler_wrapper() -> str:
+    folder = tempfile.mkdtemp(prefix="torqueshape_cc_")
+    atexit.register(shutil.rmtree, folder, True)
+    path = os.path.join(folder, "cc")
+    with open(path, "w") as fh:
+        fh.write(_WRAPPER)
+    os.chmod(path, 0o700)
+    return path
+
+
+def _jit_function(name: str, ins: list, outs: list, cc: str) -> ca.Function:
+    """The JIT compile through :data:`_WRAPPER`: KeyboardInterrupt when SIGINT stopped it."""
+    wrapper = _compiler_wrapper()
+    opts = {**_JIT_OPTS, "jit_options": {**_JIT_OPTS["jit_options"], "compiler": wrapper,
+                                         "linker": wrapper}}
+    fd, marker = tempfile.mkstemp(prefix="torqueshape_sigint_")
+    os.close(fd)
+    os.remove(marker)
+    saved = {k: os.environ.get(k) for k in ("TORQUESHAPE_JIT_CC", "TORQUESHAPE_JIT_INTERRUPTED")}
+    os.environ["TORQUESHAPE_JIT_CC"], os.environ["TORQUESHAPE_JIT_INTERRUPTED"] = cc, marker
+    try:
+        return ca.Function(name, ins, outs, opts)
+    except RuntimeError:
+        if os.path.exists(marker):
+            raise KeyboardInterrupt(f"interrupted while compiling {name}") from None
+        raise
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(marker)
+
+
 def compile_function(name: str, ins: list, outs: list, jit: bool) -> ca.Function:
     """``casadi.Function(name, ins, outs)``, compiled to C when ``jit`` and a compiler works;
-    without a C compiler on PATH, CasADi's VM, said once per process."""
-    if jit and c_compiler() is None:
+    without a C compiler on PATH, CasADi's VM, said once per process. A Ctrl-C during the
+    compile raises KeyboardInterrupt (it does not fall back to the VM)."""
+    cc = c_compiler() if jit else None
+    if jit and cc is None:
         _say_no_compiler()
         jit = False
     if jit:
         try:
-            return ca.Function(name, ins, outs, _JIT_OPTS)
+            return _jit_function(name, ins, outs, cc)
         except RuntimeError as exc:  # no working C compiler: same maths on the VM
             warnings.warn(f"JIT compilation failed, using CasADi's VM: {exc}", stacklevel=3)
     return ca.Function(name, ins, outs)

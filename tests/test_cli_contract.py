@@ -5,6 +5,7 @@ kept inside it, files that are not TOML refused by name, an interrupt and a clos
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -153,6 +154,42 @@ def test_an_interrupt_exits_130_and_leaves_nothing(tmp_path, capsys, monkeypatch
     out = tmp_path / "out"
     assert main(["simulate", "--out", str(out)]) == EXIT_INTERRUPTED
     assert "interrupted" in capsys.readouterr().err
+    assert not out.exists()
+
+
+#: a C compiler that takes its time: it says it started, then waits for the real one
+_SLOW_GCC = """#!/bin/sh
+touch "{started}"
+sleep 60
+exec {real} "$@"
+"""
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="no C compiler")
+def test_ctrl_c_during_the_jit_compile_exits_130_and_leaves_nothing(tmp_path):
+    """CasADi compiles through system(), which ignores SIGINT in the caller: before, the Ctrl-C
+    killed the compiler only, and the run went on on CasADi's VM and exited 0."""
+    import signal
+    import time
+
+    bin_dir, started = tmp_path / "bin", tmp_path / "started"
+    bin_dir.mkdir()
+    gcc = bin_dir / "gcc"
+    gcc.write_text(_SLOW_GCC.format(started=started, real=shutil.which("gcc")))
+    gcc.chmod(0o755)
+    env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}"}
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "torqueshape.experiments.cli", "simulate",
+                             "--out", str(out)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not started.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert started.exists(), proc.communicate()[1]
+    os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == EXIT_INTERRUPTED, err
+    assert "interrupted" in err and "Traceback" not in err
     assert not out.exists()
 
 
