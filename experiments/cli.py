@@ -343,7 +343,6 @@ def cmd_monte_carlo(args: argparse.Namespace) -> int:
 
     from torqueshape.controllers import registry
     from torqueshape.core.atomic import atomic_write_text
-    from torqueshape.core.errors import ParameterError
     from torqueshape.core.provenance import provenance
     from torqueshape.experiments.compare import Progress
     from torqueshape.experiments.draws import draws
@@ -359,9 +358,7 @@ def cmd_monte_carlo(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario) if args.scenario else scenario_by_name(
         "tip-in-traversal-500")
-    names = tuple(c for c in args.controllers.split(",") if c)
-    if not names:
-        raise ParameterError("--controllers", args.controllers, "one or more names")
+    names = tuple(_controller_names(args.controllers))
     for name in names:
         registry.make(name)  # a bad name fails before any run
     draws(args.draws, args.seed)  # and a bad count or seed

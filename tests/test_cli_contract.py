@@ -95,11 +95,14 @@ def test_a_folder_given_as_a_file_is_refused(tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("command", ["compare", "monte-carlo"])
 @pytest.mark.parametrize(("value", "needle"), [("", "--controllers"),
                                                (",", "--controllers"),
+                                               ("pid,,mpc", "--controllers"),
                                                ("none,none", "each name once")])
-def test_an_empty_or_repeated_controller_list_is_bad_input(tmp_path, capsys, value, needle):
-    _bad(capsys, ["compare", "--controllers", value, "--out", str(tmp_path / "o")], needle)
+def test_an_empty_or_repeated_controller_list_is_bad_input(tmp_path, capsys, command, value,
+                                                            needle):
+    _bad(capsys, [command, "--controllers", value, "--out", str(tmp_path / "o")], needle)
 
 
 def test_two_scenarios_of_one_name_are_bad_input(tmp_path, capsys):
