@@ -5,6 +5,7 @@ kept inside it, files that are not TOML refused by name, an interrupt and a clos
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -94,11 +95,14 @@ def test_a_folder_given_as_a_file_is_refused(tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("command", ["compare", "monte-carlo"])
 @pytest.mark.parametrize(("value", "needle"), [("", "--controllers"),
                                                (",", "--controllers"),
+                                               ("pid,,mpc", "--controllers"),
                                                ("none,none", "each name once")])
-def test_an_empty_or_repeated_controller_list_is_bad_input(tmp_path, capsys, value, needle):
-    _bad(capsys, ["compare", "--controllers", value, "--out", str(tmp_path / "o")], needle)
+def test_an_empty_or_repeated_controller_list_is_bad_input(tmp_path, capsys, command, value,
+                                                            needle):
+    _bad(capsys, [command, "--controllers", value, "--out", str(tmp_path / "o")], needle)
 
 
 def test_two_scenarios_of_one_name_are_bad_input(tmp_path, capsys):
@@ -107,6 +111,27 @@ def test_two_scenarios_of_one_name_are_bad_input(tmp_path, capsys):
     b.write_text(SHORT.format(name="same"))
     _bad(capsys, ["compare", str(a), str(b), "--controllers", "none", "--out",
                   str(tmp_path / "o")], "scenario name")
+
+
+@pytest.mark.slow
+def test_two_identical_runs_write_identical_files_but_the_timings(tmp_path):
+    """metrics.csv, metrics.json, summary.md and every figure byte for byte; the wall-clock
+    step times only in timing.csv, one row per run."""
+    scen = tmp_path / "s.toml"
+    scen.write_text(SHORT.format(name="twice"))
+    out, runs = tmp_path / "out", []
+    for _ in range(2):  # the same command twice (summary.md names it, --out included)
+        assert main(["compare", str(scen), "--controllers", "none,mpc", "--out", str(out)]) == 0
+        runs.append({p.name: p.read_bytes() for p in out.iterdir()})
+    assert runs[0].keys() == runs[1].keys()
+    want = {"metrics.csv", "metrics.json", "summary.md", "timing.csv", "pareto.png"}
+    assert want <= runs[0].keys()
+    for name in sorted(runs[0].keys() - {"timing.csv"}):
+        assert runs[0][name] == runs[1][name], name
+    assert b"solve_ms" not in runs[0]["metrics.csv"] + runs[0]["metrics.json"]
+    timing = runs[0]["timing.csv"].decode().splitlines()
+    assert timing[0] == "scenario,controller,aggressiveness,solve_ms_median,solve_ms_p99"
+    assert len(timing) == 3 and timing[2].startswith("twice,mpc,,")
 
 
 @pytest.mark.slow
@@ -132,6 +157,42 @@ def test_an_interrupt_exits_130_and_leaves_nothing(tmp_path, capsys, monkeypatch
     out = tmp_path / "out"
     assert main(["simulate", "--out", str(out)]) == EXIT_INTERRUPTED
     assert "interrupted" in capsys.readouterr().err
+    assert not out.exists()
+
+
+#: a C compiler that takes its time: it says it started, then waits for the real one
+_SLOW_GCC = """#!/bin/sh
+touch "{started}"
+sleep 60
+exec {real} "$@"
+"""
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="no C compiler")
+def test_ctrl_c_during_the_jit_compile_exits_130_and_leaves_nothing(tmp_path):
+    """CasADi compiles through system(), which ignores SIGINT in the caller: before, the Ctrl-C
+    killed the compiler only, and the run went on on CasADi's VM and exited 0."""
+    import signal
+    import time
+
+    bin_dir, started = tmp_path / "bin", tmp_path / "started"
+    bin_dir.mkdir()
+    gcc = bin_dir / "gcc"
+    gcc.write_text(_SLOW_GCC.format(started=started, real=shutil.which("gcc")))
+    gcc.chmod(0o755)
+    env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}"}
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "torqueshape.experiments.cli", "simulate",
+                             "--out", str(out)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not started.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert started.exists(), proc.communicate()[1]
+    os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == EXIT_INTERRUPTED, err
+    assert "interrupted" in err and "Traceback" not in err
     assert not out.exists()
 
 
