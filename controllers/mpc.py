@@ -151,9 +151,8 @@ class MpcSettings(Settings):
     disturbance_time_constant: float = number(
         0.25, 0.0, 10.0,
         doc="time constant of the additive state disturbance estimated in contact from the "
-            "model's one-step prediction errors of its speeds and torque, added to every "
-            "mode's affine term: what the reduced model gets wrong at steady state no longer "
-            "offsets the torque (0: off) [s]")
+            "model's one-step prediction errors, added to every mode's affine term: what the "
+            "reduced model gets wrong at steady state no longer offsets the torque (0: off) [s]")
     twist_rate_dead_band: float = number(
         0.05, 0.0, 10.0,
         doc="settled in one contact (the request unchanged, the last schedule in that contact "
@@ -516,8 +515,7 @@ class LinearMpc(Controller):
         error = z0 - (m.A @ z + m.B.ravel() * u + m.f + d)
         gain = min(1.0, self.context.sample_time / tau)
         n = len(pwa.state_names) - pwa.delay_steps
-        dynamic = np.arange(n) != li  # φ⁺ = φ + ∫Δω is kinematics: no model error to learn
-        d[:n][dynamic] += gain * error[:n][dynamic]
+        d[:n] += gain * error[:n]
 
     def settled_state(self, z0: np.ndarray, driver_request: float) -> np.ndarray:
         """z0 with the twist rate Δω = ω₁ − ω₂ soft-thresholded by ``twist_rate_dead_band``
