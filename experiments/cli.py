@@ -44,6 +44,7 @@ __all__ = [
     "main",
 ]
 
+EXIT_RUN_FAILED = 1  # a run failed inside a multi-run command; the others completed
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT
 EXIT_CLOSED_PIPE = 141  # 128 + SIGPIPE
@@ -365,20 +366,26 @@ def cmd_monte_carlo(args: argparse.Namespace) -> int:
     if args.check:
         return _checked()
     progress = Progress(args.draws)
-    rows = monte_carlo(scenario, names, args.draws, args.seed, progress)
+    failures: list[dict] = []
+    rows = monte_carlo(scenario, names, args.draws, args.seed, progress, failures)
     summary = summarize(rows)
     text = monte_carlo_markdown(scenario.name, summary, args.draws, args.seed,
-                                provenance(args.command_line))
+                                provenance(args.command_line), failures)
+    doc = {"scenario": scenario.name, "draws": args.draws, "seed": args.seed,
+           "controllers": summary}
+    if failures:
+        doc["failures"] = failures
     out = Path(args.out)
     atomic_write_text(out / "draws.csv", rows_csv(rows))
-    atomic_write_text(out / "summary.json", json.dumps(
-        {"scenario": scenario.name, "draws": args.draws, "seed": args.seed,
-         "controllers": summary}, indent=2) + "\n")
+    atomic_write_text(out / "summary.json", json.dumps(doc, indent=2) + "\n")
     atomic_write_text(out / "summary.md", text)
     save_figure(monte_carlo_figure(rows), out / "monte-carlo.png")
     print(text)
     print(f"wrote {_shown(args)}/summary.md, summary.json, draws.csv and monte-carlo.png")
-    return 0
+    for f in failures:
+        print(f"error: draw {f['draw']} × {f['controller']} failed: {f['error']}",
+              file=sys.stderr)
+    return EXIT_RUN_FAILED if failures else 0
 
 
 def cmd_pid_design(args: argparse.Namespace) -> int:

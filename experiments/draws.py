@@ -98,19 +98,43 @@ def draws(n: int, seed: int, sensors: SensorSettings | None = None) -> list[Draw
 
 def paired_runs(scenario: Scenario, controllers: tuple[str, ...], sample: list[Draw],
                 settings: HarnessSettings | None = None,
-                progress: Callable[[str], None] | None = None) -> list[dict]:
+                progress: Callable[[str], None] | None = None,
+                failures: list[dict] | None = None) -> list[dict]:
     """One row per draw and controller, ``none`` included: the draw's factors, the
-    controller's metrics on that truck, and the ratio of its clunk to ``none``'s there."""
+    controller's metrics on that truck, and the ratio of its clunk to ``none``'s there.
+
+    With ``failures``, a run that raises is left out and appended there as {"draw",
+    "controller", "error"} (a draw whose ``none`` fails loses its other runs too: they have
+    nothing to be paired with), and the other runs go on; without it, the error propagates."""
     progress = progress or (lambda _msg: None)
     rows = []
+    names = ("none", *(c for c in controllers if c != "none"))
     for d in sample:
-        s = d.apply(scenario)
-        ideal = ideal_reference(s)
-        ref = reference_acceleration(s, slipping=ideal.window.final)
+        try:
+            s = d.apply(scenario)
+            ideal = ideal_reference(s)
+            ref = reference_acceleration(s, slipping=ideal.window.final)
+        except Exception as exc:
+            if failures is None:
+                raise
+            failures += [{"draw": d.index, "controller": n, "error": _why(exc)} for n in names]
+            progress(f"{scenario.name}: draw {d.index + 1}/{len(sample)} failed")
+            continue
         base = None
-        for name in ("none", *(c for c in controllers if c != "none")):
-            res = run_closed_loop(s, registry.make(name), settings)
-            m = metrics_row(res, ref, ideal=ideal).metrics
+        for name in names:
+            try:
+                res = run_closed_loop(s, registry.make(name), settings)
+                m = metrics_row(res, ref, ideal=ideal).metrics
+            except Exception as exc:  # one failed run must not lose the others
+                if failures is None:
+                    raise
+                failures.append({"draw": d.index, "controller": name, "error": _why(exc)})
+                if name == "none":
+                    failures += [{"draw": d.index, "controller": n,
+                                  "error": "not run: none failed on this truck"}
+                                 for n in names[1:]]
+                    break
+                continue
             if name == "none":
                 base = m
             rows.append({"draw": d.index, "controller": name, **d.factors, **m,
@@ -118,3 +142,7 @@ def paired_runs(scenario: Scenario, controllers: tuple[str, ...], sample: list[D
                          if base["clunk_rad_s"] > 0 else float("nan")})
         progress(f"{scenario.name}: draw {d.index + 1}/{len(sample)}")
     return rows
+
+
+def _why(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}"

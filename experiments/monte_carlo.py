@@ -35,9 +35,12 @@ __all__ = ["monte_carlo", "monte_carlo_figure", "monte_carlo_markdown", "rows_cs
 
 
 def monte_carlo(scenario: Scenario, controllers: tuple[str, ...], n: int, seed: int,
-                progress: Callable[[str], None] | None = None) -> list[dict]:
-    """One row per draw and controller (``none`` included), :func:`paired_runs`'s."""
-    return paired_runs(scenario, controllers, draws(n, seed), progress=progress)
+                progress: Callable[[str], None] | None = None,
+                failures: list[dict] | None = None) -> list[dict]:
+    """One row per draw and controller (``none`` included), :func:`paired_runs`'s; with
+    ``failures``, a run that raises is listed there and the others go on."""
+    return paired_runs(scenario, controllers, draws(n, seed), progress=progress,
+                       failures=failures)
 
 
 def _reduction(own: list[dict], base: dict[int, dict], metric: str) -> np.ndarray:
@@ -79,7 +82,7 @@ def rows_csv(rows: list[dict]) -> str:
 
 
 def monte_carlo_markdown(scenario: str, summary: dict[str, dict[str, float]], n: int,
-                         seed: int, header: str) -> str:
+                         seed: int, header: str, failures: list[dict] = ()) -> str:
     def pct(v: float) -> str:
         return "—" if not math.isfinite(v) else f"{100 * v:.0f}%"
 
@@ -98,6 +101,9 @@ def monte_carlo_markdown(scenario: str, summary: dict[str, dict[str, float]], n:
             f"{pct(s['clunk_reduction_median'])} | {pct(s['clunk_reduction_p10'])} … "
             f"{pct(s['clunk_reduction_p90'])} | {pct(s['shuffle_dev_reduction_median'])} | "
             f"{s['fallbacks']:.0f} | {s['sensor_faults']:.0f} |")
+    if failures:
+        lines += ["", "## Failed runs", "", "| draw | controller | error |", "|---|---|---|"]
+        lines += [f"| {f['draw']} | {f['controller']} | {f['error']} |" for f in failures]
     return "\n".join([*lines, ""])
 
 

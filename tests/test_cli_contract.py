@@ -160,6 +160,39 @@ def test_an_interrupt_exits_130_and_leaves_nothing(tmp_path, capsys, monkeypatch
     assert not out.exists()
 
 
+@pytest.mark.slow
+def test_a_monte_carlo_run_that_fails_is_reported_and_the_others_complete(tmp_path, capsys,
+                                                                           monkeypatch):
+    """Exit 1; every output written; the failed run listed in summary.md, summary.json and
+    on stderr; the draw's other runs and the other draws kept."""
+    import json
+
+    from torqueshape.experiments import draws as draws_module
+
+    real, calls = draws_module.run_closed_loop, []
+
+    def flaky(scenario, controller, settings=None):
+        calls.append(controller.name)
+        if controller.name == "pid" and calls.count("pid") == 2:
+            raise FloatingPointError("the step diverged")
+        return real(scenario, controller, settings)
+
+    monkeypatch.setattr(draws_module, "run_closed_loop", flaky)
+    out = tmp_path / "mc"
+    rc = main(["monte-carlo", "--draws", "2", "--controllers", "pid", "--out", str(out)])
+    assert rc == cli.EXIT_RUN_FAILED
+    err = capsys.readouterr().err
+    assert "error: draw 1 × pid failed: FloatingPointError: the step diverged" in err
+    assert {p.name for p in out.iterdir()} == {"summary.md", "summary.json", "draws.csv",
+                                               "monte-carlo.png"}
+    doc = json.loads((out / "summary.json").read_text())
+    assert doc["failures"] == [{"draw": 1, "controller": "pid",
+                                "error": "FloatingPointError: the step diverged"}]
+    assert doc["controllers"]["pid"]["draws"] == 1.0
+    assert "## Failed runs" in (out / "summary.md").read_text()
+    assert len((out / "draws.csv").read_text().splitlines()) == 1 + 3
+
+
 #: a C compiler that takes its time: it says it started, then waits for the real one
 _SLOW_GCC = """#!/bin/sh
 touch "{started}"
