@@ -325,18 +325,29 @@ def cmd_limits(args: argparse.Namespace) -> int:
         check_frontier_scenario(s)  # before anything runs
     if args.check:
         return _checked()
-    items = [scenario_limits(s, progress=lambda msg: print(msg, flush=True)) for s in scenarios]
+    items, failures = [], []
+    for s in scenarios:  # one scenario that fails must not lose the others: exit 1
+        try:
+            items.append(scenario_limits(s, progress=lambda msg: print(msg, flush=True)))
+        except Exception as exc:
+            failures.append((s.name, f"{type(exc).__name__}: {exc}"))
     text = limits_markdown(items, args.command_line)
+    if failures:
+        text += "\n## Failed scenarios\n\n| scenario | error |\n|---|---|\n" + "".join(
+            f"| {name} | {why} |\n" for name, why in failures)
     data = json.dumps([i.as_dict() for i in items], indent=2,
                       default=lambda v: None if isinstance(v, float) and v != v else float(v))
-    fig = limits_figure(items)
+    fig = limits_figure(items) if items else None
     out = Path(args.out)
     atomic_write_text(out / "limits.md", text)
     atomic_write_text(out / "limits.json", data)
-    save_figure(fig, out / "limits.png")
+    if fig is not None:
+        save_figure(fig, out / "limits.png")
     print(text)
-    print(f"wrote {_shown(args)}/limits.md, limits.json and limits.png")
-    return 0
+    print(f"wrote {_shown(args)}/limits.md, limits.json" + (" and limits.png" if items else ""))
+    for name, why in failures:
+        print(f"error: {name} failed: {why}", file=sys.stderr)
+    return EXIT_RUN_FAILED if failures else 0
 
 
 def cmd_monte_carlo(args: argparse.Namespace) -> int:

@@ -193,6 +193,27 @@ def test_a_monte_carlo_run_that_fails_is_reported_and_the_others_complete(tmp_pa
     assert len((out / "draws.csv").read_text().splitlines()) == 1 + 3
 
 
+def test_a_limits_scenario_that_fails_does_not_stop_the_others(tmp_path, capsys, monkeypatch):
+    """Each scenario is tried; the failures are listed in limits.md and on stderr; exit 1."""
+    from torqueshape.experiments import limits
+
+    tried = []
+
+    def failing(scenario, progress=None):
+        tried.append(scenario.name)
+        raise ArithmeticError(f"no frontier for {scenario.name}")
+
+    monkeypatch.setattr(limits, "scenario_limits", failing)
+    out = tmp_path / "lim"
+    assert main(["limits", "--out", str(out)]) == cli.EXIT_RUN_FAILED
+    assert tried == ["tip-in-traversal-500", "tip-out-traversal-150"]
+    err = capsys.readouterr().err
+    assert "error: tip-out-traversal-150 failed: ArithmeticError" in err
+    text = (out / "limits.md").read_text()
+    assert "## Failed scenarios" in text and "no frontier for tip-in-traversal-500" in text
+    assert (out / "limits.json").read_text() == "[]"
+
+
 #: a C compiler that takes its time: it says it started, then waits for the real one
 _SLOW_GCC = """#!/bin/sh
 touch "{started}"
