@@ -173,22 +173,25 @@ def test_a_monte_carlo_run_that_fails_is_reported_and_the_others_complete(tmp_pa
 
     def flaky(scenario, controller, settings=None):
         calls.append(controller.name)
-        if controller.name == "pid" and calls.count("pid") == 2:
+        if controller.name == "ratelimit" and calls.count("ratelimit") == 2:
             raise FloatingPointError("the step diverged")
         return real(scenario, controller, settings)
 
     monkeypatch.setattr(draws_module, "run_closed_loop", flaky)
+    scen = tmp_path / "s.toml"
+    scen.write_text(SHORT.format(name="short"))
     out = tmp_path / "mc"
-    rc = main(["monte-carlo", "--draws", "2", "--controllers", "pid", "--out", str(out)])
+    rc = main(["monte-carlo", str(scen), "--draws", "2", "--controllers", "ratelimit", "--out",
+               str(out)])
     assert rc == cli.EXIT_RUN_FAILED
     err = capsys.readouterr().err
-    assert "error: draw 1 × pid failed: FloatingPointError: the step diverged" in err
+    assert "error: draw 1 × ratelimit failed: FloatingPointError: the step diverged" in err
     assert {p.name for p in out.iterdir()} == {"summary.md", "summary.json", "draws.csv",
                                                "monte-carlo.png"}
     doc = json.loads((out / "summary.json").read_text())
-    assert doc["failures"] == [{"draw": 1, "controller": "pid",
+    assert doc["failures"] == [{"draw": 1, "controller": "ratelimit",
                                 "error": "FloatingPointError: the step diverged"}]
-    assert doc["controllers"]["pid"]["draws"] == 1.0
+    assert doc["controllers"]["ratelimit"]["draws"] == 1.0
     assert "## Failed runs" in (out / "summary.md").read_text()
     assert len((out / "draws.csv").read_text().splitlines()) == 1 + 3
 

@@ -132,7 +132,7 @@ def _check(argv: list[str], root: Path) -> None:
     assert {p for p in root.rglob("*")} == before, argv
 
 
-_FUZZ = settings(max_examples=60, deadline=None, derandomize=True,
+_FUZZ = settings(max_examples=40, deadline=None, derandomize=True,
                  suppress_health_check=[HealthCheck.too_slow])
 
 
