@@ -136,25 +136,29 @@ _FUZZ = settings(max_examples=40, deadline=None, derandomize=True,
                  suppress_health_check=[HealthCheck.too_slow])
 
 
+def _check_file(content: bytes, argv) -> None:
+    """:func:`_check` with ``content`` written to ``s.toml`` in a fresh folder; ``argv`` maps
+    (the file, the folder) to the command line."""
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        path = root / "s.toml"
+        path.write_bytes(content)
+        _check(argv(str(path), root), root)
+
+
 @_FUZZ
 @given(content=scenario_files(), command=st.sampled_from(SCENARIO_COMMANDS))
 def test_a_bad_scenario_file_is_refused_cleanly_and_nothing_is_written(content, command):
-    with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp)
-        scen = root / "s.toml"
-        scen.write_bytes(content)
-        _check([command[0], str(scen), *command[1:], "--out", str(root / "out")], root)
+    _check_file(content, lambda path, root: [command[0], path, *command[1:], "--out",
+                                             str(root / "out")])
 
 
 @_FUZZ
 @given(content=params_files(), command=st.sampled_from(PARAMS_COMMANDS))
 def test_a_bad_parameter_file_is_refused_cleanly_and_nothing_is_written(content, command):
-    with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp)
-        params = root / "p.toml"
-        params.write_bytes(content)
-        out = [] if command[0] in ("params", "pid-design") else ["--out", str(root / "out")]
-        _check([*command, "--params", str(params), *out], root)
+    no_out = command[0] in ("params", "pid-design")
+    _check_file(content, lambda path, root: [*command, "--params", path,
+                                             *([] if no_out else ["--out", str(root / "out")])])
 
 
 @_FUZZ

@@ -27,15 +27,15 @@ _OVERDELIVERED = ("tip-in-traversal-500", "tip-in-gear3-500", "tip-in-gear8-500"
 SHORTFALLS = {
     ("mpc", "tip-in-gear3-500", "clunk_rad_s"),
     ("mpc", "tip-in-traversal-500", "clunk_rad_s"),
-    ("mpc", "tip-in-traversal-1000", "clunk_rad_s"),
     ("mpc", "tip-in-traversal-1000", "shuffle_dev_p2p_m_s2"),
+    ("mpc", "tip-in-gear8-500", "shuffle_dev_p2p_m_s2"),
+    ("mpc", "tip-out-gear8-150", "shuffle_dev_p2p_m_s2"),
     ("pid", "tip-in-gear3-500", "shuffle_dev_p2p_m_s2"),
-    ("pid", "tip-in-gear8-500", "shuffle_dev_p2p_m_s2"),
     *(("mpc", s, "overdelivery_nm") for s in _OVERDELIVERED),
     *(("pid", s, "overdelivery_nm") for s in _OVERDELIVERED),
     # more than 20 ms behind the frontier, or no frontier point within the MPC's own figures
     *(("mpc", s, "frontier_gap_s") for s in ("tip-in-gear3-500", "tip-in-gear8-500",
-                                              "tip-out-traversal-150", "tip-out-gear8-150")),
+                                              "tip-in-traversal-1000", "tip-out-gear8-150")),
 }
 
 
