@@ -1,5 +1,6 @@
-"""The golden outputs (``tests/golden/``): every shipped scenario through ``compare`` with its
-tuning levels, the scenario library through ``compare``, ``reproduce`` and ``pid-design``,
+"""The golden outputs (``tests/golden/``): every shipped scenario through ``compare`` (three of
+them with their tuning levels), the scenario library through ``compare``, ``reproduce`` and
+``pid-design``,
 against what was recorded. (``limits.json``, an hour to record, is pinned by
 ``tests/test_frontier.py``: a recorded point replayed, one re-solved.)
 
@@ -28,6 +29,11 @@ GOLDEN = Path(__file__).parent / "golden"
 SCENARIO_FILES = sorted(p.name for p in SCENARIOS.glob("*.toml"))
 LIBRARY_FILES = sorted(p.name for p in LIBRARY.glob("*.toml"))
 WALL_CLOCK = {"solve_ms_median", "solve_ms_p99"}
+#: the scenarios whose tuning rows are compared here too (``--tuning`` runs every tunable
+#: controller at each of its levels, four times the work): a traversal each way and a gear
+#: of its own. Every scenario's own rows are compared; ``record.py`` records all tuning rows.
+TUNING_FILES = ("seed-3.1.2.1-tip-out-traversal-150.toml", "seed-3.1.2.2-tip-in-traversal-500.toml",
+                "tip-in-gear8-500.toml")
 
 pytestmark = pytest.mark.slow
 
@@ -59,19 +65,31 @@ def _same_json(a, b, where: str = "") -> None:
         assert a == b, (where, a, b)
 
 
+def test_the_tuning_rows_compared_are_shipped_scenarios_with_recorded_rows():
+    import csv as _csv
+
+    with open(GOLDEN / "tuning.csv", newline="") as fh:
+        recorded = {r["scenario"] for r in _csv.DictReader(fh)}
+    assert set(TUNING_FILES) <= set(SCENARIO_FILES)
+    assert {_scenario_name(f) for f in TUNING_FILES} <= recorded
+
+
 @pytest.mark.parametrize("file", SCENARIO_FILES)
 def test_compare_matches_the_golden_rows(file, tmp_path):
     out = tmp_path / "compare"
-    assert main(["compare", str(SCENARIOS / file), "--tuning", "--out", str(out)]) == 0
+    tuning = file in TUNING_FILES
+    assert main(["compare", str(SCENARIOS / file), *(["--tuning"] if tuning else []),
+                 "--out", str(out)]) == 0
     name = _scenario_name(file)
-    for ours, golden in (("metrics.csv", "metrics.csv"), ("tuning.csv", "tuning.csv")):
+    pairs = (("metrics.csv", "metrics.csv"), ("tuning.csv", "tuning.csv"))[:2 if tuning else 1]
+    for ours, golden in pairs:
         want = [r for r in _rows(GOLDEN / golden) if r["scenario"] == name]
         assert want, f"no golden rows for {name}"
         assert _rows(out / ours) == want
     # and at full precision
     ours = json.loads((out / "metrics.json").read_text())
     golden = json.loads((GOLDEN / "metrics.json").read_text())
-    for key, golden_key in (("runs", "runs"), ("tuning", "tuning")):
+    for key, golden_key in (("runs", "runs"), ("tuning", "tuning"))[:2 if tuning else 1]:
         want = [{k: v for k, v in r.items() if k not in WALL_CLOCK}
                 for r in golden[golden_key] if r["scenario"] == name]
         _same_json([{k: v for k, v in r.items() if k not in WALL_CLOCK} for r in ours[key]], want)
