@@ -15,6 +15,7 @@ import contextlib
 import io
 import itertools
 import math
+import os
 import tempfile
 from pathlib import Path
 
@@ -62,22 +63,30 @@ _PARAM_KEYS = (("vehicle", "mass"), ("transmission", "backlash_deg"), ("transmis
 
 
 def _set(table: dict, path: tuple, value) -> dict:
-    """A deep copy of ``table`` with ``value`` at ``path`` (made where missing)."""
+    """A deep copy of ``table`` with ``value`` at ``path``; what is missing on the way, or of
+    the wrong kind (an earlier mutation's scalar, an empty list), is made anew."""
     import copy
 
     out = copy.deepcopy(table)
     node = out
-    for key, nxt in itertools.pairwise(path):
+    for step, nxt in itertools.pairwise(path):
+        kind = list if isinstance(nxt, int) else dict
+        key = step
         if isinstance(node, list):
-            node = node[key] if key < len(node) else node[-1]
-            continue
-        if key not in node or not isinstance(node[key], (dict, list)):
-            node[key] = [] if isinstance(nxt, int) else {}
+            if not node:
+                node.append(kind())
+            key = min(step, len(node) - 1)
+            if not isinstance(node[key], kind):
+                node[key] = kind()
+        elif not isinstance(node.get(key), kind):
+            node[key] = kind()
         node = node[key]
     last = path[-1]
     if isinstance(node, list):
-        if node and last < len(node):
-            node[last] = value
+        if node:
+            node[min(last, len(node) - 1)] = value
+        else:
+            node.append(value)
     else:
         node[last] = value
     return out
@@ -132,8 +141,11 @@ def _check(argv: list[str], root: Path) -> None:
     assert {p for p in root.rglob("*")} == before, argv
 
 
-_FUZZ = settings(max_examples=40, deadline=None, derandomize=True,
-                 suppress_health_check=[HealthCheck.too_slow])
+#: 40 examples per class, derandomized (the same examples on every run of one hypothesis
+#: version); ``TORQUESHAPE_FUZZ_EXAMPLES=N`` runs N random ones instead, for a longer hunt
+_EXAMPLES = os.environ.get("TORQUESHAPE_FUZZ_EXAMPLES")
+_FUZZ = settings(max_examples=int(_EXAMPLES or 40), deadline=None, derandomize=not _EXAMPLES,
+                 database=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 def _check_file(content: bytes, argv) -> None:
