@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from torqueshape.core.settings import Settings, choice, integer, nonnegative, number, positive
+from torqueshape.core.settings import Settings, choice, integer, number
 
 __all__ = ["AbsRing", "CrankWheel", "OutputWheel", "SensorFaults", "SensorSettings", "SensorSuite",
            "ToothWheel", "TorqueSignal", "TurbineWheel", "speed_from_edges", "tooth_edges"]
@@ -50,8 +50,9 @@ class ToothWheel(Settings):
     teeth: int = _teeth(60)
     missing: int = integer(0, 0, 10, doc="teeth left out (the crank's reference gap)")
     edges: int = integer(6, 1, 200, doc="edges the speed is averaged over")
-    timer_resolution_s: float = nonnegative(1e-6, doc="edge time-stamp resolution [s]")
-    timeout_s: float = positive(0.2, doc="no edges for this long: the speed reads 0 [s]")
+    timer_resolution_s: float = number(1e-6, 0.0, 1e-3, doc="edge time-stamp resolution [s]")
+    timeout_s: float = number(0.2, 0.0, 10.0, lo_open=True,
+                               doc="no edges for this long: the speed reads 0 [s]")
 
     def check(self) -> None:
         from torqueshape.core.errors import ParameterError
@@ -102,7 +103,7 @@ class TorqueSignal(Settings):
     bias_nm: float = number(0.0, -100.0, 100.0, doc="offset [N·m]")
     gain_error: float = number(0.0, -0.5, 0.5, doc="relative gain error")
     delay_s: float = number(0.02, 0.0, 0.5, doc="signal delay [s]")
-    noise_nm: float = nonnegative(1.0, doc="white noise per sample, 1 σ [N·m]")
+    noise_nm: float = number(1.0, 0.0, 100.0, doc="white noise per sample, 1 σ [N·m]")
 
 
 @dataclass(frozen=True)
@@ -114,9 +115,9 @@ class SensorFaults(Settings):
     group = "sensors.faults"
     wheel: str = choice("none", ("none", "nan", "dropout", "freeze"),
                         doc="what happens to the left rear wheel speed")
-    wheel_at_s: float = nonnegative(0.0, doc="from this time [s]")
+    wheel_at_s: float = number(0.0, 0.0, 600.0, doc="from this time [s]")
     torque_jump_nm: float = number(0.0, -1000.0, 1000.0, doc="a step in the torque signal [N·m]")
-    torque_jump_at_s: float = nonnegative(0.0, doc="from this time [s]")
+    torque_jump_at_s: float = number(0.0, 0.0, 600.0, doc="from this time [s]")
 
     def apply(self, now: float, out: dict[str, float], frozen: dict[str, float]) -> None:
         """Change the sample ``out`` in place; ``frozen`` keeps the value a frozen wheel holds."""
@@ -144,8 +145,10 @@ class SensorSettings(Settings):
     turbine: ToothWheel = field(default_factory=TurbineWheel)
     output: ToothWheel = field(default_factory=OutputWheel)
     abs_ring: ToothWheel = field(default_factory=AbsRing)
-    bus_period_s: float = positive(0.02, doc="ABS wheel-speed message period [s]")
-    bus_latency_s: float = nonnegative(0.01, doc="from the ABS module to the controller [s]")
+    bus_period_s: float = number(0.02, 0.0, 1.0, lo_open=True,
+                                  doc="ABS wheel-speed message period [s]")
+    bus_latency_s: float = number(0.01, 0.0, 1.0,
+                                   doc="from the ABS module to the controller [s]")
     torque: TorqueSignal = field(default_factory=TorqueSignal)
     faults: SensorFaults = field(default_factory=SensorFaults)
 

@@ -237,3 +237,28 @@ def test_compare_with_production_sensors_labels_its_rows(tmp_path, capsys):
     assert main(["compare", path, "--sensors", str(bad), "--out", str(tmp_path / "no")]) == 2
     assert "sensors.kind" in capsys.readouterr().err
     assert not (tmp_path / "no").exists()
+
+
+def test_every_real_sensor_setting_has_a_finite_range_and_refuses_beyond_it():
+    """As the plant's parameters: a bus period of 1e9 s or a noise of 1e12 N·m is bad input,
+    named with its range, not a run that never sees a wheel speed."""
+    import dataclasses
+    import math
+
+    from torqueshape.core.errors import ParameterError
+
+    def specs(cls, prefix=""):
+        for f in dataclasses.fields(cls):
+            spec = f.metadata.get("spec")
+            if spec is not None and spec.kind == "number":
+                yield f"{prefix}{f.name}", cls, f.name, spec
+            elif dataclasses.is_dataclass(f.default_factory if f.default_factory
+                                          is not dataclasses.MISSING else None):
+                yield from specs(f.default_factory, f"{prefix}{f.name}.")
+
+    found = list(specs(SensorSettings))
+    assert len(found) >= 10
+    for name, cls, field, spec in found:
+        assert spec.lo is not None and spec.hi is not None and math.isfinite(spec.hi), name
+        with pytest.raises(ParameterError, match=field):
+            cls(**{field: spec.hi * 2.0 + 1.0})
