@@ -14,6 +14,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import uuid
 import warnings
 
 import casadi as ca
@@ -79,9 +80,7 @@ def _jit_function(name: str, ins: list, outs: list, cc: str) -> ca.Function:
     wrapper = _compiler_wrapper()
     opts = {**_JIT_OPTS, "jit_options": {**_JIT_OPTS["jit_options"], "compiler": wrapper,
                                          "linker": wrapper}}
-    fd, marker = tempfile.mkstemp(prefix="torqueshape_sigint_")
-    os.close(fd)
-    os.remove(marker)
+    marker = os.path.join(os.path.dirname(wrapper), f"interrupted-{uuid.uuid4().hex}")
     saved = {k: os.environ.get(k) for k in ("TORQUESHAPE_JIT_CC", "TORQUESHAPE_JIT_INTERRUPTED")}
     os.environ["TORQUESHAPE_JIT_CC"], os.environ["TORQUESHAPE_JIT_INTERRUPTED"] = cc, marker
     try:

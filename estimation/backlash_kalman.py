@@ -112,7 +112,7 @@ class BacklashKalman(Estimator):
         self._age = m.hub_age(w)  # the hub speed's age this period [periods]
         self._ages = m.speed_ages(self.mode, x)  # the tooth speeds' ages [periods]
         self._steps: dict[tuple, Buffered] = {}
-        self._C: dict[tuple, np.ndarray] = {}
+        self._C: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
     def _engine_range(self, command: float, engine_speed: float) -> float:
         """The command clipped to what the engine delivers: motoring … full load at the
@@ -149,17 +149,18 @@ class BacklashKalman(Estimator):
         if step is None:  # one bound Function per mode pair and age: tables written once
             m = self.model
             step = self._steps[key] = Buffered(kalman_step_function(len(self.x), len(CHANNELS)))
-            step(x, P, u, y, valid, m.A[mode_a], m.B, m.f[mode_a], m.Q, self._rows(mode_c),
+            step(x, P, u, y, valid, m.A[mode_a], m.B, m.f[mode_a], m.Q, self._rows(mode_c)[0],
                  m.R[mode_c])
-        y = y - self.model.measurement_offset(mode_c, self._ages)
-        xn, Pn, prior, nu, S, score = step(x, P, u, y, valid)
+        xn, Pn, prior, nu, S, score = step(x, P, u, y - self._rows(mode_c)[1], valid)
         return xn.ravel(), Pn, prior.ravel(), nu.ravel(), S, float(score.ravel()[0])
 
-    def _rows(self, mode: str) -> np.ndarray:
-        """C of ``mode`` at this period's ages, each built once."""
+    def _rows(self, mode: str) -> tuple[np.ndarray, np.ndarray]:
+        """(C, c) of ``mode`` at this period's ages, y = C·x + c, each pair built once."""
         key = (mode, self._age, self._ages)
         if key not in self._C:
-            self._C[key] = self.model.measurement_rows(mode, self._age, self._ages)
+            m = self.model
+            self._C[key] = (m.measurement_rows(mode, self._age, self._ages),
+                            m.measurement_offset(mode, self._ages))
         return self._C[key]
 
     @property
@@ -292,13 +293,12 @@ class BacklashKalman(Estimator):
         if abs(y[0] - y[1]) > self.settings.slip_limit:
             return
         m = self.model
-        A, C = m.A[mode_a], self._rows(mode_c)
+        A, (C, c) = m.A[mode_a], self._rows(mode_c)
         prior = A @ self.x + m.B * u + m.f[mode_a]
         P = A @ self.P @ A.T + m.Q
         spread = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", C, P, C) + np.diag(m.R[mode_c]),
                                     1e-12))
-        self._monitor.check(t, y, C @ prior + m.measurement_offset(mode_c, self._ages), spread,
-                            self.events)
+        self._monitor.check(t, y, C @ prior + c, spread, self.events)
 
     def estimate(self) -> Estimate:
         m = self.model

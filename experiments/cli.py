@@ -306,13 +306,14 @@ def cmd_compare(args: argparse.Namespace) -> int:
           "pareto.png")
     for f in failures:
         print(f"error: {f.scenario} × {f.controller} failed: {f.error}", file=sys.stderr)
-    return 1 if failures else 0
+    return EXIT_RUN_FAILED if failures else 0
 
 
 def cmd_limits(args: argparse.Namespace) -> int:
     import json
 
     from torqueshape.core.atomic import atomic_write_text
+    from torqueshape.experiments.compare import failures_markdown
     from torqueshape.experiments.frontier import check_frontier_scenario
     from torqueshape.experiments.limits import limits_figure, limits_markdown, scenario_limits
     from torqueshape.experiments.plots import save_figure
@@ -333,8 +334,8 @@ def cmd_limits(args: argparse.Namespace) -> int:
             failures.append((s.name, f"{type(exc).__name__}: {exc}"))
     text = limits_markdown(items, args.command_line)
     if failures:
-        text += "\n## Failed scenarios\n\n| scenario | error |\n|---|---|\n" + "".join(
-            f"| {name} | {why} |\n" for name, why in failures)
+        text += "\n" + "\n".join(failures_markdown("Failed scenarios", ("scenario", "error"),
+                                                   failures))
     data = json.dumps([i.as_dict() for i in items], indent=2,
                       default=lambda v: None if isinstance(v, float) and v != v else float(v))
     fig = limits_figure(items) if items else None

@@ -43,6 +43,7 @@ __all__ = [
     "Row",
     "RunFailure",
     "default_scenarios",
+    "failures_markdown",
     "metrics_row",
     "overlay_figure",
     "pareto_figure",
@@ -228,6 +229,15 @@ def _cell(r: Row, base: Row | None, k: str) -> str:
     return cell
 
 
+def failures_markdown(title: str, header: tuple[str, ...], rows) -> list[str]:
+    """The lines of a ``## title`` section, one table row per failed run (its cells), and a
+    blank line; nothing when no run failed (compare, monte-carlo and limits report theirs)."""
+    if not rows:
+        return []
+    return [f"## {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header),
+            *("| " + " | ".join(str(c) for c in r) + " |" for r in rows), ""]
+
+
 def summary_markdown(rows: list[Row], command: str = "torqueshape compare",
                      failures: list[RunFailure] = ()) -> str:
     intro = ("Measured against the ideal lash-free truck (same engine, rigid shafts) in one "
@@ -241,9 +251,8 @@ def summary_markdown(rows: list[Row], command: str = "torqueshape compare",
              "other row reads its sensors through its estimator, on its own nominal model. "
              "Definitions: `docs/metrics.md`; the older columns are in `metrics.csv`.")
     out = ["# Closed-loop comparison", "", provenance(command), "", intro, ""]
-    if failures:
-        out += ["## Failed runs", "", "| scenario | controller | error |", "|---|---|---|"]
-        out += [f"| {f.scenario} | {f.controller} | {f.error} |" for f in failures] + [""]
+    out += failures_markdown("Failed runs", ("scenario", "controller", "error"),
+                             [(f.scenario, f.controller, f.error) for f in failures])
     shown = HEADLINE + (("frontier_gap_s",) if any("frontier_gap_s" in r.metrics for r in rows)
                         else ())
     for scn in dict.fromkeys(r.scenario for r in rows):

@@ -27,6 +27,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from torqueshape.experiments.compare import failures_markdown
 from torqueshape.experiments.draws import draws, paired_runs
 from torqueshape.experiments.scenario import Scenario
 
@@ -102,9 +103,10 @@ def monte_carlo_markdown(scenario: str, summary: dict[str, dict[str, float]], n:
             f"{pct(s['clunk_reduction_p90'])} | {pct(s['shuffle_dev_reduction_median'])} | "
             f"{s['fallbacks']:.0f} | {s['sensor_faults']:.0f} |")
     if failures:
-        lines += ["", "## Failed runs", "", "| draw | controller | error |", "|---|---|---|"]
-        lines += [f"| {f['draw']} | {f['controller']} | {f['error']} |" for f in failures]
-    return "\n".join([*lines, ""])
+        lines += ["", *failures_markdown("Failed runs", ("draw", "controller", "error"),
+                                         [(f["draw"], f["controller"], f["error"])
+                                          for f in failures])]
+    return "\n".join(lines if failures else [*lines, ""])
 
 
 def monte_carlo_figure(rows: list[dict]):
