@@ -1,21 +1,26 @@
-"""Compiled CasADi Functions: JIT to C with a VM fallback, and NumPy-bound buffers.
+"""Compiled CasADi Functions: C through a cache shared by every process, a VM fallback, and
+NumPy-bound buffers.
 
 Shared by the plant simulator and the controllers, which evaluate one symbolic Function many
 times: compiling it once with ``-O3`` is worth seconds; the buffer interface removes the per-call
-conversion that would otherwise dominate a sub-millisecond call.
+conversion that would otherwise dominate a sub-millisecond call. A Function's library is
+compiled once per structure and kept in the user's cache (:func:`cache_dir`), keyed by
+:func:`cache_key`, so a second process, a sweep's worker or the next run loads it at once.
+The compiler runs as a child of this process (``subprocess``), so a Ctrl-C reaches both.
 """
 
 from __future__ import annotations
 
-import atexit
 import contextlib
 import functools
+import hashlib
 import os
 import shutil
 import subprocess
 import tempfile
 import uuid
 import warnings
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -23,20 +28,15 @@ import numpy as np
 __all__ = [
     "Buffered",
     "c_compiler",
+    "cache_dir",
+    "cache_key",
+    "cached_library",
     "compile_external",
     "compile_function",
 ]
 
-# Generated C goes to the temp folder (never the user's working folder), with a unique suffix.
-_JIT_OPTS = {
-    "cse": True,  # shared subexpressions (unrolled RK4 sub-steps: ~11% fewer operations)
-    "jit": True,
-    "compiler": "shell",
-    "jit_name": "torqueshape_jit",
-    "jit_temp_suffix": True,
-    "jit_options": {"flags": ["-O3"], "verbose": False,
-                    "directory": tempfile.gettempdir() + os.sep},
-}
+#: Every library is built with these (they are part of the cache key).
+_OPT_FLAGS = ("-O3", "-fPIC", "-shared")
 
 
 def c_compiler() -> str | None:
@@ -53,90 +53,112 @@ def _say_no_compiler() -> None:
                   "slower, with the same results", stacklevel=4)
 
 
-#: CasADi runs the JIT's compiler through ``system()``, which ignores SIGINT in the caller:
-#: a Ctrl-C kills the compiler and CasADi only sees a failed compile. The compiler is called
-#: through this wrapper instead, which leaves a marker when SIGINT reached it (a trap, not an
-#: ignore, so the compiler itself still stops at once); the marker turns the failure back into
-#: the KeyboardInterrupt it was.
-_WRAPPER = """#!/bin/sh
-trap 'touch "$TORQUESHAPE_JIT_INTERRUPTED"' INT
-"$TORQUESHAPE_JIT_CC" "$@"
-"""
+def cache_dir() -> Path:
+    """The compiled-code cache: ``$TORQUESHAPE_CACHE_DIR``, else ``$XDG_CACHE_HOME/torqueshape``,
+    else ``~/.cache/torqueshape`` (the user's cache, never the repository), ``compiled/``
+    inside. Safe to delete at any time: a miss compiles anew."""
+    root = os.environ.get("TORQUESHAPE_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+        "torqueshape")
+    return Path(root) / "compiled"
 
 
 @functools.cache
-def _compiler_wrapper() -> str:
-    folder = tempfile.mkdtemp(prefix="torqueshape_cc_")
-    atexit.register(shutil.rmtree, folder, True)
-    path = os.path.join(folder, "cc")
-    with open(path, "w") as fh:
-        fh.write(_WRAPPER)
-    os.chmod(path, 0o700)
-    return path
-
-
-def _jit_function(name: str, ins: list, outs: list, cc: str) -> ca.Function:
-    """The JIT compile through :data:`_WRAPPER`: KeyboardInterrupt when SIGINT stopped it."""
-    wrapper = _compiler_wrapper()
-    opts = {**_JIT_OPTS, "jit_options": {**_JIT_OPTS["jit_options"], "compiler": wrapper,
-                                         "linker": wrapper}}
-    marker = os.path.join(os.path.dirname(wrapper), f"interrupted-{uuid.uuid4().hex}")
-    saved = {k: os.environ.get(k) for k in ("TORQUESHAPE_JIT_CC", "TORQUESHAPE_JIT_INTERRUPTED")}
-    os.environ["TORQUESHAPE_JIT_CC"], os.environ["TORQUESHAPE_JIT_INTERRUPTED"] = cc, marker
+def _compiler_identity(cc: str) -> str:
+    """The compiler's real path and the first line of its ``--version`` (a cache key part)."""
     try:
-        return ca.Function(name, ins, outs, opts)
-    except RuntimeError:
-        if os.path.exists(marker):
-            raise KeyboardInterrupt(f"interrupted while compiling {name}") from None
-        raise
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(marker)
+        version = subprocess.run([cc, "--version"], capture_output=True, text=True,
+                                 timeout=30, check=False).stdout.partition("\n")[0]
+    except (OSError, subprocess.TimeoutExpired):
+        version = "?"
+    return f"{os.path.realpath(cc)} {version}"
+
+
+def _c_source(fn: ca.Function) -> str:
+    """``fn`` as one C file (CasADi's code generator, no header)."""
+    with tempfile.TemporaryDirectory(prefix="torqueshape_cg_") as folder:
+        cg = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False})
+        cg.add(fn)
+        cg.generate(folder + os.sep)
+        return Path(folder, f"{fn.name()}.c").read_text()
+
+
+def cache_key(source: str, cc: str, flags: list[str] | tuple[str, ...]) -> str:
+    """SHA-256 of what decides the library: CasADi's version, the compiler and its flags, and
+    the Function (its generated C, which is a function of its graph alone)."""
+    h = hashlib.sha256()
+    for part in (ca.__version__, _compiler_identity(cc), "\0".join(flags), source):
+        h.update(part.encode())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+def cached_library(fn: ca.Function, cc: str, flags: list[str] | tuple[str, ...] = ()) -> Path:
+    """The shared library of ``fn`` in :func:`cache_dir`, compiled there on a miss with
+    ``cc -O3 -fPIC -shared`` and ``flags``. Written atomically (compiled under a unique
+    name, then ``os.replace``): processes that compile the same key at once each leave a
+    whole library, and a reader never loads a half-written one. Raises
+    ``subprocess.CalledProcessError`` or ``OSError`` when the compile fails; a Ctrl-C stops
+    the compiler and raises KeyboardInterrupt, leaving nothing."""
+    source = _c_source(fn)
+    key = cache_key(source, cc, [*_OPT_FLAGS, *flags])
+    lib = cache_dir() / f"{fn.name()}-{key[:40]}.so"
+    if lib.is_file():
+        return lib
+    lib.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="torqueshape_cc_") as folder:
+        src = Path(folder, f"{fn.name()}.c")
+        src.write_text(source)
+        part = lib.parent / f".{lib.name}.{uuid.uuid4().hex}.part"
+        try:
+            subprocess.run([cc, *_OPT_FLAGS, str(src), *flags, "-o", str(part), "-lm"], check=True,
+                           capture_output=True, text=True, cwd=folder)
+            os.replace(part, lib)
+        finally:
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(part)
+    return lib
 
 
 def compile_function(name: str, ins: list, outs: list, jit: bool) -> ca.Function:
-    """``casadi.Function(name, ins, outs)``, compiled to C when ``jit`` and a compiler works;
-    without a C compiler on PATH, CasADi's VM, said once per process. A Ctrl-C during the
-    compile raises KeyboardInterrupt (it does not fall back to the VM)."""
+    """``casadi.Function(name, ins, outs)``, compiled to C (shared subexpressions eliminated)
+    through :func:`cached_library` when ``jit`` and a compiler works; without a C compiler on
+    PATH, CasADi's VM, said once per process. A Ctrl-C during the compile raises
+    KeyboardInterrupt (it does not fall back to the VM)."""
     cc = c_compiler() if jit else None
+    fn = ca.Function(name, ins, outs, {"cse": True} if cc else {})
     if jit and cc is None:
         _say_no_compiler()
-        jit = False
-    if jit:
-        try:
-            return _jit_function(name, ins, outs, cc)
-        except RuntimeError as exc:  # no working C compiler: same maths on the VM
-            warnings.warn(f"JIT compilation failed, using CasADi's VM: {exc}", stacklevel=3)
-    return ca.Function(name, ins, outs)
+    if cc is None:
+        return fn
+    try:
+        return ca.external(name, str(cached_library(fn, cc)))
+    except (OSError, RuntimeError, subprocess.CalledProcessError) as exc:
+        warnings.warn(f"compiling {name} failed, using CasADi's VM: {_why(exc)}", stacklevel=2)
+        return fn
 
 
 def compile_external(fn: ca.Function,
                      flags: list[str] | tuple[str, ...] = ()) -> ca.Function | None:
-    """``fn`` generated to C, built by gcc -O3 into a shared library in a temporary folder and
-    loaded back (``casadi.external``): the whole call runs compiled, plugins included (``flags``
-    carries their include folders and static libraries). None when no compiler builds it."""
-    gcc = c_compiler()
-    if gcc is None:
+    """``fn`` generated to C, built by the C compiler (``-O3``, through the cache of
+    :func:`cached_library`) and loaded back (``casadi.external``): the whole call runs
+    compiled, plugins included (``flags`` carries their include folders and static
+    libraries). None when no compiler builds it."""
+    cc = c_compiler()
+    if cc is None:
         return None
-    folder = tempfile.mkdtemp(prefix="torqueshape_")
-    atexit.register(shutil.rmtree, folder, True)
-    name = fn.name()
-    cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-    cg.add(fn)
-    cg.generate(folder + os.sep)
-    lib = os.path.join(folder, f"lib{name}.so")
-    cmd = [gcc, "-O3", "-fPIC", "-shared", f"{name}.c", *flags, "-o", lib, "-lm"]
     try:
-        subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=folder)
-    except (OSError, subprocess.CalledProcessError) as exc:
-        warnings.warn(f"compiling {name} failed, using CasADi's VM: {exc}", stacklevel=2)
+        return ca.external(fn.name(), str(cached_library(fn, cc, flags)))
+    except (OSError, RuntimeError, subprocess.CalledProcessError) as exc:
+        warnings.warn(f"compiling {fn.name()} failed, using CasADi's VM: {_why(exc)}",
+                      stacklevel=2)
         return None
-    return ca.external(name, lib)
+
+
+def _why(exc: BaseException) -> str:
+    if isinstance(exc, subprocess.CalledProcessError):
+        return f"{exc}: {(exc.stderr or '').strip()[-400:]}"
+    return str(exc)
 
 
 class Buffered:

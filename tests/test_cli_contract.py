@@ -227,8 +227,9 @@ exec {real} "$@"
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="no C compiler")
 def test_ctrl_c_during_the_jit_compile_exits_130_and_leaves_nothing(tmp_path):
-    """CasADi compiles through system(), which ignores SIGINT in the caller: before, the Ctrl-C
-    killed the compiler only, and the run went on on CasADi's VM and exited 0."""
+    """CasADi's own JIT compiled through system(), which ignores SIGINT in the caller: the
+    Ctrl-C killed the compiler only, and the run went on on CasADi's VM and exited 0. The
+    compile cache is empty here, so the compiler does run."""
     import signal
     import time
 
@@ -237,7 +238,8 @@ def test_ctrl_c_during_the_jit_compile_exits_130_and_leaves_nothing(tmp_path):
     gcc = bin_dir / "gcc"
     gcc.write_text(_SLOW_GCC.format(started=started, real=shutil.which("gcc")))
     gcc.chmod(0o755)
-    env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}"}
+    env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
+           "TORQUESHAPE_CACHE_DIR": str(tmp_path / "cache")}
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "torqueshape.experiments.cli", "simulate",
                              "--out", str(out)], env=env, stdout=subprocess.PIPE,
@@ -251,6 +253,7 @@ def test_ctrl_c_during_the_jit_compile_exits_130_and_leaves_nothing(tmp_path):
     assert proc.returncode == EXIT_INTERRUPTED, err
     assert "interrupted" in err and "Traceback" not in err
     assert not out.exists()
+    assert not [p for p in (tmp_path / "cache").rglob("*") if p.is_file()]  # no part-library
 
 
 _CLOSED = """
