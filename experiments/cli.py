@@ -554,6 +554,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_run_commands(sub)
     _add_design_commands(sub)
+    from torqueshape.experiments.sweep_cli import add_sweep_commands
+
+    add_sweep_commands(sub, _out)
     for sp in sub.choices.values():
         sp.add_argument("--check", action="store_true",
                         help="validate every input (and --out), run nothing, write nothing; "
@@ -600,14 +603,17 @@ def _quiet_stdout() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     from torqueshape.core.outdir import OutputError
     from torqueshape.experiments.scenario import ScenarioError
+    from torqueshape.experiments.sweep_spec import SweepSpecError
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command == "sweep-report" and args.out is None:
+        args.out = args.folder  # the report goes beside the table it analyses
     args.command_line = "torqueshape " + shlex.join(sys.argv[1:] if argv is None else argv)
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         return _run(func, args)
-    except (ParameterError, ScenarioError, OperatingPointError, OutputError,
+    except (ParameterError, ScenarioError, SweepSpecError, OperatingPointError, OutputError,
             FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -53,6 +53,7 @@ __all__ = [
     "load_scenario",
     "scenario_by_name",
     "scenario_from_dict",
+    "scenario_to_dict",
     "seed_scenarios",
     "sensors_setting",
 ]
@@ -302,6 +303,31 @@ def scenario_from_dict(data: dict[str, Any], source: str = "") -> Scenario:
         controller_overrides=_overrides(_section(data, "controller", source).get(
             "parameters", {}), "controller.parameters", source),
     )
+
+
+def _toml_value(v: Any) -> Any:
+    return list(v) if isinstance(v, tuple) else v
+
+
+def scenario_to_dict(s: Scenario) -> dict[str, Any]:
+    """``s`` as a scenario file's table (:func:`scenario_from_dict` reads it back): a sweep's
+    run, re-runnable alone with ``torqueshape compare``."""
+    out: dict[str, Any] = {
+        "name": s.name, "description": s.description, "gear": s.gear, "duration_s": s.duration,
+        "initial": {"engine_speed_rpm": s.engine_speed_rpm, "contact": s.contact},
+        "request": {"points": [list(p) for p in s.request_points]},
+        "tcc": {"points": [list(p) for p in s.tcc_points]},
+        "road": {"grade_percent": s.grade_percent, "wind_mps": s.wind_speed}}
+    if s.parameter_overrides:
+        out["parameters"] = {k: _toml_value(v) for k, v in s.parameter_overrides.items()}
+    if s.metrics_window is not None:
+        out["metrics"] = {"start_s": s.metrics_window[0], "end_s": s.metrics_window[1]}
+    if s.sensors is not None:
+        out["sensors"] = s.sensors.to_dict()
+    if s.controller_overrides:
+        out["controller"] = {"parameters": {k: _toml_value(v)
+                                            for k, v in s.controller_overrides.items()}}
+    return out
 
 
 def _overrides(table: Any, key: str, source: str) -> dict[str, Any]:
