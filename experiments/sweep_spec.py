@@ -1,33 +1,34 @@
 """Sweep specifications: a parameter study in one TOML file, validated on load.
 
-```toml
-name = "smoke"
-scenarios = ["tip-in-traversal-500"]   # shipped names, or files (relative to this file)
-controllers = ["none", "mpc"]
-seed = 2026
-sensors = "production"                 # ideal | production | FILE.toml (default production)
+An example, every kind of factor once::
 
-[design]
-method = "lhs"          # grid | lhs | sobol | saltelli | morris | draws
-samples = 4             # grid: levels per continuous factor; lhs, sobol: points;
-                        # saltelli: N (N·(k+2) points); morris: trajectories (r·(k+1));
-                        # draws: trucks of the Monte Carlo draw generator
-morris_levels = 4       # morris: grid levels p
+    name = "smoke"
+    scenarios = ["tip-in-traversal-500"]   # shipped names, or files (relative to this file)
+    controllers = ["none", "mpc"]
+    seed = 2026
+    sensors = "production"                 # ideal | production | FILE.toml (default production)
 
-[design.refine]         # optional, after a morris screen: Sobol on the most influential
-method = "saltelli"
-samples = 256
-keep = 6
-metrics = ["clunk_rad_s", "shuffle_dev_p2p_m_s2"]
+    [design]
+    method = "lhs"          # grid | lhs | sobol | saltelli | morris | draws
+    samples = 4             # grid: levels per continuous factor; lhs, sobol: points;
+                            # saltelli: N (N·(k+2) points); morris: trajectories (r·(k+1));
+                            # draws: trucks of the Monte Carlo draw generator
+    morris_levels = 4       # morris: grid levels p
 
-[factors]               # each: range = [lo, hi] | scale = [lo, hi] (× nominal) | levels = [...]
-"plant.transmission.backlash_deg" = { scale = [0.7, 1.3] }
-"plant.transmission.ratios[4]" = { range = [1.4, 1.6] }
-"model.vehicle.mass" = { scale = [0.9, 1.1] }        # the controllers' own model (mismatch)
-"sensors.torque.noise_nm" = { range = [0.5, 2.0] }
-"scenario.gear" = { levels = [3, 5, 8] }             # discrete: crossed with the design
-"scenario.ramp_rate_nm_s" = { range = [250, 1000] }
-```
+    [design.refine]         # optional, after a morris screen: Sobol on the most influential
+    method = "saltelli"
+    samples = 256
+    keep = 6
+    metrics = ["clunk_rad_s", "shuffle_dev_p2p_m_s2"]
+
+    [factors]               # each: range = [lo, hi] | scale = [lo, hi] (× nominal) | levels = [...]
+    "plant.transmission.backlash_deg" = { scale = [0.7, 1.3] }
+    "plant.transmission.ratios[4]" = { range = [1.4, 1.6] }
+    "model.vehicle.mass" = { scale = [0.9, 1.1] }        # the controllers' own model (mismatch)
+    "sensors.torque.noise_nm" = { range = [0.5, 2.0] }
+    "scenario.gear" = { levels = [3, 5, 8] }             # discrete: crossed with the design
+    "scenario.ramp_rate_nm_s" = { range = [250, 1000] }
+
 
 Factor names: ``plant.GROUP.FIELD[i]`` (the truck), ``model.GROUP.FIELD[i]`` (the controllers'
 nominal model), ``sensors.PATH`` (a sensor setting), and the scenario's ``gear``,
