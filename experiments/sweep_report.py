@@ -211,6 +211,36 @@ def _indices_lines(records: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _findings_lines(records: list[dict[str, Any]], rows: list[dict[str, Any]],
+                    top: int = 3) -> list[str]:
+    """In words, per controller and metric of the last stage with indices (the first
+    scenario and level combination): what the metric spans, and the ``top`` factors that
+    drive it, with their indices."""
+    if not records:
+        return []
+    stage = list(dict.fromkeys(r["stage"] for r in records))[-1]
+    own = [r for r in records if r["stage"] == stage and r["combination"] == 0
+           and r["scenario"] == records[0]["scenario"]]
+    sobol = own[0]["method"] == "saltelli"
+    lines = [f"What drives each metric (stage `{stage}`, "
+             + ("total Sobol index ST, first order S1: the share of the metric's variance "
+                "the factor explains with its interactions, and alone):" if sobol else
+                "Morris μ*: the mean absolute change of the metric over a factor's range):"),
+             ""]
+    for ctrl in dict.fromkeys(r["controller"] for r in own):
+        for metric in dict.fromkeys(r["metric"] for r in own if r["controller"] == ctrl):
+            recs = [r for r in own if r["controller"] == ctrl and r["metric"] == metric]
+            recs.sort(key=lambda r: -_finite(r["ST"] if sobol else r["mu_star"]))
+            v = _values([r for r in rows if r["stage"] == stage], ctrl, metric)
+            span = (f" (p5–p95 {np.percentile(v, 5):.3g}–{np.percentile(v, 95):.3g})"
+                    if v.size else "")
+            drivers = ", ".join(
+                f"`{r['factor']}` " + (f"(ST {r['ST']:.2f}, S1 {r['S1']:.2f})" if sobol
+                                       else f"(μ* {r['mu_star']:.3g})") for r in recs[:top])
+            lines.append(f"- `{ctrl}`, {metric}{span}: {drivers}")
+    return [*lines, ""]
+
+
 def _finite(v: float) -> float:
     return v if math.isfinite(v) else -math.inf
 
@@ -230,7 +260,8 @@ def summary_markdown(info: dict[str, Any], rows: list[dict[str, Any]],
                                      for k, v in info["stages"].items()),
              f"- runs: {len(rows)}; failed: {len(failed)}; stalled: {len(stalled)}",
              "", "## Distributions", "", *percentile_table(rows, metrics), "",
-             "`ecdf.png` draws them.", "", "## Sensitivity", "", *_indices_lines(records)]
+             "`ecdf.png` draws them.", "", "## Sensitivity", "",
+             *_findings_lines(records, rows), *_indices_lines(records)]
     if failed:
         lines += ["## Failed runs", "", "| run | error |", "|---|---|",
                   *(f"| `{r['run_id']}` | {str(r.get('error', '')).replace('|', '/')} |"
