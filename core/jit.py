@@ -16,8 +16,10 @@ import functools
 import hashlib
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
+import time
 import uuid
 import warnings
 from pathlib import Path
@@ -67,11 +69,36 @@ def cache_dir() -> Path:
 def _compiler_identity(cc: str) -> str:
     """The compiler's real path and the first line of its ``--version`` (a cache key part)."""
     try:
-        version = subprocess.run([cc, "--version"], capture_output=True, text=True,
-                                 timeout=30, check=False).stdout.partition("\n")[0]
+        version = _run([cc, "--version"], timeout=30).stdout.partition("\n")[0]
     except (OSError, subprocess.TimeoutExpired):
         version = "?"
     return f"{os.path.realpath(cc)} {version}"
+
+
+def _run(cmd: list[str], cwd: str | None = None,
+         timeout: float | None = None) -> subprocess.CompletedProcess:
+    """``cmd``'s output, waited for in short slices: a SIGINT that the kernel hands to another
+    of this process's threads (OpenBLAS keeps some) leaves the main thread blocked in a single
+    long wait until the child ends; in slices, the KeyboardInterrupt is raised at once. The
+    child is killed when anything interrupts the wait; a child ended by SIGINT (the terminal's
+    Ctrl-C reaches the whole process group) is a KeyboardInterrupt too."""
+    deadline = None if timeout is None else time.monotonic() + timeout
+    with subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          text=True) as proc:
+        try:
+            while True:
+                try:
+                    out, err = proc.communicate(timeout=0.1)
+                    break
+                except subprocess.TimeoutExpired:
+                    if deadline is not None and time.monotonic() > deadline:
+                        raise
+        except BaseException:
+            proc.kill()
+            raise
+    if proc.returncode == -signal.SIGINT:
+        raise KeyboardInterrupt(f"interrupted while running {cmd[0]}")
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
 def _c_source(fn: ca.Function) -> str:
@@ -99,7 +126,7 @@ def cached_library(fn: ca.Function, cc: str, flags: list[str] | tuple[str, ...] 
     name, then ``os.replace``): processes that compile the same key at once each leave a
     whole library, and a reader never loads a half-written one. Raises
     ``subprocess.CalledProcessError`` or ``OSError`` when the compile fails; a Ctrl-C stops
-    the compiler and raises KeyboardInterrupt, leaving nothing."""
+    the compiler and raises KeyboardInterrupt, leaving nothing (:func:`_run`)."""
     source = _c_source(fn)
     key = cache_key(source, cc, [*_OPT_FLAGS, *flags])
     lib = cache_dir() / f"{fn.name()}-{key[:40]}.so"
@@ -111,8 +138,11 @@ def cached_library(fn: ca.Function, cc: str, flags: list[str] | tuple[str, ...] 
         src.write_text(source)
         part = lib.parent / f".{lib.name}.{uuid.uuid4().hex}.part"
         try:
-            subprocess.run([cc, *_OPT_FLAGS, str(src), *flags, "-o", str(part), "-lm"], check=True,
-                           capture_output=True, text=True, cwd=folder)
+            cmd = [cc, *_OPT_FLAGS, str(src), *flags, "-o", str(part), "-lm"]
+            done = _run(cmd, cwd=folder)
+            if done.returncode:
+                raise subprocess.CalledProcessError(done.returncode, cmd, done.stdout,
+                                                    done.stderr)
             os.replace(part, lib)
         finally:
             with contextlib.suppress(FileNotFoundError):

@@ -167,20 +167,33 @@ def _lost(chunk: list[Unit], exc: BaseException) -> list[dict[str, Any]]:
             for u in chunk for c in u.controllers]
 
 
-def _run_units(client, units: list[Unit], journal: Journal, evaluator, progress) -> None:
-    from distributed import as_completed
+def _finished(pending: set, timeout: float = 0.5) -> tuple[set, set]:
+    """(done, still pending), waited for in slices: a Ctrl-C handed to another thread than
+    the main one is raised within one slice, not at the next chunk's end."""
+    from distributed import wait
 
+    try:
+        done, rest = wait(pending, timeout=timeout, return_when="FIRST_COMPLETED")
+    except TimeoutError:
+        return set(), pending
+    return set(done), set(rest)
+
+
+def _run_units(client, units: list[Unit], journal: Journal, evaluator, progress) -> None:
     workers = max(1, len(client.scheduler_info().get("workers", {})))
     analytic = units and units[0].evaluate != "closed-loop"
     chunks = chunked(units, workers, MAX_CHUNK_ANALYTIC if analytic else MAX_CHUNK)
     futures = {client.submit(run_chunk, c, evaluator, pure=False): c for c in chunks}
-    for future in as_completed(futures):
-        try:
-            rows = future.result()
-        except Exception as exc:  # the chunk killed its workers: recorded, the sweep goes on
-            rows = _lost(futures[future], exc)
-        journal.record(rows)
-        progress(rows)
+    pending = set(futures)
+    while pending:
+        done, pending = _finished(pending)
+        for future in done:
+            try:
+                rows = future.result()
+            except Exception as exc:  # the chunk killed its workers: recorded, it goes on
+                rows = _lost(futures[future], exc)
+            journal.record(rows)
+            progress(rows)
 
 
 def _stage(client, spec: SweepSpec, points: list[Point], journal: Journal, version: str,

@@ -241,6 +241,10 @@ def _findings_lines(records: list[dict[str, Any]], rows: list[dict[str, Any]],
     return [*lines, ""]
 
 
+def _short(v: Any) -> str:
+    return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+
 def _finite(v: float) -> float:
     return v if math.isfinite(v) else -math.inf
 
@@ -266,11 +270,15 @@ def summary_markdown(info: dict[str, Any], rows: list[dict[str, Any]],
         lines += ["## Failed runs", "", "| run | error |", "|---|---|",
                   *(f"| `{r['run_id']}` | {str(r.get('error', '')).replace('|', '/')} |"
                     for r in failed[:50]), ""]
-    lines += ["## Worst runs", "", "| controller | metric | value | run | re-run |",
-              "|---|---|---|---|---|"]
+    names = [f["name"] for f in info["factors"]] + sorted(
+        {k for r in rows for k in r if k.startswith("draw.")})
+    lines += ["## Worst runs", "", "| controller | metric | value | run | factors | re-run |",
+              "|---|---|---|---|---|---|"]
     for metric, r, cmd in worst:
+        values = ", ".join(f"{n.rsplit('.', 1)[-1]} {_short(r.get(n))}" for n in names
+                           if r.get(n) is not None)
         lines.append(f"| {r['controller']} | {metric} | {r[metric]:.4g} | `{r['run_id']}` | "
-                     f"{cmd} |")
+                     f"{values} | {cmd} |")
     return "\n".join(lines) + "\n"
 
 
