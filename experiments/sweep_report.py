@@ -306,7 +306,7 @@ def write_analysis(out: Path, spec: SweepSpec, info: dict[str, Any],
     atomic_write_text(out / "summary.md", summary_markdown(info, rows, records, worst, header))
     buf = io.StringIO()
     if records:
-        w = csv.DictWriter(buf, fieldnames=list(records[0]), lineterminator="\n")
+        w = csv.DictWriter(buf, fieldnames=_columns(records), lineterminator="\n")
         w.writeheader()
         w.writerows(records)
     atomic_write_text(out / "sensitivity.csv", buf.getvalue())

@@ -16,6 +16,10 @@ commit that produced it:
   ``none`` on the same truck (``summary.md``, ``draws.csv``, ``monte-carlo.png``; about 25
   minutes);
 - ``reproduce/``: the seed's Chapter 3 claims (``report.md``, figures);
+- ``sweeps/robustness/``, ``sweeps/sensitivity/``: the shipped sweeps (``sweeps/*.toml``):
+  the table (``runs.parquet``, ``runs.csv``), ``summary.md`` with the percentiles, the Sobol
+  or Morris indices and what drives clunk and shuffle, ``ecdf.png``, ``sensitivity.png``
+  (each journal is started afresh, and not kept; about 15 and 35 minutes);
 - ``pid-design.md``: the PID's gains and margins in every gear.
 """
 
@@ -23,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import shutil
 import sys
 from pathlib import Path
 
@@ -47,6 +52,8 @@ RUNS = [
     ["limits", *LIMITS_TIP_OUTS, "--out", "reports/limits/tip-outs"],
     ["monte-carlo", "--draws", "200", "--out", "reports/monte-carlo"],
     ["reproduce", "--out", "reports/reproduce"],
+    ["sweep", "sweeps/robustness.toml", "--out", "reports/sweeps/robustness"],
+    ["sweep", "sweeps/sensitivity.toml", "--out", "reports/sweeps/sensitivity"],
 ]
 
 
@@ -56,6 +63,8 @@ def main() -> int:
         return 2
     for argv in RUNS:
         print("torqueshape " + " ".join(argv), flush=True)
+        if argv[0] == "sweep":  # a fresh sweep, not a resumed one
+            shutil.rmtree(Path(argv[-1]) / "journal", ignore_errors=True)
         if cli(argv) not in (0, 1):  # reproduce exits 1 while a claim fails
             return 1
     buf = io.StringIO()

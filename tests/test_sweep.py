@@ -317,3 +317,31 @@ def test_the_smoke_sweep_runs_reports_and_reruns_its_worst_run(tmp_path, capsys)
     assert main(["sweep-report", str(out), "--out", str(tmp_path / "report")]) == 0
     redo = (tmp_path / "report" / "summary.md").read_text()
     assert redo.split("\n", 3)[3] == text.split("\n", 3)[3]
+
+
+def test_a_morris_screen_then_sobol_on_the_kept_factors_through_the_command(tmp_path, capsys):
+    """The two-stage design end to end: the screen keeps x1 and x2 (x3 acts only through
+    x1), the refine stage holds x3 at its nominal, and both stages' indices reach the
+    outputs."""
+    spec = tmp_path / "two.toml"
+    spec.write_text('name = "two"\nevaluate = "ishigami"\nseed = 5\n[design]\n'
+                    'method = "morris"\nsamples = 40\n[design.refine]\nmethod = "saltelli"\n'
+                    'samples = 256\nkeep = 2\nmetrics = ["y"]\n[factors]\n'
+                    + "".join(f'x{i} = {{ range = [-3.141592653589793, 3.141592653589793] }}\n'
+                              for i in (1, 2, 3)))
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec), "--out", str(out), "--workers", "2"]) == 0
+    info = json.loads((out / "sweep.json").read_text())
+    assert info["stages"]["refine"]["factors"] == ["x1", "x2"]
+    rows = _rows(out)
+    refine = [r for r in rows if r["stage"] == "refine"]
+    assert len(refine) == 256 * 4 and {r["x3"] for r in refine} == {0.0}
+    import csv
+
+    with (out / "sensitivity.csv").open() as fh:
+        recs = list(csv.DictReader(fh))
+    assert {r["method"] for r in recs} == {"morris", "saltelli"}
+    s1 = {r["factor"]: float(r["S1"]) for r in recs if r["method"] == "saltelli"}
+    # with x3 fixed at 0: y = sin x1 + 7 sin² x2, V1 = 1/2, V2 = 49/8, so S1 = 0.075, 0.925
+    assert s1 == pytest.approx({"x1": 0.075, "x2": 0.925}, abs=0.08)
+    assert "What drives each metric (stage `refine`" in (out / "summary.md").read_text()
