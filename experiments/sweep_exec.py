@@ -30,14 +30,14 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from torqueshape.core.atomic import atomic_write_text
 from torqueshape.core.outdir import OutputError
 from torqueshape.experiments.sweep_design import Point, design_points
-from torqueshape.experiments.sweep_runs import Unit, evaluate_unit, run_id
+from torqueshape.experiments.sweep_runs import Unit, evaluate_unit, point_scenario, run_id
 from torqueshape.experiments.sweep_spec import SweepSpec
 
 __all__ = ["JOURNAL", "Journal", "JournalError", "SweepProgress", "SweepResult", "chunked",
@@ -246,8 +246,6 @@ def run_sweep(spec: SweepSpec, out: Path, client, version: str,
 
 def run_scenario(spec: SweepSpec, row: dict[str, Any]):
     """The scenario a row ran on (its factors applied), to re-run it alone."""
-    from torqueshape.experiments.sweep_runs import point_scenario
-
     draw = None
     if spec.design.method == "draws" and row["stage"] == "main":
         from torqueshape.experiments.draws import draws
@@ -259,8 +257,6 @@ def run_scenario(spec: SweepSpec, row: dict[str, Any]):
                 spec.sensors, spec.seed)
     s = point_scenario(spec.scenarios[j], spec.factors, values, spec.sensors, unit.sensor_seed,
                        draw)
-    from dataclasses import replace
-
     return replace(s, name=f"{spec.name}-{row['run_id']}".replace(":", "-"))
 
 

@@ -71,3 +71,20 @@ def _fresh_caches_under_mutmut():
                     if callable(getattr(value, "cache_clear", None)):
                         value.cache_clear()
     yield
+
+
+#: Runs the command line with Python's own SIGINT handler (KeyboardInterrupt) installed.
+_INTERRUPTIBLE = ("import runpy, signal, sys; signal.signal(signal.SIGINT, "
+                  "signal.default_int_handler); sys.argv = ['torqueshape', *sys.argv[1:]]; "
+                  "runpy.run_module('torqueshape.experiments.cli', run_name='__main__')")
+
+
+def interruptible_cli(*args: str) -> list[str]:
+    """The argv of a ``torqueshape`` child that a test interrupts with SIGINT, the signal
+    handled as in a terminal's foreground process. A test run started in the background of a
+    shell without job control (``cmd &``) inherits SIGINT ignored, and so would its children:
+    a Ctrl-C could not reach them, as on a terminal it would. (Handled, not ignored, the
+    signal is back to its default in the child's own children: the compiler, the workers.)"""
+    import sys
+
+    return [sys.executable, "-c", _INTERRUPTIBLE, *args]

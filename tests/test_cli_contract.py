@@ -15,6 +15,8 @@ import pytest
 from torqueshape.experiments import cli
 from torqueshape.experiments.cli import EXIT_BAD_INPUT, EXIT_CLOSED_PIPE, EXIT_INTERRUPTED, main
 
+from conftest import interruptible_cli
+
 #: A short scenario, quick to run closed loop.
 SHORT = '''name = "{name}"
 gear = 5
@@ -241,9 +243,9 @@ def test_ctrl_c_during_the_jit_compile_exits_130_and_leaves_nothing(tmp_path):
     env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
            "TORQUESHAPE_CACHE_DIR": str(tmp_path / "cache")}
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "torqueshape.experiments.cli", "simulate",
-                             "--out", str(out)], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(interruptible_cli("simulate", "--out", str(out)), env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     deadline = time.monotonic() + 120
     while not started.exists() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.1)

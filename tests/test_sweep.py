@@ -25,6 +25,8 @@ from torqueshape.experiments.sweep_exec import Journal, dask_client, run_sweep, 
 from torqueshape.experiments.sweep_runs import TIMING_COLUMNS, Unit, evaluate_unit, point_scenario
 from torqueshape.experiments.sweep_spec import SweepSpecError, sweep_spec_from_dict
 
+from conftest import interruptible_cli
+
 pytest.importorskip("distributed")
 pytest.importorskip("SALib")
 cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the test evaluators, to workers
@@ -247,8 +249,8 @@ samples = 6
 
 
 def _sweep(spec: Path, out: Path, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "torqueshape.experiments.cli", "sweep",
-                             str(spec), "--out", str(out), "--workers", "2"],
+    return subprocess.Popen(interruptible_cli("sweep", str(spec), "--out", str(out),
+                                              "--workers", "2"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
