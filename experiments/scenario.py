@@ -142,6 +142,11 @@ class Scenario:
         own ``[controller.parameters]`` still win)."""
         return _replace(self, controller_overrides=_flat(base) | self.controller_overrides)
 
+    def with_model(self, model: DrivelineParams) -> Scenario:
+        """The same scenario with exactly ``model`` as the controllers' own model (its
+        ``[controller.parameters]`` replaced), the truck left as it is."""
+        return _replace(self, controller_overrides=_flat(model))
+
     def request_change_time(self) -> float:
         """First time the request leaves its initial value [s]."""
         t, v = np.array(self.request_points).T

@@ -37,7 +37,13 @@ from typing import Any
 from torqueshape.core.atomic import atomic_write_text
 from torqueshape.core.outdir import OutputError
 from torqueshape.experiments.sweep_design import Point, design_points
-from torqueshape.experiments.sweep_runs import Unit, evaluate_unit, point_scenario, run_id
+from torqueshape.experiments.sweep_runs import (
+    Unit,
+    evaluate_unit,
+    point_scenario,
+    run_id,
+    run_row,
+)
 from torqueshape.experiments.sweep_spec import SweepSpec
 
 __all__ = ["JOURNAL", "Journal", "JournalError", "SweepProgress", "SweepResult", "chunked",
@@ -160,10 +166,8 @@ def run_chunk(units: list[Unit], evaluator: Callable[[Unit], list[dict]] = evalu
 
 def _lost(chunk: list[Unit], exc: BaseException) -> list[dict[str, Any]]:
     """A chunk the cluster could not run (every worker it went to died): failed rows."""
-    return [{"run_id": run_id(u.stage, u.point, u.scenario_index, c), "stage": u.stage,
-             "point": u.point, "scenario": u.scenario.name if u.scenario else "",
-             "controller": c, **u.values, "seed": u.seed, "version": u.version,
-             "failed": True, "error": f"{type(exc).__name__}: {exc}", "run_time_s": math.nan}
+    return [run_row(u, c) | {"failed": True, "error": f"{type(exc).__name__}: {exc}",
+                             "run_time_s": math.nan}
             for u in chunk for c in u.controllers]
 
 

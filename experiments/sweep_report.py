@@ -42,6 +42,17 @@ def _columns(rows: list[dict[str, Any]]) -> list[str]:
     return list(dict.fromkeys(k for r in rows for k in r))
 
 
+def _csv_text(rows: list[dict[str, Any]]) -> str:
+    """Every row under every column (absent: empty); nothing for no rows."""
+    if not rows:
+        return ""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=_columns(rows), restval="", lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue()
+
+
 def write_table(out: Path, rows: list[dict[str, Any]]) -> None:
     """``runs.parquet`` and ``runs.csv``, every row with every column (absent: null)."""
     import pyarrow as pa
@@ -50,11 +61,7 @@ def write_table(out: Path, rows: list[dict[str, Any]]) -> None:
     cols = _columns(rows)
     table = pa.Table.from_pylist([{c: r.get(c) for c in cols} for r in rows])
     atomic_write(out / "runs.parquet", lambda tmp: pq.write_table(table, tmp))
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
-    w.writeheader()
-    w.writerows({c: r.get(c, "") for c in cols} for r in rows)
-    atomic_write_text(out / "runs.csv", buf.getvalue())
+    atomic_write_text(out / "runs.csv", _csv_text(rows))
 
 
 def spec_description(spec: SweepSpec, stages: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -304,12 +311,7 @@ def write_analysis(out: Path, spec: SweepSpec, info: dict[str, Any],
             cmd = f"`torqueshape compare worst/{name} --controllers {r['controller']} --out DIR`"
         worst.append((metric, r, cmd))
     atomic_write_text(out / "summary.md", summary_markdown(info, rows, records, worst, header))
-    buf = io.StringIO()
-    if records:
-        w = csv.DictWriter(buf, fieldnames=_columns(records), lineterminator="\n")
-        w.writeheader()
-        w.writerows(records)
-    atomic_write_text(out / "sensitivity.csv", buf.getvalue())
+    atomic_write_text(out / "sensitivity.csv", _csv_text(records))
     atomic_write_text(out / "sensitivity.json", json.dumps(records, indent=1,
                                                            allow_nan=True) + "\n")
     present = tuple(m for m in metrics if any(m in r for r in rows))

@@ -31,7 +31,8 @@ from torqueshape.experiments.scenario import Scenario, sensors_setting
 from torqueshape.plant.parameters import DrivelineParams, validate_gear
 from torqueshape.plant.sensors import SensorSettings
 
-__all__ = ["TIMING_COLUMNS", "Unit", "evaluate_unit", "ishigami", "point_scenario", "run_id"]
+__all__ = ["TIMING_COLUMNS", "Unit", "evaluate_unit", "ishigami", "point_scenario", "run_id",
+           "run_row"]
 
 #: Columns that measure the machine, not the truck: left out when two sweeps are compared.
 TIMING_COLUMNS = ("run_time_s",)
@@ -65,10 +66,6 @@ def _param(params: DrivelineParams, dotted: str, value: float, relative: bool,
     if isinstance(current, tuple):
         raise ParameterError(name, value, f"an index: {dotted}[i]")
     return params.with_overrides({f"{group}.{fname}": current * value if relative else value})
-
-
-def _flat(params: DrivelineParams) -> dict[str, Any]:
-    return {f"{g}.{k}": v for g, fs in params.to_dict().items() for k, v in fs.items()}
 
 
 def _sensors(base: SensorSettings, items: dict[str, Any], seed: int) -> SensorSettings:
@@ -145,7 +142,7 @@ def point_scenario(base: Scenario, factors, values: dict[str, Any], sensors: str
         model = s.controller_params()
         for rest, v in groups["model"].items():
             model = _param(model, rest, v, by_name[f"model.{rest}"].relative, f"model.{rest}")
-        s = replace(s, controller_overrides=_flat(model))
+        s = s.with_model(model)
     if groups["sensors"]:
         s = replace(s, sensors=_sensors(s.sensors, groups["sensors"], s.sensors.seed))
     return _scenario_fields(s, groups["scenario"])
@@ -184,7 +181,9 @@ def ishigami(x1: float, x2: float, x3: float, a: float = 7.0, b: float = 0.1) ->
     return math.sin(x1) + a * math.sin(x2) ** 2 + b * x3**4 * math.sin(x1)
 
 
-def _base_row(unit: Unit, controller: str) -> dict[str, Any]:
+def run_row(unit: Unit, controller: str) -> dict[str, Any]:
+    """The columns of ``controller``'s row on ``unit`` before it runs: its id, the factors,
+    the seeds, the version."""
     return {"run_id": run_id(unit.stage, unit.point, unit.scenario_index, controller),
             "stage": unit.stage, "point": unit.point,
             "scenario": unit.scenario.name if unit.scenario else "", "controller": controller,
@@ -207,7 +206,7 @@ def _closed_loop_rows(unit: Unit) -> list[dict[str, Any]]:
     from torqueshape.experiments.deviation import ideal_reference
 
     start = time.perf_counter()
-    rows = [_base_row(unit, c) for c in unit.controllers]
+    rows = [run_row(unit, c) for c in unit.controllers]
     try:
         s = point_scenario(unit.scenario, unit.factors, unit.values, unit.sensors,
                            unit.sensor_seed, unit.draw)
@@ -233,7 +232,7 @@ def evaluate_unit(unit: Unit) -> list[dict[str, Any]]:
     failure: the row has ``failed = True`` and the error."""
     if unit.evaluate == "ishigami":
         t = time.perf_counter()
-        row = _base_row(unit, "ishigami")
+        row = run_row(unit, "ishigami")
         try:
             row |= {"y": ishigami(*(unit.values[k] for k in ("x1", "x2", "x3"))),
                     "failed": False, "error": ""}
