@@ -39,7 +39,7 @@ from torqueshape.core.settings import Settings, number, positive
 __all__ = ["C_SOURCE", "MAX_WINDOW", "MonitorSettings", "Monitored", "TorqueMonitor"]
 
 #: The C implementation of the same law.
-C_SOURCE = Path(__file__).with_name("torque_monitor.c")
+C_SOURCE = Path(__file__).parent / "c" / "torque_monitor.c"
 #: The longest window, in periods, the C state holds (TS_MONITOR_MAX_WINDOW there).
 MAX_WINDOW = 512
 

@@ -1,27 +1,25 @@
-"""C code for one MPC step of one gear: the model, the condensing and the QP solver, generated
-by CasADi from the same symbolic Function the Python controller evaluates.
+"""C for the MPC as an ECU component: one module for every gear (``torqueshape mpc-codegen``).
 
-The generated function ``torqueshape_mpc_step(z0, plan, request, last) → (commands, modes,
-solves)`` has the gear's matrices and the settings baked in as constants:
+The module (``controllers/c/ts_mpc.c``, its interface ``ts_mpc.h``) runs one period of
+:class:`torqueshape.controllers.mpc.LinearMpc` from the estimator's output on: the reference
+shaping (preview, the torque signal's offset, the rise after a closure), the contact
+disturbance estimate, the settled dead band, the departure seed and mode schedule with the
+condensed QP (:mod:`torqueshape.controllers.mpc_qp`, generated here by CasADi as
+``ts_mpc_qp``, its model an input), DAQP's solve from the previous active set with an
+iteration cap, and the torque monitor (:mod:`torqueshape.controllers.monitor`). What this
+module writes:
 
-- ``z0`` (nz): ω_engine [rad/s], ω_wheel·i [rad/s], lash angle [rad], delivered torque [N·m],
-  then the commands still in the engine delay, newest first [N·m];
-- ``plan`` (N): the previous ``commands`` shifted by one (last repeated) [N·m];
-- ``request`` (N): the tracked request over the horizon [N·m] — the driver's, extrapolated and
-  rise-shaped after a closure (``torqueshape.controllers.mpc.LinearMpc.tracked_request``, a few
-  lines the
-  ECU wrapper carries); ``last``: the previous command;
-- ``commands`` (N): the plan, apply ``commands[0]``; ``modes`` (N+1): the mode schedule
-  (+2 positive contact, +1 final drive's sub-gap, −1 transmission's, −2 negative contact);
-  ``solves``: QPs solved.
+- ``ts_mpc_qp.c``: the QP data (H, g, Aᵀ dense; bounds; schedule) of
+  :func:`qp_data_function` with the departure seed, one Function for every gear;
+- ``ts_mpc_tables.h``: per gear the four modes' (A, B, f), the QP's parameter vector, the
+  engine's range and the lumped inertias; ``ts_mpc_config.h``: sizes and settings;
+- the fixed sources beside this module (``c/``): the driver, the monitor, DAQP's sources
+  (vendored from its sdist, MIT) and the header that renames them under ``ts_``;
+- ``main.c`` (a recorded tip-in from CSV to commands), ``Makefile``, ``CMakeLists.txt``,
+  ``ts_mpc.json`` (the layout) and ``README.md`` (calling it from a 10 ms task, Simulink).
 
-QP solver: ``daqp``, the Python controller's own: the generated C includes ``<daqp/api.h>`` and
-links DAQP's static library, both copied from the CasADi wheel into the output folder (DAQP is
-MIT-licensed), so the folder builds on its own with the gcc line in the JSON. It returns the
-Python step's command exactly on the seed tip-in's recorded states (tests/test_mpc_codegen.py).
-A failed solve makes the C function return non-zero: the caller falls back, as the harness does.
-(CasADi's self-contained ``qrqp`` is not offered: on the same 200 states it reported failure on
-14 and returned a command 3.6% off on one more.)
+Everything compiles as one translation unit with any C99 compiler, in double or (``-DTS_MPC_FLOAT``)
+float. ``max_solves`` > 1 (re-posing the QP on its own schedule) is not in the C module.
 """
 
 from __future__ import annotations
@@ -35,141 +33,272 @@ from dataclasses import asdict, replace
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
+from torqueshape.controllers.monitor import MonitorSettings
 from torqueshape.controllers.mpc import (
+    RISE_RATE_FLOOR,
     MpcProblem,
     MpcSettings,
+    _departure_plan,
     build_problem,
-    daqp_files,
-    step_function,
 )
-from torqueshape.controllers.mpc_qp import MODE_ORDER
+from torqueshape.controllers.mpc_qp import (
+    MODE_ORDER,
+    PARAMETERS,
+    QP_INPUTS,
+    QpShape,
+    qp_data_function,
+    schedule_function,
+)
 from torqueshape.core.errors import ParameterError
 from torqueshape.core.jit import c_compiler
-from torqueshape.plant.parameters import DrivelineParams, validate_gear
+from torqueshape.plant.parameters import FORWARD_GEARS, REVERSE, DrivelineParams
 
 __all__ = [
-    "CODEGEN_SOLVERS",
-    "FUNCTION_NAME",
+    "C_DIR",
+    "FIXED_SOURCES",
+    "MODULE",
     "build_command",
     "compile_shared",
+    "gear_code",
     "generate",
-    "step_for_gear",
+    "module_shape",
+    "qp_function",
 ]
 
-CODEGEN_SOLVERS = ("daqp",)
-FUNCTION_NAME = "torqueshape_mpc_step"
+#: The fixed C sources shipped with the package.
+C_DIR = Path(__file__).parent / "c"
+MODULE = "ts_mpc"
+FIXED_SOURCES = ("ts_mpc.c", "ts_mpc.h", "torque_monitor.c", "torque_monitor.h",
+                 "daqp_names.h", "main.c", "Makefile", "CMakeLists.txt", "README.md")
 
 
-def step_for_gear(settings: MpcSettings, params: DrivelineParams, gear,
-                  sample_time: float = 0.01) -> tuple[ca.Function, MpcProblem]:
-    """The step with the gear's model and the settings as constants. Inputs: the state, the
-    plan, the tracked request, the last command, and the offsets added to the positive and
-    negative contact modes' affine terms (the disturbance estimate the caller applies, zero
-    for the nominal model: ``LinearMpc.model_with_disturbance``, ``recorded_offsets``)."""
-    problem = build_problem(settings, params, gear, sample_time)
-    generic = step_function(problem.shape, settings.solver, False, settings.max_solves,
-                            settings.seed_departure)
-    N, nz = problem.shape.horizon, problem.shape.n_state
-    z0, plan = ca.MX.sym("z0", nz), ca.MX.sym("plan", N)
-    request, last = ca.MX.sym("request", N), ca.MX.sym("last")
-    offsets = {side: ca.MX.sym(f"offset_{side}", nz) for side in ("positive", "negative")}
-    consts = [ca.DM(m) for m in problem.model]
-    k = 2 * len(MODE_ORDER)
-    for side, off in offsets.items():
-        consts[k + MODE_ORDER.index(side)] = consts[k + MODE_ORDER.index(side)] + off
-    commands, modes, solves = generic(z0, plan, request, last, *consts, ca.DM(problem.p))
-    names = ["z0", "plan", "request", "last", "offset_positive", "offset_negative"]
-    fn = ca.Function(FUNCTION_NAME, [z0, plan, request, last, *offsets.values()],
-                     [commands, modes, solves], names, ["commands", "modes", "solves"])
-    return fn, problem
+def gear_code(gear: int | str) -> int:
+    """The C module's gear input: 1 … 10, −1 for reverse."""
+    return -1 if gear == REVERSE else int(gear)
 
 
-def _daqp_files() -> tuple[Path, Path]:
-    files = daqp_files()
-    if files is None:
-        raise RuntimeError(f"DAQP's headers or static library are missing from "
-                           f"{Path(ca.__file__).parent}")
-    return files
+def module_shape(problems: list[MpcProblem]) -> QpShape:
+    """One QP shape for every gear: the union of the gears' A patterns (sizes must agree)."""
+    first = problems[0].shape
+    pattern: set[tuple[int, int]] = set()
+    for pr in problems:
+        s = pr.shape
+        if (s.horizon, s.n_state, s.lash_index, s.torque_index, s.delay_steps) != (
+                first.horizon, first.n_state, first.lash_index, first.torque_index,
+                first.delay_steps):
+            raise ValueError("the gears' reduced models differ in size: one module cannot "
+                             "hold them")
+        pattern |= set(s.a_pattern)
+    ordered = tuple(sorted(pattern, key=lambda rc: (rc[1], rc[0])))
+    return replace(first, a_pattern=ordered)
 
 
-def build_command(solver: str, c_name: str, library: str) -> list[str]:
-    """The gcc line that builds the generated folder into a shared library (run inside it)."""
-    extra = ["-I.", "libdaqpstat.a"] if solver == "daqp" else []
-    return ["gcc", "-O2", "-fPIC", "-shared", c_name, *extra, "-o", library, "-lm"]
+def qp_function(shape: QpShape, seed_departure: bool = True) -> ca.Function:
+    """``ts_mpc_qp``: (z0, plan, request, last, A/B/f per mode, p) → (H, g, Aᵀ, lba, uba,
+    lbx, ubx, modes): the QP data of :func:`qp_data_function` posed on the departure seed's
+    plan (:func:`torqueshape.controllers.mpc._departure_plan`), H and Aᵀ dense column-major
+    (so A row-major, as DAQP reads it)."""
+    data = qp_data_function(shape, False)
+    schedule = schedule_function(shape, False)
+    ins = data.mx_in()
+    z0, plan, request, last = ins[:4]
+    model, p = ins[4:-1], ins[-1]
+    if seed_departure:
+        plan = _departure_plan(schedule, z0, plan, request, last, model, p, shape.horizon)
+    H, g, A, lba, uba, lbx, ubx, modes = data(z0, plan, *ins[2:])
+    outs = [ca.densify(H), g, ca.densify(A.T), lba, uba, lbx, ubx, modes]
+    return ca.Function(f"{MODULE}_qp", ins, outs, list(QP_INPUTS),
+                       ["h", "g", "a_t", "lba", "uba", "lbx", "ubx", "modes"])
 
 
-def generate(out: Path, gear, *, solver: str = "daqp", settings: MpcSettings | None = None,
-             params: DrivelineParams | None = None, sample_time: float = 0.01) -> list[Path]:
-    """Write ``torqueshape_mpc_step.c``/``.h`` and ``torqueshape_mpc_step.json`` into ``out``
-    (with DAQP: also ``daqp/*.h`` and ``libdaqpstat.a``).
+def _c_array(values) -> str:
+    return "{" + ", ".join(repr(float(v)) for v in np.ravel(values)) + "}"
 
-    Written to a temporary folder first and moved in file by file, so a failure leaves no
-    half-written output."""
-    if solver not in CODEGEN_SOLVERS:
-        raise ParameterError("solver", solver, f"one of {', '.join(CODEGEN_SOLVERS)} "
-                             "(code generation)")
+
+def _tables(problems: list[MpcProblem], gears: list) -> str:
+    """``ts_mpc_tables.h``: A column-major, as the generated function reads its inputs."""
+    rows = []
+    for gear, pr in zip(gears, problems, strict=True):
+        model = pr.model
+        A = [np.asarray(model[i]).ravel(order="F") for i in range(4)]
+        B = [np.asarray(model[4 + i]).ravel() for i in range(4)]
+        f = [np.asarray(model[8 + i]).ravel() for i in range(4)]
+        L = pr.lumped
+        rows.append(
+            f"    {{ /* gear {gear} */\n"
+            f"        {{{', '.join(_c_array(a) for a in A)}}},\n"
+            f"        {{{', '.join(_c_array(b) for b in B)}}},\n"
+            f"        {{{', '.join(_c_array(x) for x in f)}}},\n"
+            f"        {_c_array(pr.p)},\n"
+            f"        {L.motoring_torque!r}, {L.max_torque!r}, {L.half_gap!r}, "
+            f"{L.sub_gap_flank!r}, {L.inertia_engine!r}, {L.inertia_wheel!r}}}")
+    codes = ", ".join(str(gear_code(g)) for g in gears)
+    return (
+        "/* Per gear: the four modes' A (column-major), B, f in the order positive, "
+        "gap_final_drive,\n * gap_transmission, negative; the QP's parameters "
+        f"({', '.join(PARAMETERS)});\n * the engine's range [N.m], half gap and sub-gap flank "
+        "[rad], lumped inertias [kg.m^2]. Generated. */\n"
+        "typedef struct {\n"
+        "    ts_real A[4][TS_MPC_NZ * TS_MPC_NZ], B[4][TS_MPC_NZ], f[4][TS_MPC_NZ];\n"
+        f"    ts_real p[{len(PARAMETERS)}];\n"
+        "    ts_real torque_min, torque_max, half_gap, flank, inertia_engine, inertia_wheel;\n"
+        "} ts_mpc_gear_table;\n\n"
+        f"static const int ts_mpc_gear_codes[TS_MPC_NGEARS] = {{{codes}}};\n\n"
+        "static const ts_mpc_gear_table ts_mpc_tables[TS_MPC_NGEARS] = {\n"
+        + ",\n".join(rows) + "\n};\n")
+
+
+def _config(fn: ca.Function, shape: QpShape, settings: MpcSettings, monitor: MonitorSettings,
+            sample_time: float, n_gears: int, max_iterations: int) -> str:
+    N = shape.horizon
+    window = monitor.window(sample_time)
+    tau = settings.disturbance_time_constant
+    gain = min(1.0, sample_time / tau) if tau > 0 else 0.0
+    nv, nc = 2 * N, 3 * N
+    # DAQP's workspace, generously: M (nc × nv), R⁻¹, L and D of the working set, vectors
+    arena = 8 * (nc * nv + nv * nv + (nv + 2) ** 2 + 40 * (nv + nc)) + 65536
+    defs = {
+        "TS_MPC_N": N, "TS_MPC_NZ": shape.n_state, "TS_MPC_DELAY": shape.delay_steps,
+        "TS_MPC_LASH_INDEX": shape.lash_index, "TS_MPC_NGEARS": n_gears,
+        "TS_MPC_NV": nv, "TS_MPC_NC": nc,
+        "TS_MPC_MODE_POSITIVE": MODE_ORDER.index("positive"),
+        "TS_MPC_MODE_NEGATIVE": MODE_ORDER.index("negative"),
+        "TS_MPC_SAMPLE_TIME": repr(sample_time),
+        "TS_MPC_RATE_WINDOW": max(1, round(1.0 / sample_time)),
+        "TS_MPC_PREVIEW_RAMP": int(settings.preview == "ramp"),
+        "TS_MPC_RISE_RATE": repr(settings.rise_rate),
+        "TS_MPC_RISE_PER_REQUEST_RATE": repr(settings.rise_per_request_rate),
+        "TS_MPC_RISE_RATE_FLOOR": repr(RISE_RATE_FLOOR),
+        "TS_MPC_DEAD_BAND": repr(settings.twist_rate_dead_band),
+        "TS_MPC_DISTURBANCE_GAIN": repr(gain),
+        "TS_MPC_FAULT_RATE": repr(settings.fault_rate),
+        "TS_MPC_MAX_ITERATIONS": max_iterations,
+        "TS_MPC_MONITOR_OVERDELIVERY": repr(monitor.overdelivery_nm),
+        "TS_MPC_MONITOR_WITHHOLD": repr(monitor.withhold_margin_nm),
+        "TS_MPC_MONITOR_BAND": repr(monitor.sustain_band_nm),
+        "TS_MPC_MONITOR_WINDOW": window,
+        "TS_MPC_QP_SZ_ARG": fn.sz_arg(), "TS_MPC_QP_SZ_RES": fn.sz_res(),
+        "TS_MPC_QP_SZ_IW": fn.sz_iw(), "TS_MPC_QP_SZ_W": fn.sz_w(),
+        "TS_MPC_ARENA_BYTES": arena,
+    }
+    lines = [f"#define {k} {v}" for k, v in defs.items()]
+    return ("/* Sizes and settings of the generated MPC module (torqueshape mpc-codegen). */\n"
+            "#ifndef TS_MPC_CONFIG_H\n#define TS_MPC_CONFIG_H\n\n"
+            "#ifdef TS_MPC_FLOAT\n#ifndef TS_MONITOR_FLOAT\n#define TS_MONITOR_FLOAT\n#endif\n"
+            "#ifndef DAQP_SINGLE_PRECISION\n#define DAQP_SINGLE_PRECISION\n#endif\n#endif\n"
+            f"#define TS_MONITOR_MAX_WINDOW {window}\n\n"
+            + "\n".join(lines) + "\n\n#endif\n")
+
+
+def build_command(library: str, *, double: bool = True, shared: bool = True) -> list[str]:
+    """The compiler line that builds the generated folder (run inside it)."""
+    cmd = ["cc", "-std=c99", "-O2", "-Idaqp/include", "-I."]
+    if not double:
+        cmd.append("-DTS_MPC_FLOAT")
+    if shared:
+        cmd += ["-fPIC", "-shared"]
+    return [*cmd, f"{MODULE}.c", "-o", library, "-lm"]
+
+
+def _layout(shape: QpShape, gears: list, settings: MpcSettings, monitor: MonitorSettings,
+            sample_time: float, max_iterations: int, states: list[str]) -> dict:
+    N = shape.horizon
+    return {
+        "module": MODULE,
+        "header": f"{MODULE}.h",
+        "sample_time_s": sample_time,
+        "gears": [gear_code(g) for g in gears],
+        "gear_names": [str(g) for g in gears],
+        "horizon": N,
+        "qp": {"variables": 2 * N, "general_constraints": 3 * N, "bounds": 2 * N,
+               "solver": "DAQP 0.11.0 (vendored sources, MIT)",
+               "max_iterations": max_iterations,
+               "warm_start": "the previous step's active set"},
+        "input": {"gear": "int: 1..10, -1 reverse", "driver_request": "N.m",
+                  "state": [f"{s} [{u}]" for s, u in zip(states[:4], ("rad/s", "rad/s", "rad",
+                                                                       "N.m"), strict=True)],
+                  "signal_offset": "N.m"},
+        "output": {"command": "N.m", "qp_command": "N.m", "status": "TS_MPC_* bits",
+                   "iterations": "int", "modes": N + 1},
+        "status_bits": {"TS_MPC_SOLVER_FAILED": 1, "TS_MPC_ITERATION_CAP": 2,
+                        "TS_MPC_MONITOR_CLAMP": 4, "TS_MPC_GEAR_CHANGED": 8,
+                        "TS_MPC_BAD_INPUT": 16, "TS_MPC_BAD_GEAR": 32},
+        "fallback": ("a failed or capped solve, a non-finite input or an unknown gear: the "
+                     f"request at fault_rate = {settings.fault_rate:g} N.m/s from the last "
+                     "command, the plan following it; the next solve starts cold"),
+        "settings": asdict(settings),
+        "monitor": asdict(monitor),
+        "units": "SI: rad/s, rad, N.m, s (engine-side frame)",
+        "build": {"double": build_command(f"lib{MODULE}.so"),
+                  "float": build_command(f"lib{MODULE}_float.so", double=False)},
+        "symbols": "every exported symbol starts with ts_",
+    }
+
+
+def generate(out: Path, *, settings: MpcSettings | None = None,
+             params: DrivelineParams | None = None, monitor: MonitorSettings | None = None,
+             sample_time: float = 0.01, max_iterations: int = 200) -> list[Path]:
+    """Write the module for every gear of ``params`` into ``out`` (module docstring).
+    Staged in a temporary folder and moved in file by file: a failure leaves nothing."""
+    settings = settings or MpcSettings()
+    monitor = monitor or MonitorSettings()
     params = params or DrivelineParams()
-    gear = validate_gear(gear)
-    settings = replace(settings or MpcSettings(), solver=solver)
-    fn, problem = step_for_gear(settings, params, gear, sample_time)
+    if settings.max_solves != 1:
+        raise ParameterError("mpc.max_solves", settings.max_solves, "1 (the C module solves "
+                             "one QP per step)")
+    if not 10 <= max_iterations <= 100000:
+        raise ParameterError("max_iterations", max_iterations, "10 … 100000")
+    gears = [*FORWARD_GEARS, REVERSE]
+    problems = [build_problem(settings, params, g, sample_time) for g in gears]
+    shape = module_shape(problems)
+    fn = qp_function(shape, settings.seed_departure)
     out.mkdir(parents=True, exist_ok=True)
+    names: list[str] = []
     with tempfile.TemporaryDirectory(dir=out) as tmp:
-        cg = ca.CodeGenerator(f"{FUNCTION_NAME}.c", {"with_header": True})
+        cg = ca.CodeGenerator(f"{MODULE}_qp.c", {"with_header": False})
         cg.add(fn)
         cg.generate(tmp + os.sep)
-        meta = {
-            "function": FUNCTION_NAME,
-            "gear": gear,
-            "sample_time_s": sample_time,
-            "solver": solver,
-            "settings": asdict(settings),
-            "inputs": {"z0": list(problem.pwa.state_names), "plan": problem.shape.horizon,
-                       "request": problem.shape.horizon, "last": 1,
-                       "offset_positive": len(problem.pwa.state_names),
-                       "offset_negative": len(problem.pwa.state_names)},
-            "outputs": {"commands": problem.shape.horizon, "modes": problem.shape.horizon + 1,
-                        "solves": 1},
-            "mode_codes": {"positive": 2, "gap_final_drive": 1, "gap_transmission": -1,
-                           "negative": -2},
-            "units": "SI: rad/s, rad, N·m (engine-side frame)",
-            "offsets": ("added to the positive / negative contact modes' affine terms: the "
-                        "disturbance estimate while the pedal is held at rest on that flank, "
-                        "else zero (torqueshape.controllers.mpc.LinearMpc.model_with_disturbance)"),
-            "request": ("the tracked request: the driver's, extrapolated at its rate over the "
-                        "horizon and clipped to the engine's range; from a closure on its side "
-                        "a ramp from zero at settings.rise_per_request_rate x the fastest "
-                        "request rate of the last second, at most settings.rise_rate [N·m/s] "
-                        "(torqueshape.controllers.mpc.LinearMpc.tracked_request, rise_shaped)"),
-            "build": build_command(solver, f"{FUNCTION_NAME}.c", f"lib{FUNCTION_NAME}.so"),
+        names.append(f"{MODULE}_qp.c")
+        texts = {
+            f"{MODULE}_tables.h": _tables(problems, gears),
+            f"{MODULE}_config.h": _config(fn, shape, settings, monitor, sample_time,
+                                          len(gears), max_iterations),
+            f"{MODULE}.json": json.dumps(_layout(shape, gears, settings, monitor, sample_time,
+                                                 max_iterations,
+                                                 list(problems[0].pwa.state_names)),
+                                         indent=2) + "\n",
         }
-        names = [f"{FUNCTION_NAME}.c", f"{FUNCTION_NAME}.h", f"{FUNCTION_NAME}.json"]
-        if solver == "daqp":
-            include, lib = _daqp_files()
-            Path(tmp, "daqp").mkdir()
-            for h in sorted(include.glob("*.h")):
-                shutil.copyfile(h, Path(tmp, "daqp", h.name))
-                names.append(f"daqp/{h.name}")
-            shutil.copyfile(lib, Path(tmp, lib.name))
-            names.append(lib.name)
-            meta["third_party"] = "DAQP (MIT licence): daqp/*.h and libdaqpstat.a, from CasADi"
-        Path(tmp, f"{FUNCTION_NAME}.json").write_text(json.dumps(meta, indent=2) + "\n")
+        for name, text in texts.items():
+            Path(tmp, name).write_text(text)
+            names.append(name)
+        for name in FIXED_SOURCES:
+            shutil.copyfile(C_DIR / name, Path(tmp, name))
+            names.append(name)
+        for sub in ("src", "include"):
+            Path(tmp, "daqp", sub).mkdir(parents=True)
+            for f in sorted((C_DIR / "daqp" / sub).iterdir()):
+                shutil.copyfile(f, Path(tmp, "daqp", sub, f.name))
+                names.append(f"daqp/{sub}/{f.name}")
+        shutil.copyfile(C_DIR / "daqp" / "LICENSE", Path(tmp, "daqp", "LICENSE"))
+        names.append("daqp/LICENSE")
         written = []
-        if solver == "daqp":
-            (out / "daqp").mkdir(exist_ok=True)
         for name in names:
             target = out / name
+            target.parent.mkdir(parents=True, exist_ok=True)
             os.replace(Path(tmp, name), target)
             written.append(target)
     return written
 
 
-def compile_shared(c_file: Path, library: Path, solver: str = "daqp") -> Path:
-    """gcc the generated folder into a shared library (the test's and the user's build)."""
-    gcc = c_compiler()
-    if gcc is None:
-        raise RuntimeError("no C compiler (gcc or cc) on PATH")
-    cmd = build_command(solver, c_file.name, str(Path(library).resolve()))
-    subprocess.run([gcc, *cmd[1:]], check=True, capture_output=True, text=True,
-                   cwd=c_file.parent)
+def compile_shared(folder: Path, library: Path, *, double: bool = True,
+                   extra: tuple[str, ...] = ()) -> Path:
+    """Build the generated folder into a shared library (the tests' and a user's build)."""
+    cc = c_compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler (cc or gcc) on PATH")
+    cmd = build_command(str(Path(library).resolve()), double=double)
+    subprocess.run([cc, *cmd[1:-1], *extra, cmd[-1]], check=True, capture_output=True,
+                   text=True, cwd=folder)
     return library

@@ -1,0 +1,17 @@
+# The MPC module as a library target, and the example; cmake -DTS_MPC_FLOAT=ON for float.
+cmake_minimum_required(VERSION 3.10)
+project(ts_mpc C)
+set(CMAKE_C_STANDARD 99)
+option(TS_MPC_FLOAT "build in single precision" OFF)
+add_library(ts_mpc ts_mpc.c)
+target_include_directories(ts_mpc PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}
+                           PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/daqp/include)
+if(TS_MPC_FLOAT)
+  target_compile_definitions(ts_mpc PUBLIC TS_MPC_FLOAT)
+endif()
+find_library(MATH_LIBRARY m)
+if(MATH_LIBRARY)
+  target_link_libraries(ts_mpc PUBLIC ${MATH_LIBRARY})
+endif()
+add_executable(ts_mpc_main main.c)
+target_link_libraries(ts_mpc_main ts_mpc)

@@ -1,0 +1,29 @@
+# The MPC module: a shared library, a static object and the example; any C99 compiler.
+#   make            double precision
+#   make FLOAT=1    single precision
+CC ?= cc
+CFLAGS ?= -std=c99 -O2 -Wall
+CPPFLAGS += -I. -Idaqp/include
+ifeq ($(FLOAT),1)
+CPPFLAGS += -DTS_MPC_FLOAT
+endif
+
+all: libts_mpc.so ts_mpc.o ts_mpc_main
+
+ts_mpc.o: ts_mpc.c ts_mpc.h ts_mpc_config.h ts_mpc_tables.h ts_mpc_qp.c
+	$(CC) $(CPPFLAGS) $(CFLAGS) -c ts_mpc.c -o $@
+
+libts_mpc.so: ts_mpc.c ts_mpc.h ts_mpc_config.h ts_mpc_tables.h ts_mpc_qp.c
+	$(CC) $(CPPFLAGS) $(CFLAGS) -fPIC -shared ts_mpc.c -o $@ -lm
+
+ts_mpc_main: main.c ts_mpc.o
+	$(CC) $(CPPFLAGS) $(CFLAGS) main.c ts_mpc.o -o $@ -lm
+
+# the worst-case stack use per function (GCC): ts_mpc.su
+stack: ts_mpc.c
+	$(CC) $(CPPFLAGS) $(CFLAGS) -fstack-usage -c ts_mpc.c -o ts_mpc_stack.o
+
+clean:
+	rm -f ts_mpc.o ts_mpc_stack.o ts_mpc.su libts_mpc.so ts_mpc_main
+
+.PHONY: all stack clean

@@ -1,0 +1,109 @@
+/*
+ * Example: run a recorded tip-in through the MPC module and write its commands.
+ *
+ *     ./ts_mpc_main input.csv output.csv
+ *
+ * input.csv, a header line then one row per 10 ms period:
+ *     t,gear,driver_request,w_engine,w_wheel,lash_angle,delivered_torque,signal_offset,hold_rate
+ * (SI units; hold_rate > 0: the caller's guards hold this period, ts_mpc_pass_through at that
+ * rate [N.m/s]; 0: ts_mpc_step). The first row's driver_request is the request held before.
+ * output.csv: t,command,qp_command,status,iterations,step_ns (the wall time of the call).
+ *
+ * Built with -DTS_COUNT_ALLOC and -Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc,--wrap=free
+ * it also prints how many allocations init and the steps made (GNU ld).
+ */
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+
+#include "ts_mpc.h"
+
+#ifdef TS_COUNT_ALLOC
+static long ts_allocations = 0;
+void *__real_malloc(size_t n);
+void *__real_calloc(size_t n, size_t m);
+void *__real_realloc(void *p, size_t n);
+void __real_free(void *p);
+void *__wrap_malloc(size_t n) { ts_allocations++; return __real_malloc(n); }
+void *__wrap_calloc(size_t n, size_t m) { ts_allocations++; return __real_calloc(n, m); }
+void *__wrap_realloc(void *p, size_t n) { ts_allocations++; return __real_realloc(p, n); }
+void __wrap_free(void *p) { if (p != NULL) ts_allocations++; __real_free(p); }
+#endif
+
+static long long now_ns(void) {
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (long long)t.tv_sec * 1000000000LL + t.tv_nsec;
+}
+
+static ts_mpc_state state; /* about a few hundred kB: static, not on the stack */
+
+int main(int argc, char **argv) {
+    FILE *in, *out;
+    char line[1024];
+    double t, gear, r, w1, w2, phi, torque, offset, hold;
+    ts_mpc_input input;
+    ts_mpc_output output;
+    long long start, took;
+    long rows = 0, init_allocations = 0;
+    int started = 0;
+    if (argc != 3) {
+        fprintf(stderr, "usage: %s input.csv output.csv\n", argv[0]);
+        return 2;
+    }
+    in = fopen(argv[1], "r");
+    out = fopen(argv[2], "w");
+    if (in == NULL || out == NULL) {
+        fprintf(stderr, "cannot open %s or %s\n", argv[1], argv[2]);
+        return 2;
+    }
+    if (fgets(line, sizeof line, in) == NULL) return 2; /* the header */
+    fprintf(out, "t,command,qp_command,status,iterations,step_ns\n");
+    while (fgets(line, sizeof line, in) != NULL) {
+        if (sscanf(line, "%lf,%lf,%lf,%lf,%lf,%lf,%lf,%lf,%lf", &t, &gear, &r, &w1, &w2, &phi,
+                   &torque, &offset, &hold) != 9) {
+            fprintf(stderr, "row %ld: expected 9 numbers\n", rows + 1);
+            return 2;
+        }
+        if (!started) {
+            int flag = ts_mpc_init(&state, (int)gear, (ts_real)r, 1);
+            if (flag != 0) { fprintf(stderr, "ts_mpc_init: %d\n", flag); return 1; }
+#ifdef TS_COUNT_ALLOC
+            init_allocations = ts_allocations;
+            ts_allocations = 0;
+#endif
+            started = 1;
+        }
+        input.gear = (int)gear;
+        input.driver_request = (ts_real)r;
+        input.state[0] = (ts_real)w1; input.state[1] = (ts_real)w2;
+        input.state[2] = (ts_real)phi; input.state[3] = (ts_real)torque;
+        input.signal_offset = (ts_real)offset;
+        start = now_ns();
+        if (hold > 0) {
+            output.command = output.qp_command = ts_mpc_pass_through(&state, (ts_real)r,
+                                                                     (ts_real)hold);
+            output.status = 0;
+            output.iterations = 0;
+        } else {
+            ts_mpc_step(&state, &input, &output);
+        }
+        ts_mpc_applied(&state, output.command, 1);
+        took = now_ns() - start;
+        fprintf(out, "%.6f,%.17g,%.17g,%d,%d,%lld\n", t, (double)output.command,
+                (double)output.qp_command, output.status, output.iterations, took);
+        rows++;
+    }
+    fclose(in);
+    fclose(out);
+    printf("%ld steps; solver failures %ld, iteration caps %ld, monitor clamps %ld, "
+           "most iterations %d\n", rows, state.solver_failures, state.iteration_caps,
+           state.monitor_clamps, state.max_iterations_seen);
+#ifdef TS_COUNT_ALLOC
+    printf("allocations: init %ld, steps %ld\n", init_allocations, ts_allocations);
+#else
+    (void)init_allocations;
+#endif
+    return 0;
+}
