@@ -26,7 +26,11 @@ from torqueshape.controllers.mpc_codegen import MODULE, compile_shared, gear_cod
 from torqueshape.core.jit import c_compiler, cache_dir, cache_key
 from torqueshape.plant.parameters import DrivelineParams
 
-__all__ = ["STATUS_BITS", "CModule", "CMpc", "CStep", "built_module"]
+__all__ = ["RECORD_COLUMNS", "STATUS_BITS", "CModule", "CMpc", "CStep", "built_module"]
+
+#: ``main.c``'s input columns
+RECORD_COLUMNS = ("t", "gear", "driver_request", "w_engine", "w_wheel", "lash_angle",
+                  "delivered_torque", "signal_offset", "hold_rate")
 
 STATUS_BITS = {1: "solver failed", 2: "iteration cap", 4: "monitor clamp", 8: "gear changed",
                16: "bad input", 32: "bad gear"}
@@ -140,6 +144,10 @@ class CMpc(LinearMpc):
         super().__init__(settings)
         self.monitor_settings = monitor or MonitorSettings()
         self.double = double
+        #: per period, the C call's inputs as ``main.c`` reads them (:data:`RECORD_COLUMNS`)
+        #: and its (command, QP command)
+        self.rows: list[tuple] = []
+        self.outputs: list[tuple[float, float]] = []
 
     def describe(self) -> str:
         return f"{super().describe()}, generated C"
@@ -153,12 +161,24 @@ class CMpc(LinearMpc):
         self.iterations: list[int] = []
         self.statuses: list[int] = []
         self._c_events: list[str] = []
+        self.rows, self.outputs = [], []
+        self._t = 0.0
+
+    def recorded_csv(self) -> str:
+        """The run's C inputs in ``main.c``'s format (header and one row per period)."""
+        lines = [",".join(RECORD_COLUMNS)]
+        lines += [",".join(repr(float(v)) for v in row) for row in self.rows]
+        return "\n".join(lines) + "\n"
 
     def own_fallbacks(self) -> list[str]:
         return [*super().own_fallbacks(), *self._c_events]
 
     def _pass_through(self, driver_request: float, rate: float | None = None) -> float:
-        u = self.c.pass_through(driver_request, rate or self.settings.torque_rate_limit)
+        rate = rate or self.settings.torque_rate_limit
+        e = self.estimate
+        self.rows.append((self._t, self.c.gear, driver_request, *e.x[:4], e.signal_offset, rate))
+        u = self.c.pass_through(driver_request, rate)
+        self.outputs.append((u, u))
         self._past.append(u)
         self._issued += 1
         self._last = u
@@ -169,6 +189,7 @@ class CMpc(LinearMpc):
         self._hold_applied(self._past, command, own)
 
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
+        self._t = t
         estimate = self.observe(t, measurement)
         if self._slip.slipping(t, measurement):
             return self._pass_through(driver_request)
@@ -178,8 +199,11 @@ class CMpc(LinearMpc):
             return self._pass_through(driver_request, self.settings.fault_rate)
         estimate = self.estimate
         start = time.perf_counter()
-        u, _qp, status, iterations, modes = self.c.step(driver_request, estimate.x,
-                                                        estimate.signal_offset)
+        self.rows.append((t, self.c.gear, driver_request, *estimate.x[:4],
+                          estimate.signal_offset, 0.0))
+        u, qp, status, iterations, modes = self.c.step(driver_request, estimate.x,
+                                                       estimate.signal_offset)
+        self.outputs.append((u, qp))
         self._times.append(1e3 * (time.perf_counter() - start))
         self.iterations.append(iterations)
         self.statuses.append(status)

@@ -65,6 +65,7 @@ __all__ = [
     "generate",
     "module_shape",
     "qp_function",
+    "worst_stack",
 ]
 
 #: The fixed C sources shipped with the package.
@@ -290,6 +291,87 @@ def generate(out: Path, *, settings: MpcSettings | None = None,
             os.replace(Path(tmp, name), target)
             written.append(target)
     return written
+
+
+def worst_stack(callgraph: str, root: str, recursion_depth: int) -> tuple[int, list[str]]:
+    """The worst-case stack use [bytes] from ``root`` and the functions on that path, from
+    GCC's ``-fcallgraph-info=su`` graph (``.ci``): the largest sum of frames along a call
+    chain. Library calls (no node: ``memset``, ``sqrt``) count 0. Recursion: each cycle of
+    mutually recursive functions counts ``recursion_depth`` × the sum of its frames (DAQP's
+    only one, ``pivot_last`` → ``remove_constraint`` → ``pivot_last``, works on a working set
+    one constraint smaller at each level, so its depth is at most the number of variables
+    plus one)."""
+    import re
+
+    frames: dict[str, int] = {}
+    for title, label in re.findall(r'node: \{ title: "([^"]+)" label: "([^"]*)"', callgraph):
+        size = re.search(r"(\d+) bytes", label)
+        frames[title] = int(size.group(1)) if size else 0
+    calls: dict[str, set[str]] = {n: set() for n in frames}
+    for src, dst in re.findall(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"',
+                               callgraph):
+        if src in frames and dst in frames:
+            calls[src].add(dst)
+    start = next((t for t in frames if t == root or t.endswith(":" + root)), None)
+    if start is None:
+        raise ValueError(f"{root} is not in the call graph")
+    component = _components(calls)
+    members: dict[int, list[str]] = {}
+    for node, c in component.items():
+        members.setdefault(c, []).append(node)
+    best: dict[int, tuple[int, list[str]]] = {}
+
+    def visit(c: int) -> tuple[int, list[str]]:
+        if c not in best:
+            nodes = members[c]
+            cyclic = len(nodes) > 1 or nodes[0] in calls[nodes[0]]
+            own = sum(frames[n] for n in nodes) * (recursion_depth if cyclic else 1)
+            below = [visit(d) for d in {component[t] for n in nodes for t in calls[n]} - {c}]
+            deepest = max(below, default=(0, []))
+            names = sorted(n.split(":")[-1] for n in nodes)
+            best[c] = (own + deepest[0], [*names, *deepest[1]])
+        return best[c]
+
+    return visit(component[start])
+
+
+def _components(calls: dict[str, set[str]]) -> dict[str, int]:
+    """Strongly connected components (Tarjan, iterative): node → component id."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    on, stack, out = set(), [], {}
+    counter = 0
+    for root in calls:
+        if root in index:
+            continue
+        work = [(root, iter(calls[root]))]
+        index[root] = low[root] = counter
+        counter += 1
+        stack.append(root)
+        on.add(root)
+        while work:
+            node, children = work[-1]
+            child = next(children, None)
+            if child is None:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[node])
+                if low[node] == index[node]:
+                    while True:
+                        top = stack.pop()
+                        on.discard(top)
+                        out[top] = index[node]
+                        if top == node:
+                            break
+            elif child not in index:
+                index[child] = low[child] = counter
+                counter += 1
+                stack.append(child)
+                on.add(child)
+                work.append((child, iter(calls[child])))
+            elif child in on:
+                low[node] = min(low[node], index[child])
+    return out
 
 
 def compile_shared(folder: Path, library: Path, *, double: bool = True,

@@ -225,23 +225,28 @@ def cmd_reduce(args: argparse.Namespace) -> int:
 
 
 def cmd_mpc_codegen(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from torqueshape.controllers.monitor import MonitorSettings
     from torqueshape.controllers.mpc import MpcSettings
     from torqueshape.controllers.mpc_codegen import generate
-    from torqueshape.plant.parameters import validate_gear
-
     params = _load_params(args)
-    settings = MpcSettings(horizon=args.horizon)
-    validate_gear(args.gear)
+    settings = _controller_settings(args).get("mpc") or MpcSettings()
+    if args.horizon is not None:
+        settings = replace(settings, horizon=args.horizon)
+    monitor = MonitorSettings.load(args.monitor) if args.monitor else MonitorSettings()
+    monitor.window(args.sample_time)
+    if not 0.001 <= args.sample_time <= 0.1:
+        raise ParameterError("--sample-time", args.sample_time, "0.001 … 0.1 s")
+    if not 10 <= args.max_iterations <= 100000:
+        raise ParameterError("--max-iterations", args.max_iterations, "10 … 100000")
     if args.check:
         return _checked()
-    written = generate(Path(args.out), args.gear, solver=args.solver, settings=settings,
-                       params=params, sample_time=args.sample_time)
-    top = [w for w in written if w.parent == Path(args.out)]
-    headers = len(written) - len(top)
-    shown = _shown(args)
-    print(f"gear {args.gear}: one MPC step (N = {args.horizon}, {args.solver}) as C; wrote "
-          + ", ".join(str(shown / w.name) for w in top)
-          + (f" and {headers} DAQP headers in {shown / 'daqp'}" if headers else ""))
+    written = generate(Path(args.out), settings=settings, params=params, monitor=monitor,
+                       sample_time=args.sample_time, max_iterations=args.max_iterations)
+    print(f"one MPC module for every gear (N = {settings.horizon}, DAQP from source, at most "
+          f"{args.max_iterations} iterations): wrote {len(written)} files to {_shown(args)}; "
+          f"build there with make (README.md, ts_mpc.json)")
     return 0
 
 
@@ -539,12 +544,16 @@ def _add_design_commands(sub) -> None:
     _common(sp)
     sp.set_defaults(func=cmd_reduce)
 
-    sp = sub.add_parser("mpc-codegen", help="C code for one MPC step of one gear")
-    sp.add_argument("--gear", default="5", help="gear 1..10 or R (default 5)")
+    sp = sub.add_parser("mpc-codegen", help="the MPC step as one C module for every gear")
     _out(sp)
-    sp.add_argument("--solver", default="daqp", help="QP solver in the C code: daqp")
-    sp.add_argument("--horizon", type=int, default=30, help="horizon [steps] (default 30)")
+    sp.add_argument("--horizon", type=int, default=None,
+                    help="horizon [steps] (default: the [mpc] settings', 30)")
     sp.add_argument("--sample-time", type=float, default=0.01, help="controller period [s]")
+    sp.add_argument("--max-iterations", type=int, default=200,
+                    help="the QP solver's iteration cap (default 200)")
+    sp.add_argument("--monitor", metavar="FILE.toml",
+                    help="the torque monitor's envelope ([monitor]; default: its defaults)")
+    _controller_settings_option(sp)
     _common(sp)
     sp.set_defaults(func=cmd_mpc_codegen)
 

@@ -1,76 +1,234 @@
-"""Generated C for one MPC step: compiled with gcc, it returns the Python step's command."""
+"""The generated C MPC module: built from source in double and float, it runs the closed loop
+as the Python MPC does, allocates nothing, exports only ``ts_`` names, caps its solver with a
+fallback, and its monitor holds the envelope."""
 
 from __future__ import annotations
 
 import json
+import math
+import shutil
+import subprocess
+from dataclasses import replace
+from pathlib import Path
 
-import casadi as ca
 import numpy as np
 import pytest
 
-from torqueshape.controllers.mpc import OracleMpc
-from torqueshape.controllers.mpc_codegen import FUNCTION_NAME, compile_shared, generate
+from torqueshape.controllers.monitor import MonitorSettings, TorqueMonitor
+from torqueshape.controllers.mpc import LinearMpc, MpcSettings
+from torqueshape.controllers.mpc_c import CModule, CMpc
+from torqueshape.controllers.mpc_codegen import compile_shared, generate, worst_stack
+from torqueshape.core.errors import ParameterError
 from torqueshape.experiments.cli import main
 from torqueshape.experiments.closed_loop import run_closed_loop
 from torqueshape.experiments.scenario import scenario_by_name
+from torqueshape.experiments.sweep_runs import _scenario_fields
+from torqueshape.plant.parameters import DrivelineParams
+from torqueshape.plant.sensors import SensorSettings
 
 from conftest import requires_c_compiler
 
 pytestmark = requires_c_compiler
 
+#: an envelope the shipped MPC stays inside, so the C loop can be held equal to the Python one
+LOOSE = MonitorSettings(overdelivery_nm=200.0, withhold_margin_nm=200.0)
+
+
+def _production(name: str, **fields):
+    """A shipped scenario on production sensors, reshaped by sweep factors (``gear``,
+    ``ramp_rate_nm_s``, ``grade_percent``, …) where given."""
+    sc = replace(scenario_by_name(name), sensors=SensorSettings.production())
+    return _scenario_fields(sc, fields)
+
 
 @pytest.fixture(scope="module")
-def recorded():
-    ctrl = OracleMpc(record=True)
-    run_closed_loop(scenario_by_name("tip-in-traversal-500"), ctrl)
-    # 200 periods from just before the tip-in through both closures and the settling, with
-    # the contact offsets the step's model carried (the disturbance estimate, once settled)
-    return list(zip(ctrl.recorded[90:290], ctrl.recorded_offsets[90:290], strict=True))
+def module_dir(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("ts_mpc")
+    assert main(["mpc-codegen", "--out", str(out)]) == 0
+    return out
 
 
-def _build(tmp_path_factory, solver: str):
-    out = tmp_path_factory.mktemp(f"codegen_{solver}")
-    assert main(["mpc-codegen", "--gear", "5", "--out", str(out), "--solver", solver]) == 0
-    meta = json.loads((out / f"{FUNCTION_NAME}.json").read_text())
-    lib = compile_shared(out / f"{FUNCTION_NAME}.c", out / "libstep.so", solver)
-    return ca.external(FUNCTION_NAME, str(lib)), meta
+@pytest.fixture(scope="module")
+def seed_runs():
+    """The seed tip-in on production sensors: Python's MPC and the C module's, side by side."""
+    sc = _production("tip-in-traversal-500")
+    py = run_closed_loop(sc, LinearMpc())
+    c = CMpc(monitor=LOOSE)
+    res = run_closed_loop(sc, c)
+    return sc, py, res, c
 
 
-def _compare(fn, recorded, lo=-10.0, hi=473.6):
-    """Relative command errors where the compiled solver reports success and stays within the
-    torque bounds (what an ECU wrapper must check before applying it), and the other count."""
-    errors, rejected = [], 0
-    for ((z0, plan, ref, last), u), (pos, neg) in recorded:
-        try:
-            commands, _, _ = fn(z0, plan, ref, last, pos, neg)
-        except RuntimeError:  # the C solver reported failure: the caller falls back
-            rejected += 1
+def _commands(result) -> np.ndarray:
+    return np.asarray(result.trace.signals["torque_request"], float)
+
+
+def test_the_folder_holds_sources_build_files_and_the_layout(module_dir):
+    layout = json.loads((module_dir / "ts_mpc.json").read_text())
+    assert layout["gears"] == [*range(1, 11), -1]
+    assert layout["qp"]["variables"] == 2 * layout["horizon"]
+    for name in ("ts_mpc.c", "ts_mpc.h", "ts_mpc_qp.c", "ts_mpc_tables.h", "main.c",
+                 "Makefile", "CMakeLists.txt", "README.md", "daqp/LICENSE", "daqp/src/daqp.c"):
+        assert (module_dir / name).is_file(), name
+    assert not list(module_dir.rglob("*.a")) and not list(module_dir.rglob("*.so"))
+
+
+@pytest.mark.parametrize("name,changes", [
+    ("tip-in-traversal-500", {}),
+    ("tip-out-traversal-150", {}),
+    # off the shipped rows: 8th gear at another pace and grade
+    ("tip-in-traversal-500", {"gear": 8, "ramp_rate_nm_s": 700.0, "grade_percent": 3.0}),
+])
+def test_the_c_module_runs_the_closed_loop_as_the_python_mpc(name, changes):
+    sc = _production(name, **changes)
+    py = run_closed_loop(sc, LinearMpc())
+    ctrl = CMpc(monitor=LOOSE)
+    res = run_closed_loop(sc, ctrl)
+    assert py.fallback_reasons == res.fallback_reasons  # the guards, in Python, alike
+    assert np.max(np.abs(_commands(py) - _commands(res))) <= 1e-6
+    assert max(ctrl.iterations) < ctrl.c.module.layout["qp"]["max_iterations"] - 1
+    assert not any(s & 3 for s in ctrl.statuses)
+
+
+def _run_main(folder: Path, csv: str, tmp: Path, extra: list[str]) -> tuple[str, np.ndarray]:
+    cc = shutil.which("gcc") or shutil.which("cc")
+    exe = tmp / "ts_mpc_main"
+    subprocess.run([cc, "-std=c99", "-O2", "-I.", "-Idaqp/include", *extra, "main.c",
+                    "ts_mpc.c", "-o", str(exe), "-lm"], cwd=folder, check=True)
+    (tmp / "in.csv").write_text(csv)
+    done = subprocess.run([str(exe), str(tmp / "in.csv"), str(tmp / "out.csv")],
+                          capture_output=True, text=True, check=True)
+    table = np.loadtxt(tmp / "out.csv", delimiter=",", skiprows=1)
+    return done.stdout, table
+
+
+def test_main_replays_the_recorded_tip_in_with_no_allocation(seed_runs, tmp_path):
+    _, _, _, ctrl = seed_runs
+    folder = ctrl.c.module.folder
+    wrap = ["-DTS_COUNT_ALLOC", "-Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc,--wrap=free"]
+    out, table = _run_main(folder, ctrl.recorded_csv(), tmp_path, wrap)
+    assert "allocations: init 0, steps 0" in out
+    assert len(table) == len(ctrl.rows)
+    # the example's commands are the closed loop's own, bit for bit up to the CSV's digits
+    assert np.max(np.abs(table[:, 1] - np.array(ctrl.outputs)[:, 0])) <= 1e-9
+
+
+def test_every_exported_symbol_has_the_prefix(module_dir, tmp_path):
+    cc = shutil.which("gcc") or shutil.which("cc")
+    nm = shutil.which("nm")
+    if nm is None:
+        pytest.skip("no nm")
+    obj = tmp_path / "ts_mpc.o"
+    subprocess.run([cc, "-std=c99", "-O2", "-I.", "-Idaqp/include", "-c", "ts_mpc.c", "-o",
+                    str(obj)], cwd=module_dir, check=True)
+    listed = subprocess.run([nm, "-g", "--defined-only", str(obj)], capture_output=True,
+                            text=True, check=True).stdout.split("\n")
+    names = [line.split()[-1] for line in listed if line.strip()]
+    assert "ts_mpc_step" in names and "ts_daqp_ldp" in names
+    assert [n for n in names if not n.startswith("ts_")] == []
+
+
+def test_strict_c99_in_double_and_float_and_the_worst_stack_is_bounded(module_dir):
+    cc = shutil.which("gcc") or shutil.which("cc")
+    for flags in ([], ["-DTS_MPC_FLOAT"]):
+        done = subprocess.run([cc, "-std=c99", "-pedantic", "-Wall", "-Werror", "-O2", "-I.",
+                               "-Idaqp/include", *flags, "-c", "ts_mpc.c", "-o", "strict.o"],
+                              check=False, cwd=module_dir, capture_output=True,
+                              text=True)
+        assert done.returncode == 0, done.stderr
+    done = subprocess.run(["make", "stack"], check=False, cwd=module_dir, capture_output=True,
+                          text=True)
+    if done.returncode != 0:
+        pytest.skip(f"make stack (GCC >= 10's -fcallgraph-info): {done.stderr[-200:]}")
+    graph = (module_dir / "ts_mpc_stack.ci").read_text()
+    nv = json.loads((module_dir / "ts_mpc.json").read_text())["qp"]["variables"]
+    for root in ("ts_mpc_step", "ts_mpc_init"):
+        total, path = worst_stack(graph, root, nv + 1)
+        assert path[0] == root and 0 < total < 1 << 20
+        print(f"{root}: worst-case stack {total} bytes via {' → '.join(path)}")
+
+
+def test_the_float_build_runs_the_seed_tip_in_close_to_the_double_one(seed_runs):
+    sc, _, res, _ = seed_runs
+    ctrl = CMpc(monitor=LOOSE, double=False)
+    single = run_closed_loop(sc, ctrl)
+    assert single.fallbacks == 0 and not any(s & 3 for s in ctrl.statuses)
+    gap = np.max(np.abs(_commands(single) - _commands(res)))
+    print(f"float against double: commands within {gap:.3g} N·m")
+    assert gap <= 5.0
+
+
+def test_an_iteration_cap_falls_back_to_the_rate_limited_request(tmp_path):
+    out = tmp_path / "capped"
+    generate(out, monitor=LOOSE, max_iterations=10)
+    lib = compile_shared(out, out / "libts_mpc.so")
+    module = CModule(out, lib)
+    step = module.new(5, 20.0, True)
+    settings = MpcSettings()
+    seen, last = [], 20.0
+    for k in range(60):
+        r = 20.0 if k < 5 else 250.0
+        u, _qp, status, iterations, _ = step.step(r, [200.0, 200.0, 0.03, last], 0.0)
+        step.applied(u, True)
+        if status & 2:  # capped: the request at fault_rate from the last command
+            assert status & 1 and iterations <= 10
+            expected = last + min(max(r - last, -settings.fault_rate * 0.01),
+                                  settings.fault_rate * 0.01)
+            assert u == pytest.approx(expected, abs=1e-9)
+        seen.append(status)
+        last = u
+    assert any(s & 2 for s in seen)
+
+
+def test_bad_input_and_an_unknown_gear_give_the_fallback_and_a_gear_change_is_flagged(
+        seed_runs):
+    module = seed_runs[3].c.module
+    step = module.new(5, 20.0, True)
+    u, _, status, _, _ = step.step(float("nan"), [200.0, 200.0, 0.03, 20.0], 0.0)
+    assert status & 16 and math.isfinite(u)
+    step.gear = 11
+    u, _, status, _, _ = step.step(30.0, [200.0, 200.0, 0.03, 20.0], 0.0)
+    assert status & 32 and math.isfinite(u)
+    step.gear = 6
+    _, _, status, _, _ = step.step(30.0, [200.0, 200.0, 0.03, 20.0], 0.0)
+    assert status & 8 and not status & 48
+    with pytest.raises(RuntimeError, match="ts_mpc_init"):
+        module.new(11, 20.0, True)
+
+
+def test_the_default_monitor_holds_the_envelope_and_counts_its_clamps(seed_runs):
+    """With the monitor's defaults the shipped MPC's tip-in lead is clamped: each command is
+    the Python monitor's verdict on the QP's command, and each clamp is a counted fallback."""
+    sc = seed_runs[0]
+    ctrl = CMpc()
+    res = run_closed_loop(sc, ctrl)
+    L = ctrl.problem.lumped
+    monitor = TorqueMonitor(MonitorSettings(), ctrl.context.sample_time,
+                            ctrl.context.initial_request,
+                            (L.motoring_torque, L.max_torque))
+    clamps = 0
+    for row, (u, qp) in zip(ctrl.rows, ctrl.outputs, strict=True):
+        if row[-1] > 0:
             continue
-        c = float(commands[0])
-        if not lo - 1e-9 <= c <= hi + 1e-9:
-            rejected += 1
-            continue
-        errors.append(abs(c - u) / max(1.0, abs(u)))
-    return np.array(errors), rejected
+        before = monitor.clamps
+        assert monitor.step(row[2], qp) == pytest.approx(u, abs=1e-9)
+        clamps += monitor.clamps > before
+    assert clamps > 0 and res.fallbacks >= clamps
 
 
-@pytest.mark.slow
-def test_compiled_daqp_step_returns_the_python_command_on_every_recorded_state(
-        tmp_path_factory, recorded):
-    fn, meta = _build(tmp_path_factory, "daqp")
-    assert len(recorded) == 200 and meta["inputs"]["plan"] == 30
-    assert any(np.any(pos) for _, (pos, _) in recorded)  # the offsets are exercised
-    assert meta["solver"] == "daqp" and "libdaqpstat.a" in meta["build"]
-    errors, rejected = _compare(fn, recorded)
-    assert rejected == 0
-    assert errors.max() <= 1e-6
-
-
-def test_codegen_rejects_a_bad_solver_and_writes_nothing(tmp_path):
-    from torqueshape.core.errors import ParameterError
-
-    with pytest.raises(ParameterError, match="solver"):
-        generate(tmp_path / "x", 5, solver="qrqp")
+def test_codegen_refuses_bad_settings_by_name_and_writes_nothing(tmp_path):
+    with pytest.raises(ParameterError, match="max_solves"):
+        generate(tmp_path / "x", settings=MpcSettings(max_solves=2))
     assert not (tmp_path / "x").exists()
-    assert main(["mpc-codegen", "--gear", "11", "--out", str(tmp_path / "y")]) == 2
-    assert not (tmp_path / "y").exists()
+    assert main(["mpc-codegen", "--horizon", "3", "--out", str(tmp_path / "y")]) == 2
+    assert main(["mpc-codegen", "--max-iterations", "1", "--out", str(tmp_path / "z")]) == 2
+    assert not (tmp_path / "y").exists() and not (tmp_path / "z").exists()
+
+
+def test_another_truck_gets_its_own_tables(tmp_path):
+    worn = DrivelineParams().with_overrides({"transmission.backlash_deg": 6.5})
+    generate(tmp_path / "a")
+    generate(tmp_path / "b", params=worn)
+    a, b = ((tmp_path / d / "ts_mpc_tables.h").read_text() for d in "ab")
+    assert a != b
+    assert (tmp_path / "a" / "ts_mpc_qp.c").read_text() == (
+        tmp_path / "b" / "ts_mpc_qp.c").read_text()

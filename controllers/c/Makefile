@@ -19,11 +19,12 @@ libts_mpc.so: ts_mpc.c ts_mpc.h ts_mpc_config.h ts_mpc_tables.h ts_mpc_qp.c
 ts_mpc_main: main.c ts_mpc.o
 	$(CC) $(CPPFLAGS) $(CFLAGS) main.c ts_mpc.o -o $@ -lm
 
-# the worst-case stack use per function (GCC): ts_mpc.su
+# each function's stack use (ts_mpc_stack.su) and the call graph with it (ts_mpc_stack.ci,
+# GCC >= 10); the worst case along the calls: torqueshape.controllers.mpc_codegen.worst_stack
 stack: ts_mpc.c
-	$(CC) $(CPPFLAGS) $(CFLAGS) -fstack-usage -c ts_mpc.c -o ts_mpc_stack.o
+	$(CC) $(CPPFLAGS) $(CFLAGS) -fstack-usage -fcallgraph-info=su -c ts_mpc.c -o ts_mpc_stack.o
 
 clean:
-	rm -f ts_mpc.o ts_mpc_stack.o ts_mpc.su libts_mpc.so ts_mpc_main
+	rm -f ts_mpc.o ts_mpc_stack.o ts_mpc_stack.su ts_mpc_stack.ci libts_mpc.so ts_mpc_main
 
 .PHONY: all stack clean

@@ -81,6 +81,8 @@
 #define daqp_update_M ts_daqp_update_M
 #define daqp_update_Rinv ts_daqp_update_Rinv
 #define daqp_update_avi ts_daqp_update_avi
+#define daqp_update_LDL_add ts_daqp_update_LDL_add
+#define daqp_update_LDL_remove ts_daqp_update_LDL_remove
 #define daqp_update_d ts_daqp_update_d
 #define daqp_update_ldp ts_daqp_update_ldp
 #define daqp_update_v ts_daqp_update_v
