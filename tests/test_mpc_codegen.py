@@ -232,3 +232,39 @@ def test_another_truck_gets_its_own_tables(tmp_path):
     assert a != b
     assert (tmp_path / "a" / "ts_mpc_qp.c").read_text() == (
         tmp_path / "b" / "ts_mpc_qp.c").read_text()
+
+
+@pytest.mark.parametrize("name,fields", [
+    ("tip-in-traversal-500", {}),
+    ("tip-out-traversal-150", {}),
+    # off the shipped rows
+    ("tip-in-traversal-500", {"gear": 3, "ramp_rate_nm_s": 400.0, "grade_percent": -2.0}),
+    ("tip-in-traversal-500", {"gear": 8, "ramp_rate_nm_s": 700.0, "grade_percent": 3.0}),
+])
+def test_the_c_step_agrees_with_an_independent_numpy_and_quadprog_qp(name, fields):
+    """Each QP step of the C closed loop against the same QP condensed in NumPy and solved by
+    quadprog (tests/reference_mpc.py), from the inputs the Python MPC posed at that step."""
+    from reference_mpc import Reference, solve
+
+    from torqueshape.controllers.mpc_qp import MODE_ORDER, PARAMETERS
+
+    sc = _production(name, **fields)
+    py = LinearMpc(record=True)
+    run_closed_loop(sc, py)
+    ctrl = CMpc(monitor=LOOSE)
+    run_closed_loop(sc, ctrl)
+    qp_c = [qp for row, (_, qp) in zip(ctrl.rows, ctrl.outputs, strict=True) if row[-1] == 0]
+    assert len(qp_c) == len(py.recorded) >= 250
+    pr, s = py.problem, py.problem.shape
+    pos, neg = 8 + MODE_ORDER.index("positive"), 8 + MODE_ORDER.index("negative")
+    errors = []
+    for ((z0, plan, ref, last), _), (d_pos, d_neg), c in zip(py.recorded, py.recorded_offsets,
+                                                           qp_c, strict=True):
+        model = list(pr.model)
+        model[pos], model[neg] = model[pos] + d_pos, model[neg] + d_neg
+        reference = Reference(model, pr.p, PARAMETERS, s.horizon, s.lash_index, s.torque_index,
+                              s.delay_steps)
+        (H, g, A, lo, hi, lbx, ubx), _ = reference.qp(z0, plan, ref, last)
+        errors.append(abs(solve(H, g, A, lo, hi, lbx, ubx)[0] - c))
+    print(f"{name} {fields}: {len(errors)} steps, largest difference {max(errors):.2e} N·m")
+    assert max(errors) <= 1e-6
