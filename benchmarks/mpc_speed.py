@@ -1,6 +1,16 @@
-"""MPC solve times in closed loop, and the same optimal control problem in do-mpc.
+"""MPC solve times in closed loop, the generated C module against every peer on the same QP,
+and the same optimal control problem in do-mpc.
 
-    python benchmarks/mpc_speed.py            (do-mpc: pip install -e ".[bench]")
+    python benchmarks/mpc_speed.py            (the peers: pip install -e ".[bench]")
+
+0. The C module (``torqueshape mpc-codegen``) on the seed traversals, production sensors:
+   the whole step (shaping, schedule, condensing, DAQP from the previous active set, the
+   monitor) timed from Python (one ctypes call) and from the C ``main`` (clock_gettime around
+   the call), beside the same condensed QPs (H, g, A, bounds: the C module's own, recorded at
+   each step) solved through ``qpsolvers`` by OSQP, proxsuite, PIQP, Clarabel and DAQP's
+   Python package, each warm-started from the previous step's solution where it takes one
+   (the solve alone, qpsolvers' conversion included). Median, p99 and max per row, and the
+   ratio of each row's to the C main's, all measured in this one run.
 
 1. Every solve of ``mpc`` in closed loop on the seed traversal scenarios: median, p99, max [ms]
    (the whole step from Python: QP data, DAQP, read-back). Goals: median ≤ 0.3 ms, p99 ≤ 1 ms.
@@ -154,7 +164,109 @@ def dompc_controller(ctrl: LinearMpc):
     return mpc, data
 
 
+def _qp_data(ctrl: LinearMpc, fn) -> list[tuple]:
+    """Each recorded step's condensed QP, as the C module poses it."""
+    from torqueshape.controllers.mpc_qp import MODE_ORDER
+
+    pr, out = ctrl.problem, []
+    pos, neg = 8 + MODE_ORDER.index("positive"), 8 + MODE_ORDER.index("negative")
+    for ((z0, plan, ref, last), u), (d_pos, d_neg) in zip(ctrl.recorded, ctrl.recorded_offsets,
+                                                         strict=True):
+        model = list(pr.model)
+        model[pos], model[neg] = model[pos] + d_pos, model[neg] + d_neg
+        H, g, At, lba, uba, lbx, ubx, _ = (np.array(x) for x in fn(z0, plan, ref, last, *model,
+                                                                     pr.p))
+        out.append((H, g.ravel(), At.T, lba.ravel(), uba.ravel(), lbx.ravel(), ubx.ravel(), u))
+    return out
+
+
+def _peer_times(qps: list[tuple], solver: str) -> tuple[list[float], float, int]:
+    """(solve times [ms], largest |u₀ − ours| where it returned a solution, how many it did
+    not) of one qpsolvers backend on the recorded QPs."""
+    from qpsolvers import solve_qp
+
+    times, worst, x, failed = [], 0.0, None, 0
+    for H, g, A, lba, uba, lbx, ubx, u in qps:
+        up, lo = np.isfinite(uba), np.isfinite(lba)
+        G = np.vstack([A[up], -A[lo]])
+        h = np.concatenate([uba[up], -lba[lo]])
+        ub = np.where(np.isfinite(ubx), ubx, 1e20)
+        t0 = time.perf_counter()
+        x = solve_qp(H, g, G, h, lb=lbx, ub=ub, solver=solver, initvals=x)
+        times.append(1e3 * (time.perf_counter() - t0))
+        if x is None:
+            failed += 1
+        else:
+            worst = max(worst, abs(float(x[0]) - u))
+    return times, worst, failed
+
+
+def c_module_rows() -> None:
+    """Section 0 of the module docstring."""
+    import shutil
+    import subprocess
+    import tempfile
+    from dataclasses import replace
+    from pathlib import Path
+
+    from torqueshape.controllers.monitor import MonitorSettings
+    from torqueshape.controllers.mpc_c import CMpc
+    from torqueshape.controllers.mpc_codegen import module_shape, qp_function
+    from torqueshape.plant.sensors import SensorSettings
+
+    loose = MonitorSettings(overdelivery_nm=200.0, withhold_margin_nm=200.0)
+    rows: dict[str, list[float]] = {"ours: C step from Python (ctypes), whole step": [],
+                                    "ours: C main, whole step": []}
+    qps, caps, most = [], 0, 0
+    for name in SCENARIOS:
+        sc = replace(scenario_by_name(name), sensors=SensorSettings.production())
+        py, c = LinearMpc(record=True), CMpc(monitor=loose)
+        run_closed_loop(sc, py)
+        run_closed_loop(sc, c)
+        rows["ours: C step from Python (ctypes), whole step"] += c.solve_times_ms()
+        caps += sum(1 for s in c.statuses if s & 2)
+        most = max(most, *c.iterations)
+        with tempfile.TemporaryDirectory() as tmp:
+            folder = c.c.module.folder
+            exe = Path(tmp, "main")
+            subprocess.run([shutil.which("gcc") or "cc", "-std=c99", "-O2", "-I.",
+                            "-Idaqp/include", "main.c", "ts_mpc.c", "-o", str(exe), "-lm"],
+                           cwd=folder, check=True)
+            Path(tmp, "in.csv").write_text(c.recorded_csv())
+            subprocess.run([str(exe), f"{tmp}/in.csv", f"{tmp}/out.csv"], check=True,
+                           capture_output=True)
+            table = np.loadtxt(f"{tmp}/out.csv", delimiter=",", skiprows=1)
+            held = np.array([r[-1] > 0 for r in c.rows])
+            rows["ours: C main, whole step"] += list(1e-6 * table[~held, 5])
+        qps += _qp_data(py, qp_function(module_shape([py.problem])))
+    print(f"C module, {len(qps)} QP steps: iteration cap reached {caps} times, at most "
+          f"{most} iterations")
+    agree = {}
+    for solver in ("osqp", "proxqp", "piqp", "clarabel", "daqp"):
+        try:
+            times, worst, failed = _peer_times(qps, solver)
+        except Exception as exc:  # a backend missing or failing: say so, go on
+            print(f"{solver}: not run ({type(exc).__name__}: {exc})")
+            continue
+        rows[f"{solver} via qpsolvers, same QP, solve alone"] = times
+        agree[solver] = f"{worst:.1e}" + (f" ({failed} solves failed)" if failed else "")
+    ref = np.median(rows["ours: C main, whole step"])
+    ref99 = np.percentile(rows["ours: C main, whole step"], 99)
+    print(f"{'row':55s} {'median':>8s} {'p99':>8s} {'max':>8s}  [ms]  median / p99 vs C main")
+    for label, values in rows.items():
+        t = np.asarray(values)
+        med, p99 = np.median(t), np.percentile(t, 99)
+        print(f"{label:55s} {med:8.3f} {p99:8.3f} {t.max():8.3f}  {med / ref:7.1f}× "
+              f"{p99 / ref99:7.1f}×")
+    print("first command against ours, largest difference [N·m]: "
+          + ", ".join(f"{k} {v}" for k, v in agree.items()))
+    main_t = np.asarray(rows["ours: C main, whole step"])
+    print(f"C main: p99 / median = {np.percentile(main_t, 99) / np.median(main_t):.2f} "
+          f"(goal ≤ 2)")
+
+
 def main() -> int:
+    c_module_rows()
     times, ctrl = closed_loop_times()
     print(f"ours, closed loop on {', '.join(SCENARIOS)}: {times.size} solves, median "
           f"{np.median(times):.3f} ms, p99 {np.percentile(times, 99):.3f} ms, max "

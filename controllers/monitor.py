@@ -123,19 +123,23 @@ class Monitored(Controller):
                                      context.initial_request,
                                      (engine.motoring_torque, max(engine.full_load_torque)))
         self._events: list[str] = []
+        self._clamped = False
 
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
         command = self.inner.step(t, measurement, driver_request)
         self.mode = self.inner.mode
         before = self.monitor.clamps
         out = self.monitor.step(driver_request, command)
-        if self.monitor.clamps > before:
+        self._clamped = self.monitor.clamps > before
+        if self._clamped:
             self._events.append(f"t = {t:.3f} s: torque monitor clamped {command:.1f} N·m "
                                 f"to {out:.1f} N·m")
         return out
 
     def applied(self, command: float, own: bool) -> None:
-        self.inner.applied(command, own)
+        """A clamped command is not the inner controller's own: its delay line takes the
+        command the engine was given."""
+        self.inner.applied(command, own and not self._clamped)
 
     def solve_times_ms(self) -> list[float]:
         return self.inner.solve_times_ms()

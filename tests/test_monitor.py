@@ -183,3 +183,23 @@ def test_a_faulty_controller_behind_the_monitor_stays_in_the_envelope(fault):
     if fault == "stuck":  # the held 220 N·m is reached within the window, less the margin
         late = res.trace.time > 1.5 + s.max_withhold_s + period
         assert cmd[late].min() >= 220.0 - s.withhold_margin_nm - 1e-9
+
+
+class _Recording(_Faulty):
+    """A faulty controller that records what the harness says it applied."""
+
+    def reset(self, context) -> None:
+        super().reset(context)
+        self.told: list[tuple[float, bool]] = []
+
+    def applied(self, command, own):
+        self.told.append((command, own))
+
+
+def test_a_clamped_command_reaches_the_controller_as_not_its_own():
+    sc = replace(scenario_by_name("tip-in-traversal-500"), sensors=SensorSettings.production())
+    inner = _Recording("high")
+    ctrl = Monitored(inner)
+    run_closed_loop(sc, ctrl)
+    # every period's 2000 N·m is clamped: the controller hears of the clamped command, not own
+    assert inner.told and all(not own and cmd < 2000.0 for cmd, own in inner.told)
