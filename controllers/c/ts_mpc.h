@@ -83,7 +83,9 @@ typedef struct {
 
 /* Start at rest in gear ``gear`` with ``initial_request`` held; production_sensors: 1 where
  * the estimate comes from production sensors (the settled twist-rate dead band applies).
- * 0 on success, -1 an unknown gear, -2 the arena too small, -3 DAQP's setup failed. */
+ * 0 on success, -1 an unknown gear, -2 the arena too small, -3 DAQP's setup failed.
+ * Not reentrant: while it runs, DAQP's allocator points at this state's arena (one file-scope
+ * pointer, cleared on return); ts_mpc_step on different states may run concurrently. */
 int ts_mpc_init(ts_mpc_state *s, int gear, ts_real initial_request, int production_sensors);
 
 /* One period: out->command is what leaves for the engine. Returns out->status. */
