@@ -268,3 +268,19 @@ def test_the_c_step_agrees_with_an_independent_numpy_and_quadprog_qp(name, field
         errors.append(abs(solve(H, g, A, lo, hi, lbx, ubx)[0] - c))
     print(f"{name} {fields}: {len(errors)} steps, largest difference {max(errors):.2e} N·m")
     assert max(errors) <= 1e-6
+
+
+def test_no_step_reaches_the_iteration_cap_on_monte_carlo_trucks():
+    """Drawn trucks (backlash, stiffness, mass, torque-signal error, sensor noise) on both seed
+    traversals, the controller on its nominal model: the solver always converges, under the
+    cap."""
+    from torqueshape.experiments.draws import draws
+
+    cap = None
+    for name in ("tip-in-traversal-500", "tip-out-traversal-150"):
+        for d in draws(8, 2026):
+            ctrl = CMpc()
+            run_closed_loop(d.apply(scenario_by_name(name)), ctrl)
+            cap = ctrl.c.module.layout["qp"]["max_iterations"]
+            assert not any(s & 3 for s in ctrl.statuses), d.index
+            assert max(ctrl.iterations) < cap - 1
