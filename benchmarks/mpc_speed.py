@@ -6,11 +6,13 @@ and the same optimal control problem in do-mpc.
 0. The C module (``torqueshape mpc-codegen``) on the seed traversals, production sensors:
    the whole step (shaping, schedule, condensing, DAQP from the previous active set, the
    monitor) timed from Python (one ctypes call) and from the C ``main`` (clock_gettime around
-   the call), beside the same condensed QPs (H, g, A, bounds: the C module's own, recorded at
-   each step) solved through ``qpsolvers`` by OSQP, proxsuite, PIQP, Clarabel and DAQP's
-   Python package, each warm-started from the previous step's solution where it takes one
-   (the solve alone, qpsolvers' conversion included). Median, p99 and max per row, and the
-   ratio of each row's to the C main's, all measured in this one run.
+   the call; built with ``-DTS_MPC_PROFILE`` it also times the QP data and the solve alone,
+   and with ``-DTS_MPC_COLD`` every solve starts from an empty working set), beside the same
+   condensed QPs (H, g, A, bounds: the C module's own, recorded at each step) solved
+   through ``qpsolvers`` by OSQP, proxsuite, PIQP, Clarabel and DAQP's Python package, each
+   warm-started from the previous step's solution where it takes one (the solve alone,
+   qpsolvers' conversion included). Median, p99 and max per row, and the ratio of each row's
+   to the C main's, all measured in this one run.
 
 1. Every solve of ``mpc`` in closed loop on the seed traversal scenarios: median, p99, max [ms]
    (the whole step from Python: QP data, DAQP, read-back). Goals: median ≤ 0.3 ms, p99 ≤ 1 ms.
@@ -201,13 +203,28 @@ def _peer_times(qps: list[tuple], solver: str) -> tuple[list[float], float, int]
     return times, worst, failed
 
 
-def c_module_rows() -> None:
-    """Section 0 of the module docstring."""
+def _main_table(c, flags: list[str]) -> np.ndarray:
+    """The C ``main`` built with ``-DTS_MPC_PROFILE`` (and ``flags``) on ``c``'s recorded run:
+    its output table (module docstring of ``main.c``)."""
     import shutil
     import subprocess
     import tempfile
-    from dataclasses import replace
     from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        exe = Path(tmp, "main")
+        subprocess.run([shutil.which("gcc") or "cc", "-std=c99", "-O3", "-DTS_MPC_PROFILE",
+                        *flags, "-I.", "-Idaqp/include", "main.c", "ts_mpc.c", "-o", str(exe),
+                        "-lm"], cwd=c.c.module.folder, check=True)
+        Path(tmp, "in.csv").write_text(c.recorded_csv())
+        subprocess.run([str(exe), f"{tmp}/in.csv", f"{tmp}/out.csv"], check=True,
+                       capture_output=True)
+        return np.loadtxt(f"{tmp}/out.csv", delimiter=",", skiprows=1)
+
+
+def c_module_rows() -> None:
+    """Section 0 of the module docstring."""
+    from dataclasses import replace
 
     from torqueshape.controllers.monitor import MonitorSettings
     from torqueshape.controllers.mpc_c import CMpc
@@ -215,9 +232,11 @@ def c_module_rows() -> None:
     from torqueshape.plant.sensors import SensorSettings
 
     loose = MonitorSettings(overdelivery_nm=200.0, withhold_margin_nm=200.0)
-    rows: dict[str, list[float]] = {"ours: C step from Python (ctypes), whole step": [],
-                                    "ours: C main, whole step": []}
-    qps, caps, most = [], 0, 0
+    rows: dict[str, list[float]] = {k: [] for k in (
+        "ours: C step from Python (ctypes), whole step", "ours: C main, whole step",
+        "ours: C main, QP data alone (condensing)", "ours: C main, solve alone (warm start)",
+        "ours: C main, solve alone (cold start)")}
+    qps, caps, most, iterations = [], 0, 0, []
     for name in SCENARIOS:
         sc = replace(scenario_by_name(name), sensors=SensorSettings.production())
         py, c = LinearMpc(record=True), CMpc(monitor=loose)
@@ -226,21 +245,18 @@ def c_module_rows() -> None:
         rows["ours: C step from Python (ctypes), whole step"] += c.solve_times_ms()
         caps += sum(1 for s in c.statuses if s & 2)
         most = max(most, *c.iterations)
-        with tempfile.TemporaryDirectory() as tmp:
-            folder = c.c.module.folder
-            exe = Path(tmp, "main")
-            subprocess.run([shutil.which("gcc") or "cc", "-std=c99", "-O2", "-I.",
-                            "-Idaqp/include", "main.c", "ts_mpc.c", "-o", str(exe), "-lm"],
-                           cwd=folder, check=True)
-            Path(tmp, "in.csv").write_text(c.recorded_csv())
-            subprocess.run([str(exe), f"{tmp}/in.csv", f"{tmp}/out.csv"], check=True,
-                           capture_output=True)
-            table = np.loadtxt(f"{tmp}/out.csv", delimiter=",", skiprows=1)
-            held = np.array([r[-1] > 0 for r in c.rows])
-            rows["ours: C main, whole step"] += list(1e-6 * table[~held, 5])
+        held = np.array([r[-1] > 0 for r in c.rows])
+        warm = _main_table(c, [])[~held]
+        cold = _main_table(c, ["-DTS_MPC_COLD"])[~held]
+        rows["ours: C main, whole step"] += list(1e-6 * warm[:, 5])
+        rows["ours: C main, QP data alone (condensing)"] += list(1e-6 * warm[:, 6])
+        rows["ours: C main, solve alone (warm start)"] += list(1e-6 * warm[:, 7])
+        rows["ours: C main, solve alone (cold start)"] += list(1e-6 * cold[:, 7])
+        iterations += list(warm[:, 4])
         qps += _qp_data(py, qp_function(module_shape([py.problem])))
     print(f"C module, {len(qps)} QP steps: iteration cap reached {caps} times, at most "
-          f"{most} iterations")
+          f"{most} iterations (warm-started: median {np.median(iterations):.0f}, p99 "
+          f"{np.percentile(iterations, 99):.0f})")
     agree = {}
     for solver in ("osqp", "proxqp", "piqp", "clarabel", "daqp"):
         try:

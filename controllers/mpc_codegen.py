@@ -195,7 +195,7 @@ def _config(fn: ca.Function, shape: QpShape, settings: MpcSettings, monitor: Mon
 
 def build_command(library: str, *, double: bool = True, shared: bool = True) -> list[str]:
     """The compiler line that builds the generated folder (run inside it)."""
-    cmd = ["cc", "-std=c99", "-O2", "-Idaqp/include", "-I."]
+    cmd = ["cc", "-std=c99", "-O3", "-Idaqp/include", "-I."]
     if not double:
         cmd.append("-DTS_MPC_FLOAT")
     if shared:

@@ -92,7 +92,7 @@ def test_the_c_module_runs_the_closed_loop_as_the_python_mpc(name, changes):
 def _run_main(folder: Path, csv: str, tmp: Path, extra: list[str]) -> tuple[str, np.ndarray]:
     cc = shutil.which("gcc") or shutil.which("cc")
     exe = tmp / "ts_mpc_main"
-    subprocess.run([cc, "-std=c99", "-O2", "-I.", "-Idaqp/include", *extra, "main.c",
+    subprocess.run([cc, "-std=c99", "-O3", "-I.", "-Idaqp/include", *extra, "main.c",
                     "ts_mpc.c", "-o", str(exe), "-lm"], cwd=folder, check=True)
     (tmp / "in.csv").write_text(csv)
     done = subprocess.run([str(exe), str(tmp / "in.csv"), str(tmp / "out.csv")],
@@ -147,14 +147,23 @@ def test_strict_c99_in_double_and_float_and_the_worst_stack_is_bounded(module_di
         print(f"{root}: worst-case stack {total} bytes via {' → '.join(path)}")
 
 
-def test_the_float_build_runs_the_seed_tip_in_close_to_the_double_one(seed_runs):
-    sc, _, res, _ = seed_runs
-    ctrl = CMpc(monitor=LOOSE, double=False)
-    single = run_closed_loop(sc, ctrl)
-    assert single.fallbacks == 0 and not any(s & 3 for s in ctrl.statuses)
-    gap = np.max(np.abs(_commands(single) - _commands(res)))
-    print(f"float against double: commands within {gap:.3g} N·m")
-    assert gap <= 5.0
+@pytest.mark.parametrize("name", ["tip-in-traversal-500", "tip-in-traversal-1000"])
+def test_the_float_build_lands_a_tip_in_as_the_double_one(name):
+    """Float against double through the same closed loop: the same clunk and response (the
+    commands differ by a few N·m where the QP's conditioning meets float's 7 digits)."""
+    from torqueshape.experiments.compare import metrics_row, reference_acceleration
+
+    sc = _production(name)
+    ref = reference_acceleration(sc)
+    metrics = []
+    for double in (True, False):
+        ctrl = CMpc(monitor=LOOSE, double=double)
+        res = run_closed_loop(sc, ctrl)
+        assert res.fallbacks == 0 and not any(s & 3 for s in ctrl.statuses)
+        metrics.append(metrics_row(res, ref).metrics)
+    dbl, flt = metrics
+    assert flt["clunk_rad_s"] == pytest.approx(dbl["clunk_rad_s"], rel=0.02)
+    assert flt["response_time_s"] == pytest.approx(dbl["response_time_s"], abs=0.01)
 
 
 def test_an_iteration_cap_falls_back_to_the_rate_limited_request(tmp_path):

@@ -2,7 +2,7 @@
 #   make            double precision
 #   make FLOAT=1    single precision
 CC ?= cc
-CFLAGS ?= -std=c99 -O2 -Wall
+CFLAGS ?= -std=c99 -O3 -Wall
 CPPFLAGS += -I. -Idaqp/include
 ifeq ($(FLOAT),1)
 CPPFLAGS += -DTS_MPC_FLOAT

@@ -7,7 +7,8 @@
  *     t,gear,driver_request,w_engine,w_wheel,lash_angle,delivered_torque,signal_offset,hold_rate
  * (SI units; hold_rate > 0: the caller's guards hold this period, ts_mpc_pass_through at that
  * rate [N.m/s]; 0: ts_mpc_step). The first row's driver_request is the request held before.
- * output.csv: t,command,qp_command,status,iterations,step_ns (the wall time of the call).
+ * output.csv: t,command,qp_command,status,iterations,step_ns (the wall time of the call);
+ * built with -DTS_MPC_PROFILE also data_ns,solve_ns (the QP data's and the solve's share).
  *
  * Built with -DTS_COUNT_ALLOC and -Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc,--wrap=free
  * it also prints how many allocations init and the steps made (GNU ld).
@@ -59,7 +60,11 @@ int main(int argc, char **argv) {
         return 2;
     }
     if (fgets(line, sizeof line, in) == NULL) return 2; /* the header */
+#ifdef TS_MPC_PROFILE
+    fprintf(out, "t,command,qp_command,status,iterations,step_ns,data_ns,solve_ns\n");
+#else
     fprintf(out, "t,command,qp_command,status,iterations,step_ns\n");
+#endif
     while (fgets(line, sizeof line, in) != NULL) {
         if (sscanf(line, "%lf,%lf,%lf,%lf,%lf,%lf,%lf,%lf,%lf", &t, &gear, &r, &w1, &w2, &phi,
                    &torque, &offset, &hold) != 9) {
@@ -91,8 +96,13 @@ int main(int argc, char **argv) {
         }
         ts_mpc_applied(&state, output.command, 1);
         took = now_ns() - start;
-        fprintf(out, "%.6f,%.17g,%.17g,%d,%d,%lld\n", t, (double)output.command,
+        fprintf(out, "%.6f,%.17g,%.17g,%d,%d,%lld", t, (double)output.command,
                 (double)output.qp_command, output.status, output.iterations, took);
+#ifdef TS_MPC_PROFILE
+        fprintf(out, ",%lld,%lld", hold > 0 ? 0LL : state.profile_data_ns,
+                hold > 0 ? 0LL : state.profile_solve_ns);
+#endif
+        fprintf(out, "\n");
         rows++;
     }
     fclose(in);

@@ -13,11 +13,26 @@
  *   r_k <- sign(r_k) min(|r_k|, R n_k T)                      (the rise after a closure)
  *   the twist rate soft-thresholded by the dead band while settled
  *   plan = shift(previous solution); the departure seed; the schedule; H, g, A, bounds
- *   DAQP from the previous active set, at most TS_MPC_MAX_ITERATIONS
+ *   DAQP from the previous active set on the rows with a finite bound, at most
+ *   TS_MPC_MAX_ITERATIONS
  *   u = x[0], then the torque monitor.
  * A failed solve (or a non-finite input, or an unknown gear) gives the fallback: the request
  * at TS_MPC_FAULT_RATE from the last command, the plan following it.
  */
+#ifdef TS_MPC_PROFILE /* the QP data's and the solve's wall time per step (POSIX clock) */
+#define _POSIX_C_SOURCE 199309L
+#include <time.h>
+static long long ts_now_ns(void) {
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (long long)t.tv_sec * 1000000000LL + t.tv_nsec;
+}
+#define TS_TIC(var) long long var = ts_now_ns()
+#define TS_TOC(var, field) (s->field = ts_now_ns() - (var))
+#else
+#define TS_TIC(var) (void)0
+#define TS_TOC(var, field) (void)0
+#endif
 #include <math.h>
 #include <stdlib.h>
 #include <stdio.h>
@@ -291,20 +306,58 @@ static int ts_qp_data(ts_mpc_state *s, const ts_real *z, const ts_real *plan,
     return flag;
 }
 
-/* DAQP from the previous active set: the new data (every part changes with the schedule),
- * then the dual active-set iterations, capped. The solution into s->qp_x. */
+/* The general rows with a finite bound moved to the front of DAQP's arrays, in order (a row
+ * off this step, both bounds infinite, would only cost DAQP its share of M = A R^-1);
+ * row_kept maps them back. Their count. */
+static int ts_compact_rows(ts_mpc_state *s) {
+    int r, mc = 0;
+    ts_real lo, hi;
+    for (r = 0; r < TS_MPC_NC; ++r) {
+        lo = s->qp_lower[TS_MPC_NV + r];
+        hi = s->qp_upper[TS_MPC_NV + r];
+        if (!(lo > -(ts_real)DAQP_INF || hi < (ts_real)DAQP_INF)) continue;
+        if (mc != r) {
+            memmove(&s->qp_A[mc * TS_MPC_NV], &s->qp_A[r * TS_MPC_NV],
+                    sizeof(ts_real) * TS_MPC_NV);
+            s->qp_lower[TS_MPC_NV + mc] = lo;
+            s->qp_upper[TS_MPC_NV + mc] = hi;
+        }
+        s->row_kept[mc++] = r;
+    }
+    return mc;
+}
+
+/* DAQP on this step's QP from the last solve's working set, bound for bound and row for row
+ * (the warm start; with -DTS_MPC_COLD from an empty one): every part of the data changes with
+ * the schedule. The solution into s->qp_x; the working set kept by bound and row for the next
+ * step. (Shifting it a stage, as the plan is, measured no fewer iterations.) */
 static int ts_solve(ts_mpc_state *s, int *iterations) {
     DAQPWorkspace *work = (DAQPWorkspace *)s->daqp_work;
     DAQPProblem *qp = (DAQPProblem *)s->daqp_problem;
     DAQPResult res;
-    int flag = daqp_update_ldp(DAQP_UPDATE_Rinv + DAQP_UPDATE_M + DAQP_UPDATE_v
-                               + DAQP_UPDATE_d, work, qp);
+    int flag, i, mc = ts_compact_rows(s);
+    for (i = 0; i < TS_MPC_NV; ++i) s->qp_sense[i] = s->row_sense[i] & 3;
+    for (i = 0; i < mc; ++i)
+        s->qp_sense[TS_MPC_NV + i] = s->row_sense[TS_MPC_NV + s->row_kept[i]] & 3;
+#ifdef TS_MPC_COLD /* for the benchmark: every solve from an empty working set */
+    memset(s->qp_sense, 0, sizeof(s->qp_sense));
+#endif
+    qp->m = TS_MPC_NV + mc;
+    qp->sense = s->qp_sense;
+    memset(s->row_sense, 0, sizeof(s->row_sense));
     *iterations = 0;
+    flag = daqp_update_ldp(DAQP_UPDATE_Rinv + DAQP_UPDATE_M + DAQP_UPDATE_v + DAQP_UPDATE_d
+                           + DAQP_UPDATE_sense, work, qp);
     if (flag < 0) return flag;
     res.x = s->qp_x;
     res.lam = s->qp_lam;
     daqp_solve(&res, work);
     *iterations = res.iter;
+    if (res.exitflag > 0) {
+        for (i = 0; i < TS_MPC_NV; ++i) s->row_sense[i] = work->sense[i];
+        for (i = 0; i < mc; ++i)
+            s->row_sense[TS_MPC_NV + s->row_kept[i]] = work->sense[TS_MPC_NV + i];
+    }
     return res.exitflag;
 }
 
@@ -404,16 +457,25 @@ int ts_mpc_step(ts_mpc_state *s, const ts_mpc_input *in, ts_mpc_output *out) {
     ts_settled_state(s, in->driver_request, z0, z);
     s->last_request = in->driver_request;
     ts_model_offsets(s);
-    flag = ts_qp_data(s, z, plan, ref, out);
-    if (flag == 0) flag = ts_solve(s, &out->iterations);
-    else flag = -100;
+    {
+        TS_TIC(data_start);
+        flag = ts_qp_data(s, z, plan, ref, out);
+        TS_TOC(data_start, profile_data_ns);
+    }
+    if (flag == 0) {
+        TS_TIC(solve_start);
+        flag = ts_solve(s, &out->iterations);
+        TS_TOC(solve_start, profile_solve_ns);
+    } else {
+        flag = -100;
+    }
     if (out->iterations > s->max_iterations_seen) s->max_iterations_seen = out->iterations;
     if (flag <= 0 || !isfinite(s->qp_x[0])) {
         status |= TS_MPC_SOLVER_FAILED;
         if (flag == DAQP_EXIT_ITERLIMIT) { status |= TS_MPC_ITERATION_CAP; s->iteration_caps++; }
         s->solver_failures += 1;
         u = ts_mpc_pass_through(s, in->driver_request, (ts_real)TS_MPC_FAULT_RATE);
-        daqp_deactivate_constraints((DAQPWorkspace *)s->daqp_work); /* start cold next */
+        memset(s->row_sense, 0, sizeof(s->row_sense)); /* the next solve starts cold */
     } else {
         ts_accept(s, z0, out);
         u = s->last;

@@ -66,11 +66,15 @@ typedef struct {
     long issued, confirmed;
     long steps, solver_failures, iteration_caps, monitor_clamps;
     int max_iterations_seen;
+    long long profile_data_ns, profile_solve_ns; /* with -DTS_MPC_PROFILE: the last step's */
     ts_monitor_state monitor;                 /* the torque monitor's window */
     /* QP data and DAQP */
     ts_real qp_H[TS_MPC_NV * TS_MPC_NV], qp_f[TS_MPC_NV], qp_A[TS_MPC_NC * TS_MPC_NV];
     ts_real qp_upper[TS_MPC_NV + TS_MPC_NC], qp_lower[TS_MPC_NV + TS_MPC_NC];
     ts_real qp_x[TS_MPC_NV], qp_lam[TS_MPC_NV + TS_MPC_NC];
+    int qp_sense[TS_MPC_NV + TS_MPC_NC];      /* the working set handed to DAQP */
+    int row_sense[TS_MPC_NV + TS_MPC_NC];     /* the last solve's, by bound and row */
+    int row_kept[TS_MPC_NC];                  /* the rows with a finite bound, this step */
     ts_real model_f[4][TS_MPC_NZ];
     const ts_real *qp_arg[TS_MPC_QP_SZ_ARG];
     ts_real *qp_res[TS_MPC_QP_SZ_RES];
