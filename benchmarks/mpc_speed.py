@@ -7,7 +7,9 @@ and the same optimal control problem in do-mpc.
    the whole step (shaping, schedule, condensing, DAQP from the previous active set, the
    monitor) timed from Python (one ctypes call) and from the C ``main`` (clock_gettime around
    the call; built with ``-DTS_MPC_PROFILE`` it also times the QP data and the solve alone,
-   and with ``-DTS_MPC_COLD`` every solve starts from an empty working set), beside the same
+   with ``-DTS_MPC_COLD`` every solve starts from an empty working set, and with
+   ``-DTS_MAIN_REPEAT=5`` each step's time is the least of five calls from copies of the
+   state before it, the step's own cost without the machine's preemptions), beside the same
    condensed QPs (H, g, A, bounds: the C module's own, recorded at each step) solved
    through ``qpsolvers`` by OSQP, proxsuite, PIQP, Clarabel and DAQP's Python package, each
    warm-started from the previous step's solution where it takes one (the solve alone,
@@ -192,9 +194,8 @@ def _peer_times(qps: list[tuple], solver: str) -> tuple[list[float], float, int]
         up, lo = np.isfinite(uba), np.isfinite(lba)
         G = np.vstack([A[up], -A[lo]])
         h = np.concatenate([uba[up], -lba[lo]])
-        ub = np.where(np.isfinite(ubx), ubx, 1e20)
         t0 = time.perf_counter()
-        x = solve_qp(H, g, G, h, lb=lbx, ub=ub, solver=solver, initvals=x)
+        x = solve_qp(H, g, G, h, lb=lbx, ub=ubx, solver=solver, initvals=x)
         times.append(1e3 * (time.perf_counter() - t0))
         if x is None:
             failed += 1
@@ -234,6 +235,7 @@ def c_module_rows() -> None:
     loose = MonitorSettings(overdelivery_nm=200.0, withhold_margin_nm=200.0)
     rows: dict[str, list[float]] = {k: [] for k in (
         "ours: C step from Python (ctypes), whole step", "ours: C main, whole step",
+        "ours: C main, whole step, least of 5 calls",
         "ours: C main, QP data alone (condensing)", "ours: C main, solve alone (warm start)",
         "ours: C main, solve alone (cold start)")}
     qps, caps, most, iterations = [], 0, 0, []
@@ -248,7 +250,9 @@ def c_module_rows() -> None:
         held = np.array([r[-1] > 0 for r in c.rows])
         warm = _main_table(c, [])[~held]
         cold = _main_table(c, ["-DTS_MPC_COLD"])[~held]
+        least = _main_table(c, ["-DTS_MAIN_REPEAT=5"])[~held]
         rows["ours: C main, whole step"] += list(1e-6 * warm[:, 5])
+        rows["ours: C main, whole step, least of 5 calls"] += list(1e-6 * least[:, 5])
         rows["ours: C main, QP data alone (condensing)"] += list(1e-6 * warm[:, 6])
         rows["ours: C main, solve alone (warm start)"] += list(1e-6 * warm[:, 7])
         rows["ours: C main, solve alone (cold start)"] += list(1e-6 * cold[:, 7])
@@ -276,9 +280,9 @@ def c_module_rows() -> None:
               f"{p99 / ref99:7.1f}×")
     print("first command against ours, largest difference [N·m]: "
           + ", ".join(f"{k} {v}" for k, v in agree.items()))
-    main_t = np.asarray(rows["ours: C main, whole step"])
-    print(f"C main: p99 / median = {np.percentile(main_t, 99) / np.median(main_t):.2f} "
-          f"(goal ≤ 2)")
+    for label in ("ours: C main, whole step", "ours: C main, whole step, least of 5 calls"):
+        t = np.asarray(rows[label])
+        print(f"{label}: p99 / median = {np.percentile(t, 99) / np.median(t):.2f} (goal ≤ 2)")
 
 
 def main() -> int:

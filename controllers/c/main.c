@@ -10,6 +10,10 @@
  * output.csv: t,command,qp_command,status,iterations,step_ns (the wall time of the call);
  * built with -DTS_MPC_PROFILE also data_ns,solve_ns (the QP data's and the solve's share).
  *
+ * Built with -DTS_MAIN_REPEAT=R, step_ns is the least of R timed calls of the same step, each
+ * from a copy of the state before it (what the step costs, without the machine's
+ * preemptions); the run itself goes on from one ordinary call.
+ *
  * Built with -DTS_COUNT_ALLOC and -Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc,--wrap=free
  * it also prints how many allocations init and the steps made (GNU ld).
  */
@@ -38,7 +42,10 @@ static long long now_ns(void) {
     return (long long)t.tv_sec * 1000000000LL + t.tv_nsec;
 }
 
-static ts_mpc_state state; /* about a few hundred kB: static, not on the stack */
+static ts_mpc_state state; /* several hundred kB: static, not on the stack */
+#ifdef TS_MAIN_REPEAT
+static ts_mpc_state scratch;
+#endif
 
 int main(int argc, char **argv) {
     FILE *in, *out;
@@ -85,6 +92,20 @@ int main(int argc, char **argv) {
         input.state[0] = (ts_real)w1; input.state[1] = (ts_real)w2;
         input.state[2] = (ts_real)phi; input.state[3] = (ts_real)torque;
         input.signal_offset = (ts_real)offset;
+#ifdef TS_MAIN_REPEAT
+        if (hold <= 0) {
+            int rep;
+            long long best = -1;
+            for (rep = 0; rep < TS_MAIN_REPEAT; ++rep) {
+                scratch = state;
+                start = now_ns();
+                ts_mpc_step(&scratch, &input, &output);
+                took = now_ns() - start;
+                if (best < 0 || took < best) best = took;
+            }
+            scratch.steps = best; /* kept for the row below */
+        }
+#endif
         start = now_ns();
         if (hold > 0) {
             output.command = output.qp_command = ts_mpc_pass_through(&state, (ts_real)r,
@@ -96,6 +117,9 @@ int main(int argc, char **argv) {
         }
         ts_mpc_applied(&state, output.command, 1);
         took = now_ns() - start;
+#ifdef TS_MAIN_REPEAT
+        if (hold <= 0) took = scratch.steps;
+#endif
         fprintf(out, "%.6f,%.17g,%.17g,%d,%d,%lld", t, (double)output.command,
                 (double)output.qp_command, output.status, output.iterations, took);
 #ifdef TS_MPC_PROFILE
