@@ -13,8 +13,10 @@ and the same optimal control problem in do-mpc.
    condensed QPs (H, g, A, bounds: the C module's own, recorded at each step) solved
    through ``qpsolvers`` by OSQP, proxsuite, PIQP, Clarabel and DAQP's Python package, each
    warm-started from the previous step's solution where it takes one (the solve alone,
-   qpsolvers' conversion included). Median, p99 and max per row, and the ratio of each row's
-   to the C main's, all measured in this one run.
+   qpsolvers' conversion included; also as the least of five calls per QP, as for our least-of-5
+   row), and by cvxpygen's generated C (OSQP, the QP's data as
+   DPP parameters: min ½‖L x‖² + gᵀx, H = LᵀL). Median, p99 and max per row, and the ratio
+   of each row's to the C main's, all measured in this one run.
 
 1. Every solve of ``mpc`` in closed loop on the seed traversal scenarios: median, p99, max [ms]
    (the whole step from Python: QP data, DAQP, read-back). Goals: median ≤ 0.3 ms, p99 ≤ 1 ms.
@@ -184,9 +186,11 @@ def _qp_data(ctrl: LinearMpc, fn) -> list[tuple]:
     return out
 
 
-def _peer_times(qps: list[tuple], solver: str) -> tuple[list[float], float, int]:
+def _peer_times(qps: list[tuple], solver: str, repeat: int = 1
+                ) -> tuple[list[float], float, int]:
     """(solve times [ms], largest |u₀ − ours| where it returned a solution, how many it did
-    not) of one qpsolvers backend on the recorded QPs."""
+    not) of one qpsolvers backend on the recorded QPs; with ``repeat``, each QP's time is the
+    least of that many calls (each from the same initial values: qpsolvers keeps no state)."""
     from qpsolvers import solve_qp
 
     times, worst, x, failed = [], 0.0, None, 0
@@ -194,9 +198,12 @@ def _peer_times(qps: list[tuple], solver: str) -> tuple[list[float], float, int]
         up, lo = np.isfinite(uba), np.isfinite(lba)
         G = np.vstack([A[up], -A[lo]])
         h = np.concatenate([uba[up], -lba[lo]])
-        t0 = time.perf_counter()
-        x = solve_qp(H, g, G, h, lb=lbx, ub=ubx, solver=solver, initvals=x)
-        times.append(1e3 * (time.perf_counter() - t0))
+        best, start = np.inf, x
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            x = solve_qp(H, g, G, h, lb=lbx, ub=ubx, solver=solver, initvals=start)
+            best = min(best, 1e3 * (time.perf_counter() - t0))
+        times.append(best)
         if x is None:
             failed += 1
         else:
@@ -221,6 +228,60 @@ def _main_table(c, flags: list[str]) -> np.ndarray:
         subprocess.run([str(exe), f"{tmp}/in.csv", f"{tmp}/out.csv"], check=True,
                        capture_output=True)
         return np.loadtxt(f"{tmp}/out.csv", delimiter=",", skiprows=1)
+
+
+def _cvxpygen_times(qps: list[tuple]) -> tuple[list[float], float, int]:
+    """The same QP posed for cvxpygen, DPP-compliant: min ½‖L x‖² + gᵀx, lo ≤ A x ≤ hi,
+    xl ≤ x ≤ xu with L (H = LᵀL), g, A and the bounds as parameters (an infinite bound as
+    ±1e6: a parameter must be finite); C generated for OSQP (tolerances 1e-6, warm-started
+    by the generated code), built, and timed per call of its solve (the parameters'
+    canonicalization in C and the solve). (times [ms], largest |u₀ − ours|, failures)."""
+    import contextlib
+    import importlib
+    import os
+    import sys
+    import tempfile
+
+    import cvxpy as cp
+    from cvxpygen import cpg
+
+    H, g, A = qps[0][:3]
+    n, m = len(g), len(A)
+    x = cp.Variable(n, name="x")
+    par = {k: cp.Parameter(shape, name=k) for k, shape in (
+        ("L", (n, n)), ("g", n), ("A", (m, n)), ("lo", m), ("hi", m), ("xl", n), ("xu", n))}
+    prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(par["L"] @ x) + par["g"] @ x),
+                      [par["A"] @ x >= par["lo"], par["A"] @ x <= par["hi"], x >= par["xl"],
+                       x <= par["xu"]])
+    assert prob.is_dpp()
+    tmp, here = tempfile.mkdtemp(), os.getcwd()
+    os.chdir(tmp)  # its code_dir is also the generated package's name
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            cpg.generate_code(prob, code_dir="ts_cvxpygen", solver="OSQP", wrapper=True)
+    finally:
+        os.chdir(here)
+    sys.path.insert(0, tmp)
+    module = importlib.import_module("ts_cvxpygen.cpg_module")
+    module.set_solver_eps_abs(1e-6)
+    module.set_solver_eps_rel(1e-6)
+    times, worst, failed = [], 0.0, 0
+    for H, g, A, lba, uba, lbx, ubx, u in qps:
+        p = module.cpg_params()
+        finite = lambda v: np.clip(v, -1e6, 1e6)  # noqa: E731
+        p.L = list(np.linalg.cholesky(H).T.flatten(order="F"))
+        p.g, p.A = list(g), list(A.flatten(order="F"))
+        p.lo, p.hi, p.xl, p.xu = (list(finite(v)) for v in (lba, uba, lbx, ubx))
+        upd = module.cpg_updated()
+        for k in par:
+            setattr(upd, k, True)
+        t0 = time.perf_counter()
+        res = module.solve(upd, p)
+        times.append(1e3 * (time.perf_counter() - t0))
+        if res.cpg_info.status not in ("solved", 1):
+            failed += 1
+        worst = max(worst, abs(float(res.cpg_prim.x[0]) - u))
+    return times, worst, failed
 
 
 def c_module_rows() -> None:
@@ -265,18 +326,26 @@ def c_module_rows() -> None:
     for solver in ("osqp", "proxqp", "piqp", "clarabel", "daqp"):
         try:
             times, worst, failed = _peer_times(qps, solver)
+            least, *_ = _peer_times(qps, solver, repeat=5)
         except Exception as exc:  # a backend missing or failing: say so, go on
             print(f"{solver}: not run ({type(exc).__name__}: {exc})")
             continue
         rows[f"{solver} via qpsolvers, same QP, solve alone"] = times
+        rows[f"{solver} via qpsolvers, solve alone, least of 5 calls"] = least
         agree[solver] = f"{worst:.1e}" + (f" ({failed} solves failed)" if failed else "")
+    try:
+        times, worst, failed = _cvxpygen_times(qps)
+        rows["cvxpygen C (OSQP), same QP, parameters + solve"] = times
+        agree["cvxpygen"] = f"{worst:.1e}" + (f" ({failed} not solved)" if failed else "")
+    except Exception as exc:
+        print(f"cvxpygen: not run ({type(exc).__name__}: {exc})")
     ref = np.median(rows["ours: C main, whole step"])
     ref99 = np.percentile(rows["ours: C main, whole step"], 99)
-    print(f"{'row':55s} {'median':>8s} {'p99':>8s} {'max':>8s}  [ms]  median / p99 vs C main")
+    print(f"{'row':58s} {'median':>8s} {'p99':>8s} {'max':>8s}  [ms]  median / p99 vs C main")
     for label, values in rows.items():
         t = np.asarray(values)
         med, p99 = np.median(t), np.percentile(t, 99)
-        print(f"{label:55s} {med:8.3f} {p99:8.3f} {t.max():8.3f}  {med / ref:7.1f}× "
+        print(f"{label:58s} {med:8.3f} {p99:8.3f} {t.max():8.3f}  {med / ref:7.1f}× "
               f"{p99 / ref99:7.1f}×")
     print("first command against ours, largest difference [N·m]: "
           + ", ".join(f"{k} {v}" for k, v in agree.items()))
