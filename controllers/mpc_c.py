@@ -150,7 +150,9 @@ class CMpc(LinearMpc):
         self.outputs: list[tuple[float, float]] = []
 
     def describe(self) -> str:
-        return f"{super().describe()}, generated C"
+        m = self.monitor_settings
+        return (f"{super().describe()}, generated C, torque monitor +{m.overdelivery_nm:g}/"
+                f"−{m.withhold_margin_nm:g} N·m over {m.max_withhold_s:g} s")
 
     def reset(self, context: ControllerContext) -> None:
         super().reset(context)

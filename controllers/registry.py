@@ -34,7 +34,8 @@ from torqueshape.controllers.pid import ActiveDampingPid, OraclePid, PidSettings
 from torqueshape.core.errors import ParameterError
 from torqueshape.core.settings import Settings, read_toml
 
-__all__ = ["REGISTRY", "Entry", "load_settings", "make", "make_tuned", "names", "register"]
+__all__ = ["REGISTRY", "Entry", "default_names", "load_settings", "make", "make_tuned", "names",
+           "register"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,14 @@ class Entry:
     build: Callable[[Settings | None], Controller]
     settings_class: type[Settings] | None = None
     tuned: Callable[[float], Controller] | None = None
+    #: a row of ``compare``'s default set (off: run on request, ``--controllers NAME``)
+    default: bool = True
+
+
+def _c_mpc(settings: Settings | None) -> Controller:
+    from torqueshape.controllers.mpc_c import CMpc  # builds C: only when asked for
+
+    return CMpc(settings)
 
 
 REGISTRY: dict[str, Entry] = {
@@ -58,6 +67,8 @@ REGISTRY: dict[str, Entry] = {
     # reference rows: exact signals (the MPC: the full state) and the truck's own parameters
     "pid-oracle": Entry(OraclePid),
     "mpc-oracle": Entry(OracleMpc),
+    # the mpc with its step in the generated C module and its torque monitor (a C compiler)
+    "mpc-c": Entry(_c_mpc, MpcSettings, default=False),
 }
 
 
@@ -86,8 +97,10 @@ def make(name: str, settings: Mapping[str, Settings] | None = None) -> Controlle
     torqueshape.core.errors.ParameterError: controllers = 'pidd' is invalid: expected one of ...
     """
     entry = _entry(name)
-    # a reference row runs with its controller's own settings
-    return entry.build((settings or {}).get(name.removesuffix("-oracle")))
+    # a reference row, and the C build, run with their controller's own settings
+    own = (settings or {}).get(name)
+    return entry.build(own or (settings or {}).get(name.removesuffix("-oracle")
+                                                   .removesuffix("-c")))
 
 
 def make_tuned(name: str, aggressiveness: float) -> Controller | None:
@@ -98,6 +111,11 @@ def make_tuned(name: str, aggressiveness: float) -> Controller | None:
 
 def names() -> list[str]:
     return list(REGISTRY)
+
+
+def default_names() -> list[str]:
+    """The rows ``compare`` runs without ``--controllers``."""
+    return [n for n, e in REGISTRY.items() if e.default]
 
 
 def load_settings(path: str | os.PathLike[str]) -> dict[str, Settings]:

@@ -277,7 +277,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from torqueshape.experiments.scenario import load_scenario
 
     names = (_controller_names(args.controllers) if args.controllers is not None
-             else registry.names())
+             else registry.default_names())
     controller_settings = _controller_settings(args)
     for n in names:
         registry.make(n, controller_settings)  # unknown names fail here, before anything runs
@@ -481,7 +481,8 @@ def _add_run_commands(sub) -> None:
 
     sp = sub.add_parser("compare", help="every controller on every scenario, closed loop")
     sp.add_argument("scenarios", nargs="*", help="scenario TOML files (default: seed traversals)")
-    sp.add_argument("--controllers", help="comma-separated names (default: all registered)")
+    sp.add_argument("--controllers", help="comma-separated names (default: every registered "
+                                          "controller but mpc-c, which builds C)")
     _out(sp)
     sp.add_argument("--tuning", action="store_true",
                     help="also run each tunable controller at its tuning levels (tuning.csv, "

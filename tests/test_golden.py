@@ -102,9 +102,9 @@ def test_every_controller_runs_every_library_case_without_a_stall_as_recorded(fi
     out = tmp_path / "library"
     assert main(["compare", str(LIBRARY / file), "--out", str(out)]) == 0
     rows = _rows(out / "metrics.csv")
-    from torqueshape.controllers.registry import names
+    from torqueshape.controllers.registry import default_names
 
-    assert [r["controller"] for r in rows] == names()
+    assert [r["controller"] for r in rows] == default_names()
     assert all(float(r["stalled"]) == 0.0 for r in rows)
     name = _scenario_name(file, LIBRARY)
     assert rows == [r for r in _rows(GOLDEN / "library-metrics.csv") if r["scenario"] == name]

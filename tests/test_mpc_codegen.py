@@ -293,3 +293,13 @@ def test_no_step_reaches_the_iteration_cap_on_monte_carlo_trucks():
             cap = ctrl.c.module.layout["qp"]["max_iterations"]
             assert not any(s & 3 for s in ctrl.statuses), d.index
             assert max(ctrl.iterations) < cap - 1
+
+
+def test_mpc_c_is_registered_on_request_with_the_mpc_settings():
+    from torqueshape.controllers import registry
+
+    assert "mpc-c" in registry.names() and "mpc-c" not in registry.default_names()
+    ctrl = registry.make("mpc-c", {"mpc": MpcSettings(horizon=20)})
+    assert isinstance(ctrl, CMpc) and ctrl.settings.horizon == 20
+    own = registry.make("mpc-c", {"mpc-c": MpcSettings(horizon=25), "mpc": MpcSettings()})
+    assert own.settings.horizon == 25
