@@ -240,9 +240,14 @@ def _layout(shape: QpShape, gears: list, settings: MpcSettings, monitor: Monitor
 
 def generate(out: Path, *, settings: MpcSettings | None = None,
              params: DrivelineParams | None = None, monitor: MonitorSettings | None = None,
-             sample_time: float = 0.01, max_iterations: int = 200) -> list[Path]:
+             sample_time: float = 0.01, max_iterations: int = 200,
+             expand: bool = False) -> list[Path]:
     """Write the module for every gear of ``params`` into ``out`` (module docstring).
-    Staged in a temporary folder and moved in file by file: a failure leaves nothing."""
+    Staged in a temporary folder and moved in file by file: a failure leaves nothing.
+
+    ``expand``: the QP data as one flat SX graph (``Function.expand``) instead of the MX graph
+    of per-stage calls: a work vector about a twentieth the size (the state struct shrinks by
+    most of its size) for a C file about ten times longer, whose build takes tens of seconds."""
     settings = settings or MpcSettings()
     monitor = monitor or MonitorSettings()
     params = params or DrivelineParams()
@@ -255,6 +260,8 @@ def generate(out: Path, *, settings: MpcSettings | None = None,
     problems = [build_problem(settings, params, g, sample_time) for g in gears]
     shape = module_shape(problems)
     fn = qp_function(shape, settings.seed_departure)
+    if expand:
+        fn = fn.expand()
     out.mkdir(parents=True, exist_ok=True)
     names: list[str] = []
     with tempfile.TemporaryDirectory(dir=out) as tmp:

@@ -230,11 +230,16 @@ def cmd_mpc_codegen(args: argparse.Namespace) -> int:
     from torqueshape.controllers.monitor import MonitorSettings
     from torqueshape.controllers.mpc import MpcSettings
     from torqueshape.controllers.mpc_codegen import generate
+    from torqueshape.core.settings import read_toml
+
     params = _load_params(args)
     settings = _controller_settings(args).get("mpc") or MpcSettings()
     if args.horizon is not None:
         settings = replace(settings, horizon=args.horizon)
-    monitor = MonitorSettings.load(args.monitor) if args.monitor else MonitorSettings()
+    monitor = MonitorSettings()
+    if args.monitor:  # a [monitor] table, or its fields at the top level
+        data = read_toml(args.monitor)
+        monitor = MonitorSettings.from_dict(data["monitor"] if "monitor" in data else data)
     monitor.window(args.sample_time)
     if not 0.001 <= args.sample_time <= 0.1:
         raise ParameterError("--sample-time", args.sample_time, "0.001 … 0.1 s")
@@ -243,7 +248,8 @@ def cmd_mpc_codegen(args: argparse.Namespace) -> int:
     if args.check:
         return _checked()
     written = generate(Path(args.out), settings=settings, params=params, monitor=monitor,
-                       sample_time=args.sample_time, max_iterations=args.max_iterations)
+                       sample_time=args.sample_time, max_iterations=args.max_iterations,
+                       expand=args.expand)
     print(f"one MPC module for every gear (N = {settings.horizon}, DAQP from source, at most "
           f"{args.max_iterations} iterations): wrote {len(written)} files to {_shown(args)}; "
           f"build there with make (README.md, ts_mpc.json)")
@@ -554,6 +560,9 @@ def _add_design_commands(sub) -> None:
                     help="the QP solver's iteration cap (default 200)")
     sp.add_argument("--monitor", metavar="FILE.toml",
                     help="the torque monitor's envelope ([monitor]; default: its defaults)")
+    sp.add_argument("--expand", action="store_true",
+                    help="the QP data as one flat expression graph: a far smaller state struct, "
+                         "a far longer C file and build")
     _controller_settings_option(sp)
     _common(sp)
     sp.set_defaults(func=cmd_mpc_codegen)

@@ -303,3 +303,30 @@ def test_mpc_c_is_registered_on_request_with_the_mpc_settings():
     assert isinstance(ctrl, CMpc) and ctrl.settings.horizon == 20
     own = registry.make("mpc-c", {"mpc-c": MpcSettings(horizon=25), "mpc": MpcSettings()})
     assert own.settings.horizon == 25
+
+
+@pytest.mark.slow
+def test_the_expanded_module_replays_the_seed_tip_in_as_the_mx_one(seed_runs, tmp_path):
+    """``--expand`` (one flat SX graph for the QP data): a far smaller state, the same
+    commands on the recorded seed tip-in, call for call."""
+    _, _, _, ctrl = seed_runs
+    out = tmp_path / "expanded"
+    assert main(["mpc-codegen", "--expand", "--out", str(out), "--monitor",
+                 str(_monitor_file(tmp_path))]) == 0
+    module = CModule(out, compile_shared(out, out / "libts_mpc.so"))
+    assert module.state_size < ctrl.c.module.state_size / 2
+    step = module.new(ctrl.context.gear, ctrl.context.initial_request, True)
+    for row, (u, _) in zip(ctrl.rows, ctrl.outputs, strict=True):
+        if row[-1] > 0:
+            mine = step.pass_through(row[2], row[-1])
+        else:
+            mine = step.step(row[2], row[3:7], row[7])[0]
+        step.applied(mine, True)
+        assert mine == pytest.approx(u, abs=1e-9)
+
+
+def _monitor_file(tmp_path: Path) -> Path:
+    path = tmp_path / "monitor.toml"
+    path.write_text(f"[monitor]\noverdelivery_nm = {LOOSE.overdelivery_nm}\n"
+                    f"withhold_margin_nm = {LOOSE.withhold_margin_nm}\n")
+    return path
