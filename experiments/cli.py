@@ -236,13 +236,17 @@ def cmd_mpc_codegen(args: argparse.Namespace) -> int:
     settings = _controller_settings(args).get("mpc") or MpcSettings()
     if args.horizon is not None:
         settings = replace(settings, horizon=args.horizon)
+    if not 0.001 <= args.sample_time <= 0.1:
+        raise ParameterError("--sample-time", args.sample_time, "0.001 … 0.1 s")
     monitor = MonitorSettings()
     if args.monitor:  # a [monitor] table, or its fields at the top level
         data = read_toml(args.monitor)
-        monitor = MonitorSettings.from_dict(data["monitor"] if "monitor" in data else data)
+        table = data["monitor"] if "monitor" in data else data
+        if not isinstance(table, dict):
+            raise ParameterError(f"{args.monitor}: [monitor]", table, "a table of the "
+                                 "monitor's fields")
+        monitor = MonitorSettings.from_dict(table)
     monitor.window(args.sample_time)
-    if not 0.001 <= args.sample_time <= 0.1:
-        raise ParameterError("--sample-time", args.sample_time, "0.001 … 0.1 s")
     if not 10 <= args.max_iterations <= 100000:
         raise ParameterError("--max-iterations", args.max_iterations, "10 … 100000")
     if args.check:

@@ -230,7 +230,12 @@ def test_codegen_refuses_bad_settings_by_name_and_writes_nothing(tmp_path):
     assert not (tmp_path / "x").exists()
     assert main(["mpc-codegen", "--horizon", "3", "--out", str(tmp_path / "y")]) == 2
     assert main(["mpc-codegen", "--max-iterations", "1", "--out", str(tmp_path / "z")]) == 2
-    assert not (tmp_path / "y").exists() and not (tmp_path / "z").exists()
+    assert main(["mpc-codegen", "--sample-time", "0", "--out", str(tmp_path / "w")]) == 2
+    bad = tmp_path / "bad.toml"
+    for text in ("monitor = 3\n", "[monitor]\noverdelivery_nm = -1.0\n", "[monitor]\nb = 1\n"):
+        bad.write_text(text)
+        assert main(["mpc-codegen", "--monitor", str(bad), "--out", str(tmp_path / "v")]) == 2
+    assert not any((tmp_path / d).exists() for d in "yzwv")
 
 
 def test_another_truck_gets_its_own_tables(tmp_path):
