@@ -63,6 +63,8 @@ class CModule:
         lib.ts_mpc_pass_through.argtypes = [ctypes.c_void_p, real, real]
         lib.ts_mpc_pass_through.restype = real
         lib.ts_mpc_applied.argtypes = [ctypes.c_void_p, real, ctypes.c_int]
+        lib.ts_mpc_step_flat.argtypes = [ctypes.c_void_p, ctypes.c_int, real,
+                                         ctypes.POINTER(real), real, ctypes.POINTER(real)]
         self.state_size = int(lib.ts_mpc_state_size())
 
     def new(self, gear, initial_request: float, production_sensors: bool) -> CStep:
@@ -93,6 +95,15 @@ class CStep:
         o = self.output
         return (float(o.command), float(o.qp_command), int(o.status), int(o.iterations),
                 np.array(o.modes[:], float))
+
+    def step_flat(self, driver_request: float, state, signal_offset: float) -> tuple[float, int]:
+        """``ts_mpc_step_flat``, the C Caller block's entry: (command, status)."""
+        real = self.module.real
+        x = (real * 4)(*(float(v) for v in state[:4]))
+        command = real()
+        status = self.module.lib.ts_mpc_step_flat(self.buffer, self.gear, driver_request, x,
+                                                  signal_offset, ctypes.byref(command))
+        return float(command.value), int(status)
 
     def pass_through(self, driver_request: float, rate: float) -> float:
         return float(self.module.lib.ts_mpc_pass_through(self.buffer, driver_request, rate))

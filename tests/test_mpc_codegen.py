@@ -335,3 +335,22 @@ def _monitor_file(tmp_path: Path) -> Path:
     path.write_text(f"[monitor]\noverdelivery_nm = {LOOSE.overdelivery_nm}\n"
                     f"withhold_margin_nm = {LOOSE.withhold_margin_nm}\n")
     return path
+
+
+def test_the_flat_entry_for_simulink_steps_as_the_struct_one(seed_runs):
+    """``ts_mpc_step_flat`` (scalars and arrays, for the C Caller block) on two states side by
+    side with ``ts_mpc_step``, through the recorded seed tip-in."""
+    ctrl = seed_runs[3]
+    module = ctrl.c.module
+    a = module.new(ctrl.context.gear, ctrl.context.initial_request, True)
+    b = module.new(ctrl.context.gear, ctrl.context.initial_request, True)
+    for row in ctrl.rows:
+        if row[-1] > 0:
+            ua, ub = a.pass_through(row[2], row[-1]), b.pass_through(row[2], row[-1])
+        else:
+            ua, _, status, *_ = a.step(row[2], row[3:7], row[7])
+            ub, flat_status = b.step_flat(row[2], row[3:7], row[7])
+            assert flat_status == status
+        assert ua == ub
+        a.applied(ua, True)
+        b.applied(ub, True)

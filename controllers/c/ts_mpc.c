@@ -485,6 +485,20 @@ int ts_mpc_step(ts_mpc_state *s, const ts_mpc_input *in, ts_mpc_output *out) {
     return out->status = status;
 }
 
+int ts_mpc_step_flat(ts_mpc_state *s, int gear, ts_real driver_request, const ts_real *state4,
+                     ts_real signal_offset, ts_real *command) {
+    ts_mpc_input in;
+    ts_mpc_output out;
+    int k;
+    in.gear = gear;
+    in.driver_request = driver_request;
+    for (k = 0; k < 4; ++k) in.state[k] = state4[k];
+    in.signal_offset = signal_offset;
+    ts_mpc_step(s, &in, &out);
+    *command = out.command;
+    return out.status;
+}
+
 int ts_mpc_gear_count(void) { return TS_MPC_NGEARS; }
 
 int ts_mpc_gear(int index) {

@@ -95,6 +95,12 @@ int ts_mpc_init(ts_mpc_state *s, int gear, ts_real initial_request, int producti
 /* One period: out->command is what leaves for the engine. Returns out->status. */
 int ts_mpc_step(ts_mpc_state *s, const ts_mpc_input *in, ts_mpc_output *out);
 
+/* ts_mpc_step with scalars and arrays only, for Simulink's C Caller block and other callers
+ * without the structs: state4 = (w_engine, w_wheel * i, lash angle, delivered torque), the
+ * command out through *command. Returns the status bits. */
+int ts_mpc_step_flat(ts_mpc_state *s, int gear, ts_real driver_request, const ts_real *state4,
+                     ts_real signal_offset, ts_real *command);
+
 /* The request at ``rate`` [N.m/s] from the last command, for periods the caller's guards
  * hold (a slipping converter, a faulty sensor, a stalled tip-in): nothing is learned. */
 ts_real ts_mpc_pass_through(ts_mpc_state *s, ts_real driver_request, ts_real rate);
