@@ -89,16 +89,23 @@ def test_the_c_module_runs_the_closed_loop_as_the_python_mpc(name, changes):
     assert not any(s & 3 for s in ctrl.statuses)
 
 
-def _run_main(folder: Path, csv: str, tmp: Path, extra: list[str]) -> tuple[str, np.ndarray]:
+def _build_main(folder: Path, tmp: Path, extra: list[str]) -> Path:
     cc = shutil.which("gcc") or shutil.which("cc")
     exe = tmp / "ts_mpc_main"
     subprocess.run([cc, "-std=c99", "-O3", "-I.", "-Idaqp/include", *extra, "main.c",
                     "ts_mpc.c", "-o", str(exe), "-lm"], cwd=folder, check=True)
+    return exe
+
+
+def _replay(exe: Path, csv: str, tmp: Path) -> tuple[str, np.ndarray]:
     (tmp / "in.csv").write_text(csv)
     done = subprocess.run([str(exe), str(tmp / "in.csv"), str(tmp / "out.csv")],
                           capture_output=True, text=True, check=True)
-    table = np.loadtxt(tmp / "out.csv", delimiter=",", skiprows=1)
-    return done.stdout, table
+    return done.stdout, np.loadtxt(tmp / "out.csv", delimiter=",", skiprows=1)
+
+
+def _run_main(folder: Path, csv: str, tmp: Path, extra: list[str]) -> tuple[str, np.ndarray]:
+    return _replay(_build_main(folder, tmp, extra), csv, tmp)
 
 
 def test_main_replays_the_recorded_tip_in_with_no_allocation(seed_runs, tmp_path):
@@ -354,3 +361,47 @@ def test_the_flat_entry_for_simulink_steps_as_the_struct_one(seed_runs):
         assert ua == ub
         a.applied(ua, True)
         b.applied(ub, True)
+
+
+def _hostile_csv(seed: int, rows: int = 400) -> str:
+    """Random periods in main.c's format: wild but finite values, non-finite ones, unknown
+    gears, gear changes and held periods."""
+    rng = np.random.default_rng(seed)
+    specials = [math.nan, math.inf, -math.inf, 1e300, -1e300, 0.0]
+    from torqueshape.controllers.mpc_c import RECORD_COLUMNS
+
+    lines = [",".join(RECORD_COLUMNS)]
+    for k in range(rows):
+        values = [k * 0.01, int(rng.choice([5, 5, 5, 1, 10, -1, 11, 0])),
+                  rng.uniform(-100, 500), rng.uniform(-50, 800), rng.uniform(-50, 800),
+                  rng.uniform(-0.5, 0.5), rng.uniform(-100, 500), rng.uniform(-50, 50),
+                  float(rng.choice([0.0] * 9 + [400.0, -1.0, math.nan]))]
+        if k == 0:
+            values[1] = 5
+        if rng.random() < 0.15:
+            values[int(rng.integers(2, 9))] = float(rng.choice(specials))
+        lines.append(",".join(str(v) if isinstance(v, int) else repr(float(v))
+                              for v in values))
+    return "\n".join(lines) + "\n"
+
+
+def test_hostile_input_never_crashes_the_module_nor_leaves_a_non_finite_command(seed_runs,
+                                                                                 tmp_path):
+    """The recorded tip-in and random hostile periods through main.c, under AddressSanitizer
+    and UndefinedBehaviorSanitizer where the compiler has them: no report, exit 0, every
+    command finite, and every period with a bad input or gear flagged."""
+    ctrl = seed_runs[3]
+    folder = ctrl.c.module.folder
+    flags = ["-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all"]
+    cc = shutil.which("gcc") or shutil.which("cc")
+    probe = subprocess.run([cc, *flags, "-x", "c", "-", "-o", str(tmp_path / "probe")],
+                           input="int main(void){return 0;}", text=True, capture_output=True,
+                           check=False)
+    exe = _build_main(folder, tmp_path, flags if probe.returncode == 0 else [])
+    for csv in (ctrl.recorded_csv(), _hostile_csv(1), _hostile_csv(2)):
+        _, table = _replay(exe, csv, tmp_path)
+        assert np.all(np.isfinite(table[:, 1]))
+        inputs = np.genfromtxt(csv.splitlines()[1:], delimiter=",")
+        stepped = ~(inputs[:, 8] > 0)
+        bad = ~np.all(np.isfinite(inputs[:, 2:8]), axis=1) & stepped
+        assert np.all(table[bad, 3].astype(int) & 16)

@@ -368,8 +368,12 @@ static int ts_finite_input(const ts_mpc_input *in) {
 }
 
 ts_real ts_mpc_pass_through(ts_mpc_state *s, ts_real driver_request, ts_real rate) {
-    ts_real u = ts_rate_limit(s->last, driver_request, rate);
+    ts_real u;
     int k;
+    /* a request or a rate that is not a finite number: the last request, the safe rate */
+    if (!isfinite(driver_request)) driver_request = s->last_request;
+    if (!isfinite(rate) || rate <= 0) rate = (ts_real)TS_MPC_FAULT_RATE;
+    u = ts_rate_limit(s->last, driver_request, rate);
     for (k = 0; k < TS_MPC_N; ++k) s->plan[k] = u;
     s->previous_valid = 0;
     ts_push_past(s, u);
@@ -380,6 +384,7 @@ ts_real ts_mpc_pass_through(ts_mpc_state *s, ts_real driver_request, ts_real rat
 }
 
 void ts_mpc_applied(ts_mpc_state *s, ts_real command, int own) {
+    if (!isfinite(command)) { command = s->last; own = 0; } /* never into the delay line */
     if (!own) {
         if (s->issued > s->confirmed) s->past[TS_MPC_DELAY - 1] = command;
         else ts_push_past(s, command);

@@ -102,11 +102,14 @@ int ts_mpc_step_flat(ts_mpc_state *s, int gear, ts_real driver_request, const ts
                      ts_real signal_offset, ts_real *command);
 
 /* The request at ``rate`` [N.m/s] from the last command, for periods the caller's guards
- * hold (a slipping converter, a faulty sensor, a stalled tip-in): nothing is learned. */
+ * hold (a slipping converter, a faulty sensor, a stalled tip-in): nothing is learned. A
+ * request that is not finite holds the last one; a rate that is not positive and finite is
+ * the settings' fault_rate. */
 ts_real ts_mpc_pass_through(ts_mpc_state *s, ts_real driver_request, ts_real rate);
 
 /* The command the engine was given this period; own = 0 where it was not this module's
- * (the delay line then holds it, and there is no one-step error to learn from). */
+ * (the delay line then holds it, and there is no one-step error to learn from). A command
+ * that is not finite is taken as the last one. */
 void ts_mpc_applied(ts_mpc_state *s, ts_real command, int own);
 
 /* The gears in the tables (1 .. 10, -1 reverse) and how many. */
