@@ -405,3 +405,22 @@ def test_hostile_input_never_crashes_the_module_nor_leaves_a_non_finite_command(
         stepped = ~(inputs[:, 8] > 0)
         bad = ~np.all(np.isfinite(inputs[:, 2:8]), axis=1) & stepped
         assert np.all(table[bad, 3].astype(int) & 16)
+
+
+def test_worst_stack_sums_the_deepest_chain_and_bounds_recursion():
+    """A synthetic call graph in GCC's .ci form: main → a (100) → b (50), main → c (10) → d
+    (30) ⇄ e (20) recursive; library calls count nothing."""
+    nodes = {"main": 8, "a": 100, "b": 50, "c": 10, "d": 30, "e": 20}
+    text = "".join(f'node: {{ title: "f.c:{n}" label: "{n}\\nf.c:1:1\\n{b} bytes (static)" }}\n'
+                   for n, b in nodes.items())
+    edges = [("main", "a"), ("a", "b"), ("main", "c"), ("c", "d"), ("d", "e"), ("e", "d")]
+    text += "".join(f'edge: {{ sourcename: "f.c:{s}" targetname: "f.c:{t}" }}\n'
+                    for s, t in edges)
+    text += 'edge: { sourcename: "f.c:b" targetname: "memset" }\n'
+    assert worst_stack(text, "a", 3) == (150, ["a", "b"])
+    # the cycle d ⇄ e counts depth × (30 + 20): 8 + 10 + 3·50 = 168 > 8 + 150
+    total, path = worst_stack(text, "main", 3)
+    assert total == 168 and path[:2] == ["main", "c"] and set(path[2:]) == {"d", "e"}
+    assert worst_stack(text, "main", 1)[0] == 158
+    with pytest.raises(ValueError, match="not in the call graph"):
+        worst_stack(text, "nowhere", 3)
