@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import subprocess
 import sys
 import time
 import warnings
@@ -172,16 +173,10 @@ def dompc_controller(ctrl: LinearMpc):
 
 def _qp_data(ctrl: LinearMpc, fn) -> list[tuple]:
     """Each recorded step's condensed QP, as the C module poses it."""
-    from torqueshape.controllers.mpc_qp import MODE_ORDER
-
-    pr, out = ctrl.problem, []
-    pos, neg = 8 + MODE_ORDER.index("positive"), 8 + MODE_ORDER.index("negative")
-    for ((z0, plan, ref, last), u), (d_pos, d_neg) in zip(ctrl.recorded, ctrl.recorded_offsets,
-                                                         strict=True):
-        model = list(pr.model)
-        model[pos], model[neg] = model[pos] + d_pos, model[neg] + d_neg
-        H, g, At, lba, uba, lbx, ubx, _ = (np.array(x) for x in fn(z0, plan, ref, last, *model,
-                                                                     pr.p))
+    out = []
+    for k, ((z0, plan, ref, last), u) in enumerate(ctrl.recorded):
+        H, g, At, lba, uba, lbx, ubx, _ = (np.array(x) for x in fn(
+            z0, plan, ref, last, *ctrl.recorded_model(k), ctrl.problem.p))
         out.append((H, g.ravel(), At.T, lba.ravel(), uba.ravel(), lbx.ravel(), ubx.ravel(), u))
     return out
 
@@ -214,16 +209,14 @@ def _peer_times(qps: list[tuple], solver: str, repeat: int = 1
 def _main_table(c, flags: list[str]) -> np.ndarray:
     """The C ``main`` built with ``-DTS_MPC_PROFILE`` (and ``flags``) on ``c``'s recorded run:
     its output table (module docstring of ``main.c``)."""
-    import shutil
-    import subprocess
     import tempfile
     from pathlib import Path
 
+    from torqueshape.controllers.mpc_codegen import compile_example
+
     with tempfile.TemporaryDirectory() as tmp:
-        exe = Path(tmp, "main")
-        subprocess.run([shutil.which("gcc") or "cc", "-std=c99", "-O3", "-DTS_MPC_PROFILE",
-                        *flags, "-I.", "-Idaqp/include", "main.c", "ts_mpc.c", "-o", str(exe),
-                        "-lm"], cwd=c.c.module.folder, check=True)
+        exe = compile_example(c.c.module.folder, Path(tmp, "main"),
+                              ("-DTS_MPC_PROFILE", *flags))
         Path(tmp, "in.csv").write_text(c.recorded_csv())
         subprocess.run([str(exe), f"{tmp}/in.csv", f"{tmp}/out.csv"], check=True,
                        capture_output=True)

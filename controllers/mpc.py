@@ -407,8 +407,7 @@ class LinearMpc(Controller):
         self._previous: tuple[np.ndarray, float] | None = None  # (z, u) of the last step
         self._slip = SlipGuard(st.slip_limit)
         self._pedal_moved = False
-        self._step = Buffered(compiled_step(self.problem.shape, st.solver, st.max_solves,
-                                            st.seed_departure))
+        self._bind_step(context)
         self._times = []
         self.solves: list[int] = []  # QPs per step
         self.recorded = []
@@ -420,6 +419,12 @@ class LinearMpc(Controller):
         self._faults = FaultGuard()
         self._stall = StallGuard(st.stall_request,
                                  max(1, round(st.stall_time / context.sample_time)))
+
+    def _bind_step(self, context: ControllerContext) -> None:
+        """The compiled QP step (:func:`compiled_step`), bound to its buffers once."""
+        st = self.settings
+        self._step = Buffered(compiled_step(self.problem.shape, st.solver, st.max_solves,
+                                            st.seed_departure))
 
     def observe(self, t: float, measurement: Measurement) -> Estimate:
         """The estimator's update with this sample and the command applied last period."""
@@ -597,15 +602,43 @@ class LinearMpc(Controller):
 
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
         estimate = self.observe(t, measurement)
+        held = self._guarded(t, measurement, estimate, driver_request)
+        if held is not None:
+            return held
+        return self._planned(estimate, driver_request)
+
+    def _guarded(self, t: float, measurement: Measurement, estimate: Estimate,
+                 driver_request: float) -> float | None:
+        """The command of a period the guards hold (a slipping converter, a faulty sensor, a
+        stalled tip-in: :meth:`_pass_through`), else None; a stall the estimator resolves
+        leaves its new estimate in ``self.estimate``."""
         if self._slip.slipping(t, measurement):  # the model's locked clutch does not hold
             return self._pass_through(driver_request)
         if self._faults.degraded(t, estimate):  # a faulty sensor: the request, slowly
             return self._pass_through(driver_request, self.settings.fault_rate)
-        z0 = self.state(estimate)
-        if self._stalled(t, z0, estimate, driver_request):
+        if self._stalled(t, self.state(estimate), estimate, driver_request):
             return self._pass_through(driver_request, self.settings.fault_rate)
-        if self.estimate is not estimate:  # the estimator took a flank as closed
-            z0 = self.state(self.estimate)
+        return None
+
+    def _set_modes(self, modes) -> None:
+        """The schedule the command was solved on, and ``mode`` its first stage's."""
+        self._modes = np.asarray(modes, float).ravel()
+        self.mode = _MODE_NAMES[round(float(self._modes[0]))]
+
+    def recorded_model(self, k: int) -> list[np.ndarray]:
+        """The QP's model arguments at the k-th recorded step: the nominal model with the
+        contact offsets it carried (``record``)."""
+        model = list(self.problem.model)
+        base = 2 * len(MODE_ORDER)
+        for side, offset in zip(("positive", "negative"), self.recorded_offsets[k],
+                                strict=True):
+            model[base + MODE_ORDER.index(side)] = model[base + MODE_ORDER.index(side)] + offset
+        return model
+
+    def _planned(self, estimate: Estimate, driver_request: float) -> float:
+        """One QP step on the estimator's state (``self.estimate``, the torque signal's
+        offset from ``estimate``, the period's own)."""
+        z0 = self.state(self.estimate)
         self.update_disturbance(z0)
         plan = np.concatenate([self._plan[1:], self._plan[-1:]])
         self._request_rates.append(abs(driver_request - self._last_request)
@@ -626,8 +659,7 @@ class LinearMpc(Controller):
         self._past.append(u)
         self._issued += 1
         self._last = u
-        self._modes = np.asarray(modes, float).ravel()
-        self.mode = _MODE_NAMES[round(float(self._modes[0]))]
+        self._set_modes(modes)
         self.solves.append(round(float(solves.ravel()[0])))
         if self.record:
             k = 2 * len(MODE_ORDER)

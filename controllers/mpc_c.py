@@ -10,9 +10,11 @@ truth for the command, its delay line and plan.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import json
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -24,6 +26,7 @@ from torqueshape.controllers.monitor import MonitorSettings
 from torqueshape.controllers.mpc import LinearMpc, MpcSettings
 from torqueshape.controllers.mpc_codegen import MODULE, compile_shared, gear_code, generate
 from torqueshape.core.jit import c_compiler, cache_dir, cache_key
+from torqueshape.estimation.base import Estimate
 from torqueshape.plant.parameters import DrivelineParams
 
 __all__ = ["RECORD_COLUMNS", "STATUS_BITS", "CModule", "CMpc", "CStep", "built_module"]
@@ -116,31 +119,27 @@ class CStep:
 def built_module(settings: MpcSettings, params: DrivelineParams, monitor: MonitorSettings,
                  sample_time: float, double: bool = True) -> CModule:
     """The module for these settings, truck and monitor, generated and built once per
-    machine: the folder sits in the compile cache under the hash of its sources."""
-    with tempfile.TemporaryDirectory() as tmp:
-        generate(Path(tmp), settings=settings, params=params, monitor=monitor,
+    machine: generated into a staging folder in the compile cache, which becomes the cached
+    folder (named by the hash of its sources) once built, or is dropped when that exists."""
+    cc = c_compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler (cc or gcc) on PATH")
+    cache_dir().mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".ts_mpc_", dir=cache_dir()))
+    try:
+        generate(staging, settings=settings, params=params, monitor=monitor,
                  sample_time=sample_time)
-        sources = "".join(p.read_text() for p in sorted(Path(tmp).rglob("*"))
+        sources = "".join(p.read_text() for p in sorted(staging.rglob("*"))
                           if p.is_file() and p.suffix in (".c", ".h"))
-        cc = c_compiler()
-        if cc is None:
-            raise RuntimeError("no C compiler (cc or gcc) on PATH")
         key = cache_key(sources, cc, ["ts_mpc", "double" if double else "float"])
         folder = cache_dir() / f"ts_mpc_{key[:32]}"
         library = folder / f"lib{MODULE}.so"
         if not library.is_file():
-            cache_dir().mkdir(parents=True, exist_ok=True)
-            staging = Path(tempfile.mkdtemp(dir=cache_dir()))
-            for p in Path(tmp).rglob("*"):
-                if p.is_file():
-                    target = staging / p.relative_to(tmp)
-                    target.parent.mkdir(parents=True, exist_ok=True)
-                    target.write_bytes(p.read_bytes())
             compile_shared(staging, staging / library.name, double=double)
-            try:
+            with contextlib.suppress(OSError):  # another process built it first
                 staging.rename(folder)
-            except OSError:  # another process built it first
-                pass
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     return CModule(folder, library, double)
 
 
@@ -165,12 +164,15 @@ class CMpc(LinearMpc):
         return (f"{super().describe()}, generated C, torque monitor +{m.overdelivery_nm:g}/"
                 f"−{m.withhold_margin_nm:g} N·m over {m.max_withhold_s:g} s")
 
-    def reset(self, context: ControllerContext) -> None:
-        super().reset(context)
+    def _bind_step(self, context: ControllerContext) -> None:
+        """The C module's state instead of the Python QP step (never built here)."""
         module = built_module(self.settings, context.params, self.monitor_settings,
                               context.sample_time, self.double)
         self.c = module.new(context.gear, context.initial_request,
                             context.sensors.kind != "ideal")
+
+    def reset(self, context: ControllerContext) -> None:
+        super().reset(context)
         self.iterations: list[int] = []
         self.statuses: list[int] = []
         self._c_events: list[str] = []
@@ -203,30 +205,25 @@ class CMpc(LinearMpc):
 
     def step(self, t: float, measurement: Measurement, driver_request: float) -> float:
         self._t = t
-        estimate = self.observe(t, measurement)
-        if self._slip.slipping(t, measurement):
-            return self._pass_through(driver_request)
-        if self._faults.degraded(t, estimate):
-            return self._pass_through(driver_request, self.settings.fault_rate)
-        if self._stalled(t, self.state(estimate), estimate, driver_request):
-            return self._pass_through(driver_request, self.settings.fault_rate)
-        estimate = self.estimate
+        return super().step(t, measurement, driver_request)
+
+    def _planned(self, estimate: Estimate, driver_request: float) -> float:
+        """The period's QP step in C, on ``self.estimate`` and ``estimate``'s signal offset
+        (:meth:`LinearMpc._planned`'s inputs); the C state keeps its own plan and delay line,
+        the Python mirror of them (``_past``, ``_last``) follows for the guards."""
+        x, offset = self.estimate.x, estimate.signal_offset
+        self.rows.append((self._t, self.c.gear, driver_request, *x[:4], offset, 0.0))
         start = time.perf_counter()
-        self.rows.append((t, self.c.gear, driver_request, *estimate.x[:4],
-                          estimate.signal_offset, 0.0))
-        u, qp, status, iterations, modes = self.c.step(driver_request, estimate.x,
-                                                       estimate.signal_offset)
-        self.outputs.append((u, qp))
+        u, qp, status, iterations, modes = self.c.step(driver_request, x, offset)
         self._times.append(1e3 * (time.perf_counter() - start))
+        self.outputs.append((u, qp))
         self.iterations.append(iterations)
         self.statuses.append(status)
         reasons = [why for bit, why in STATUS_BITS.items() if status & bit and bit != 8]
         if reasons:
-            self._c_events.append(f"t = {t:.3f} s: C step: {', '.join(reasons)}")
+            self._c_events.append(f"t = {self._t:.3f} s: C step: {', '.join(reasons)}")
         self._past.append(u)
         self._issued += 1
         self._last = u
-        self._modes = modes
-        self.mode = {2: "positive", 1: "gap_final_drive", -1: "gap_transmission",
-                     -2: "negative"}.get(round(float(modes[0])), self.mode)
+        self._set_modes(modes)
         return u

@@ -52,7 +52,7 @@ from torqueshape.controllers.mpc_qp import (
     schedule_function,
 )
 from torqueshape.core.errors import ParameterError
-from torqueshape.core.jit import c_compiler
+from torqueshape.core.jit import c_compiler, run_command
 from torqueshape.plant.parameters import FORWARD_GEARS, REVERSE, DrivelineParams
 
 __all__ = [
@@ -60,6 +60,7 @@ __all__ = [
     "FIXED_SOURCES",
     "MODULE",
     "build_command",
+    "compile_example",
     "compile_shared",
     "gear_code",
     "generate",
@@ -193,14 +194,18 @@ def _config(fn: ca.Function, shape: QpShape, settings: MpcSettings, monitor: Mon
             + "\n".join(lines) + "\n\n#endif\n")
 
 
-def build_command(library: str, *, double: bool = True, shared: bool = True) -> list[str]:
-    """The compiler line that builds the generated folder (run inside it)."""
+def build_command(output: str, *, double: bool = True, shared: bool = True,
+                  sources: tuple[str, ...] = (f"{MODULE}.c",),
+                  flags: tuple[str, ...] = ()) -> list[str]:
+    """The compiler line that builds the generated folder (run inside it): the module as a
+    shared library, or with ``shared`` off ``sources`` as an executable (``main.c`` and
+    the module: the example), ``flags`` added (``-DTS_MPC_PROFILE``, sanitizers, …)."""
     cmd = ["cc", "-std=c99", "-O3", "-Idaqp/include", "-I."]
     if not double:
         cmd.append("-DTS_MPC_FLOAT")
     if shared:
         cmd += ["-fPIC", "-shared"]
-    return [*cmd, f"{MODULE}.c", "-o", library, "-lm"]
+    return [*cmd, *flags, *sources, "-o", output, "-lm"]
 
 
 def _layout(shape: QpShape, gears: list, settings: MpcSettings, monitor: MonitorSettings,
@@ -381,13 +386,25 @@ def _components(calls: dict[str, set[str]]) -> dict[str, int]:
     return out
 
 
-def compile_shared(folder: Path, library: Path, *, double: bool = True,
-                   extra: tuple[str, ...] = ()) -> Path:
-    """Build the generated folder into a shared library (the tests' and a user's build)."""
+def _compile(folder: Path, cmd: list[str]) -> None:
+    """``cmd`` (:func:`build_command`) with this machine's compiler, inside ``folder``;
+    a failure raises with the compiler's message, a Ctrl-C stops it."""
     cc = c_compiler()
     if cc is None:
         raise RuntimeError("no C compiler (cc or gcc) on PATH")
-    cmd = build_command(str(Path(library).resolve()), double=double)
-    subprocess.run([cc, *cmd[1:-1], *extra, cmd[-1]], check=True, capture_output=True,
-                   text=True, cwd=folder)
+    done = run_command([cc, *cmd[1:]], cwd=str(folder))
+    if done.returncode:
+        raise subprocess.CalledProcessError(done.returncode, cmd, done.stdout, done.stderr)
+
+
+def compile_shared(folder: Path, library: Path, *, double: bool = True) -> Path:
+    """Build the generated folder into a shared library (the tests' and a user's build)."""
+    _compile(folder, build_command(str(Path(library).resolve()), double=double))
     return library
+
+
+def compile_example(folder: Path, executable: Path, flags: tuple[str, ...] = ()) -> Path:
+    """Build ``main.c`` with the module into ``executable`` (``flags``: main.c's options)."""
+    _compile(folder, build_command(str(Path(executable).resolve()), shared=False,
+                                   sources=("main.c", f"{MODULE}.c"), flags=flags))
+    return executable

@@ -35,6 +35,7 @@ __all__ = [
     "cached_library",
     "compile_external",
     "compile_function",
+    "run_command",
 ]
 
 #: Every library is built with these (they are part of the cache key).
@@ -69,13 +70,13 @@ def cache_dir() -> Path:
 def _compiler_identity(cc: str) -> str:
     """The compiler's real path and the first line of its ``--version`` (a cache key part)."""
     try:
-        version = _run([cc, "--version"], timeout=30).stdout.partition("\n")[0]
+        version = run_command([cc, "--version"], timeout=30).stdout.partition("\n")[0]
     except (OSError, subprocess.TimeoutExpired):
         version = "?"
     return f"{os.path.realpath(cc)} {version}"
 
 
-def _run(cmd: list[str], cwd: str | None = None,
+def run_command(cmd: list[str], cwd: str | None = None,
          timeout: float | None = None) -> subprocess.CompletedProcess:
     """``cmd``'s output, waited for in short slices: a SIGINT that the kernel hands to another
     of this process's threads (OpenBLAS keeps some) leaves the main thread blocked in a single
@@ -126,7 +127,7 @@ def cached_library(fn: ca.Function, cc: str, flags: list[str] | tuple[str, ...] 
     name, then ``os.replace``): processes that compile the same key at once each leave a
     whole library, and a reader never loads a half-written one. Raises
     ``subprocess.CalledProcessError`` or ``OSError`` when the compile fails; a Ctrl-C stops
-    the compiler and raises KeyboardInterrupt, leaving nothing (:func:`_run`)."""
+    the compiler and raises KeyboardInterrupt, leaving nothing (:func:`run_command`)."""
     source = _c_source(fn)
     key = cache_key(source, cc, [*_OPT_FLAGS, *flags])
     lib = cache_dir() / f"{fn.name()}-{key[:40]}.so"
@@ -139,7 +140,7 @@ def cached_library(fn: ca.Function, cc: str, flags: list[str] | tuple[str, ...] 
         part = lib.parent / f".{lib.name}.{uuid.uuid4().hex}.part"
         try:
             cmd = [cc, *_OPT_FLAGS, str(src), *flags, "-o", str(part), "-lm"]
-            done = _run(cmd, cwd=folder)
+            done = run_command(cmd, cwd=folder)
             if done.returncode:
                 raise subprocess.CalledProcessError(done.returncode, cmd, done.stdout,
                                                     done.stderr)

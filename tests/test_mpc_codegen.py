@@ -17,7 +17,12 @@ import pytest
 from torqueshape.controllers.monitor import MonitorSettings, TorqueMonitor
 from torqueshape.controllers.mpc import LinearMpc, MpcSettings
 from torqueshape.controllers.mpc_c import CModule, CMpc
-from torqueshape.controllers.mpc_codegen import compile_shared, generate, worst_stack
+from torqueshape.controllers.mpc_codegen import (
+    compile_example,
+    compile_shared,
+    generate,
+    worst_stack,
+)
 from torqueshape.core.errors import ParameterError
 from torqueshape.experiments.cli import main
 from torqueshape.experiments.closed_loop import run_closed_loop
@@ -90,11 +95,7 @@ def test_the_c_module_runs_the_closed_loop_as_the_python_mpc(name, changes):
 
 
 def _build_main(folder: Path, tmp: Path, extra: list[str]) -> Path:
-    cc = shutil.which("gcc") or shutil.which("cc")
-    exe = tmp / "ts_mpc_main"
-    subprocess.run([cc, "-std=c99", "-O3", "-I.", "-Idaqp/include", *extra, "main.c",
-                    "ts_mpc.c", "-o", str(exe), "-lm"], cwd=folder, check=True)
-    return exe
+    return compile_example(folder, tmp / "ts_mpc_main", tuple(extra))
 
 
 def _replay(exe: Path, csv: str, tmp: Path) -> tuple[str, np.ndarray]:
@@ -267,7 +268,7 @@ def test_the_c_step_agrees_with_an_independent_numpy_and_quadprog_qp(name, field
     quadprog (tests/reference_mpc.py), from the inputs the Python MPC posed at that step."""
     from reference_mpc import Reference, solve
 
-    from torqueshape.controllers.mpc_qp import MODE_ORDER, PARAMETERS
+    from torqueshape.controllers.mpc_qp import PARAMETERS
 
     sc = _production(name, **fields)
     py = LinearMpc(record=True)
@@ -277,14 +278,10 @@ def test_the_c_step_agrees_with_an_independent_numpy_and_quadprog_qp(name, field
     qp_c = [qp for row, (_, qp) in zip(ctrl.rows, ctrl.outputs, strict=True) if row[-1] == 0]
     assert len(qp_c) == len(py.recorded) >= 250
     pr, s = py.problem, py.problem.shape
-    pos, neg = 8 + MODE_ORDER.index("positive"), 8 + MODE_ORDER.index("negative")
     errors = []
-    for ((z0, plan, ref, last), _), (d_pos, d_neg), c in zip(py.recorded, py.recorded_offsets,
-                                                           qp_c, strict=True):
-        model = list(pr.model)
-        model[pos], model[neg] = model[pos] + d_pos, model[neg] + d_neg
-        reference = Reference(model, pr.p, PARAMETERS, s.horizon, s.lash_index, s.torque_index,
-                              s.delay_steps)
+    for k, (((z0, plan, ref, last), _), c) in enumerate(zip(py.recorded, qp_c, strict=True)):
+        reference = Reference(py.recorded_model(k), pr.p, PARAMETERS, s.horizon,
+                              s.lash_index, s.torque_index, s.delay_steps)
         (H, g, A, lo, hi, lbx, ubx), _ = reference.qp(z0, plan, ref, last)
         errors.append(abs(solve(H, g, A, lo, hi, lbx, ubx)[0] - c))
     print(f"{name} {fields}: {len(errors)} steps, largest difference {max(errors):.2e} N·m")

@@ -53,7 +53,7 @@ int main(int argc, char **argv) {
     double t, gear, r, w1, w2, phi, torque, offset, hold;
     ts_mpc_input input;
     ts_mpc_output output;
-    long long start, took;
+    long long start, took, least = 0;
     long rows = 0, init_allocations = 0;
     int started = 0;
     if (argc != 3) {
@@ -95,15 +95,13 @@ int main(int argc, char **argv) {
 #ifdef TS_MAIN_REPEAT
         if (hold <= 0) {
             int rep;
-            long long best = -1;
             for (rep = 0; rep < TS_MAIN_REPEAT; ++rep) {
                 scratch = state;
                 start = now_ns();
                 ts_mpc_step(&scratch, &input, &output);
                 took = now_ns() - start;
-                if (best < 0 || took < best) best = took;
+                if (rep == 0 || took < least) least = took;
             }
-            scratch.steps = best; /* kept for the row below */
         }
 #endif
         start = now_ns();
@@ -118,7 +116,9 @@ int main(int argc, char **argv) {
         ts_mpc_applied(&state, output.command, 1);
         took = now_ns() - start;
 #ifdef TS_MAIN_REPEAT
-        if (hold <= 0) took = scratch.steps;
+        if (hold <= 0) took = least;
+#else
+        (void)least;
 #endif
         fprintf(out, "%.6f,%.17g,%.17g,%d,%d,%lld", t, (double)output.command,
                 (double)output.qp_command, output.status, output.iterations, took);

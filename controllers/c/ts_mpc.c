@@ -119,14 +119,14 @@ static ts_real ts_last_rate(const ts_mpc_state *s) {
     return s->request_rates[(s->rates_next + TS_MPC_RATE_WINDOW - 1) % TS_MPC_RATE_WINDOW];
 }
 
-static int ts_monitor_setup(ts_monitor_settings *m, const ts_mpc_gear_table *g) {
+/* The monitor's envelope for the gear's tables (its engine range), set when the gear is. */
+static void ts_monitor_setup(ts_monitor_settings *m, const ts_mpc_gear_table *g) {
     m->overdelivery_nm = (ts_real)TS_MPC_MONITOR_OVERDELIVERY;
     m->withhold_margin_nm = (ts_real)TS_MPC_MONITOR_WITHHOLD;
     m->sustain_band_nm = (ts_real)TS_MPC_MONITOR_BAND;
     m->torque_min = g->torque_min;
     m->torque_max = g->torque_max;
     m->window = TS_MPC_MONITOR_WINDOW;
-    return 0;
 }
 
 /* DAQP on the QP's shape with placeholder data (H = I, no constraint active), its
@@ -166,7 +166,6 @@ static int ts_daqp_setup(ts_mpc_state *s) {
 
 int ts_mpc_init(ts_mpc_state *s, int gear, ts_real initial_request, int production_sensors) {
     const ts_mpc_gear_table *g;
-    ts_monitor_settings m;
     ts_real r0;
     int i, table = ts_table_of(gear), flag;
     if (table < 0) return -1;
@@ -182,8 +181,8 @@ int ts_mpc_init(ts_mpc_state *s, int gear, ts_real initial_request, int producti
     s->production_sensors = production_sensors;
     flag = ts_daqp_setup(s);
     if (flag < 0) return flag;
-    ts_monitor_setup(&m, g);
-    return ts_monitor_init(&m, &s->monitor, initial_request) < 0 ? -1 : 0;
+    ts_monitor_setup(&s->monitor_settings, g);
+    return ts_monitor_init(&s->monitor_settings, &s->monitor, initial_request) < 0 ? -1 : 0;
 }
 
 /* d_side <- d_side + gain (z0 - (A z + B u + f + d_side)) over the physical states, where the
@@ -400,6 +399,7 @@ static int ts_select_gear(ts_mpc_state *s, int gear, int *status) {
     if (table < 0) { *status |= TS_MPC_BAD_GEAR; return -1; }
     if (table != s->table) {
         s->table = table;
+        ts_monitor_setup(&s->monitor_settings, &ts_mpc_tables[table]);
         memset(s->disturbance, 0, sizeof(s->disturbance));
         s->previous_valid = 0;
         *status |= TS_MPC_GEAR_CHANGED;
@@ -408,11 +408,8 @@ static int ts_select_gear(ts_mpc_state *s, int gear, int *status) {
 }
 
 static ts_real ts_monitored(ts_mpc_state *s, ts_real request, ts_real u, int *status) {
-    ts_monitor_settings m;
     int clamped = 0;
-    ts_real out;
-    ts_monitor_setup(&m, &ts_mpc_tables[s->table]);
-    out = ts_monitor_step(&m, &s->monitor, request, u, &clamped);
+    ts_real out = ts_monitor_step(&s->monitor_settings, &s->monitor, request, u, &clamped);
     if (clamped) {
         *status |= TS_MPC_MONITOR_CLAMP;
         s->monitor_clamps += 1;

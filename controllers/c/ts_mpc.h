@@ -67,7 +67,8 @@ typedef struct {
     long steps, solver_failures, iteration_caps, monitor_clamps;
     int max_iterations_seen;
     long long profile_data_ns, profile_solve_ns; /* with -DTS_MPC_PROFILE: the last step's */
-    ts_monitor_state monitor;                 /* the torque monitor's window */
+    ts_monitor_settings monitor_settings;     /* the torque monitor's envelope, this gear's */
+    ts_monitor_state monitor;                 /* ... and its window */
     /* QP data and DAQP */
     ts_real qp_H[TS_MPC_NV * TS_MPC_NV], qp_f[TS_MPC_NV], qp_A[TS_MPC_NC * TS_MPC_NV];
     ts_real qp_upper[TS_MPC_NV + TS_MPC_NC], qp_lower[TS_MPC_NV + TS_MPC_NC];
