@@ -35,6 +35,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+import torqueshape.estimation as _estimation
 from torqueshape.controllers.monitor import MonitorSettings
 from torqueshape.controllers.mpc import (
     RISE_RATE_FLOOR,
@@ -53,7 +54,16 @@ from torqueshape.controllers.mpc_qp import (
 )
 from torqueshape.core.errors import ParameterError
 from torqueshape.core.jit import c_compiler, run_command
+from torqueshape.estimation.codegen import (
+    estimator_models,
+    estimator_tables,
+    hub_line_periods,
+    prior_function,
+)
+from torqueshape.estimation.kalman_step import kalman_step_function
+from torqueshape.estimation.model import CHANNELS, EstimatorSettings
 from torqueshape.plant.parameters import FORWARD_GEARS, REVERSE, DrivelineParams
+from torqueshape.plant.sensors import SensorSettings
 
 __all__ = [
     "C_DIR",
@@ -69,11 +79,15 @@ __all__ = [
     "worst_stack",
 ]
 
-#: The fixed C sources shipped with the package.
+#: The fixed C sources shipped with the package (the estimator's from its own layer).
 C_DIR = Path(__file__).parent / "c"
+ESTIMATOR_C_DIR = Path(_estimation.__file__).parent / "c"
 MODULE = "ts_mpc"
 FIXED_SOURCES = ("ts_mpc.c", "ts_mpc.h", "torque_monitor.c", "torque_monitor.h",
                  "daqp_names.h", "main.c", "Makefile", "CMakeLists.txt", "README.md")
+ESTIMATOR_SOURCES = ("ts_estimator.c", "ts_estimator.h")
+#: the lowest engine speed at start the estimator's hub line is sized for [rad/s] (600 rpm)
+MIN_START_SPEED = 600.0 * 2.0 * 3.141592653589793 / 60.0
 
 
 def gear_code(gear: int | str) -> int:
@@ -152,8 +166,9 @@ def _tables(problems: list[MpcProblem], gears: list) -> str:
         + ",\n".join(rows) + "\n};\n")
 
 
-def _config(fn: ca.Function, shape: QpShape, settings: MpcSettings, monitor: MonitorSettings,
-            sample_time: float, n_gears: int, max_iterations: int) -> str:
+def _config(fn: ca.Function, est_fns, shape: QpShape, settings: MpcSettings,
+            monitor: MonitorSettings, sample_time: float, n_gears: int,
+            max_iterations: int) -> str:
     N = shape.horizon
     window = monitor.window(sample_time)
     tau = settings.disturbance_time_constant
@@ -184,6 +199,14 @@ def _config(fn: ca.Function, shape: QpShape, settings: MpcSettings, monitor: Mon
         "TS_MPC_QP_SZ_ARG": fn.sz_arg(), "TS_MPC_QP_SZ_RES": fn.sz_res(),
         "TS_MPC_QP_SZ_IW": fn.sz_iw(), "TS_MPC_QP_SZ_W": fn.sz_w(),
         "TS_MPC_ARENA_BYTES": arena,
+        "TS_MPC_SLIP_LIMIT": repr(settings.slip_limit),
+        "TS_MPC_TORQUE_RATE_LIMIT": repr(settings.torque_rate_limit),
+        "TS_MPC_STALL_REQUEST": repr(settings.stall_request),
+        "TS_MPC_STALL_PERIODS": max(1, round(settings.stall_time / sample_time)),
+        "TS_EST_SZ_ARG": max(f.sz_arg() for f in est_fns),
+        "TS_EST_SZ_RES": max(f.sz_res() for f in est_fns),
+        "TS_EST_SZ_IW": max(f.sz_iw() for f in est_fns),
+        "TS_EST_SZ_W": max(f.sz_w() for f in est_fns),
     }
     lines = [f"#define {k} {v}" for k, v in defs.items()]
     return ("/* Sizes and settings of the generated MPC module (torqueshape mpc-codegen). */\n"
@@ -209,8 +232,11 @@ def build_command(output: str, *, double: bool = True, shared: bool = True,
 
 
 def _layout(shape: QpShape, gears: list, settings: MpcSettings, monitor: MonitorSettings,
-            sample_time: float, max_iterations: int, states: list[str]) -> dict:
+            sample_time: float, max_iterations: int, states: list[str],
+            estimator_states: tuple[str, ...], sensors: SensorSettings,
+            estimator: EstimatorSettings) -> dict:
     N = shape.horizon
+    hub = sum(1 for k in estimator_states if k.startswith("hub_speed_lag_"))
     return {
         "module": MODULE,
         "header": f"{MODULE}.h",
@@ -230,10 +256,19 @@ def _layout(shape: QpShape, gears: list, settings: MpcSettings, monitor: Monitor
                    "iterations": "int", "modes": N + 1},
         "status_bits": {"TS_MPC_SOLVER_FAILED": 1, "TS_MPC_ITERATION_CAP": 2,
                         "TS_MPC_MONITOR_CLAMP": 4, "TS_MPC_GEAR_CHANGED": 8,
-                        "TS_MPC_BAD_INPUT": 16, "TS_MPC_BAD_GEAR": 32},
+                        "TS_MPC_BAD_INPUT": 16, "TS_MPC_BAD_GEAR": 32,
+                        "TS_MPC_SLIP_HELD": 64, "TS_MPC_FAULT_HELD": 128,
+                        "TS_MPC_STALL_CLOSED": 256, "TS_MPC_STALL_HELD": 512,
+                        "TS_MPC_ESTIMATOR_START": 1024, "TS_MPC_STALL_DECLARED": 2048},
         "fallback": ("a failed or capped solve, a non-finite input or an unknown gear: the "
                      f"request at fault_rate = {settings.fault_rate:g} N.m/s from the last "
                      "command, the plan following it; the next solve starts cold"),
+        "estimator": {"states": list(estimator_states), "hub_lag_periods": hub,
+                      "sensors": sensors.kind, "settings": asdict(estimator),
+                      "channels": list(CHANNELS),
+                      "sensor_input": ["engine_speed [rad/s]", "turbine_speed [rad/s]",
+                                       "output_speed [rad/s]", "wheel_speed_left [rad/s]",
+                                       "wheel_speed_right [rad/s]", "torque_signal [N.m]"]},
         "settings": asdict(settings),
         "monitor": asdict(monitor),
         "units": "SI: rad/s, rad, N.m, s (engine-side frame)",
@@ -246,9 +281,13 @@ def _layout(shape: QpShape, gears: list, settings: MpcSettings, monitor: Monitor
 def generate(out: Path, *, settings: MpcSettings | None = None,
              params: DrivelineParams | None = None, monitor: MonitorSettings | None = None,
              sample_time: float = 0.01, max_iterations: int = 200,
-             expand: bool = False) -> list[Path]:
-    """Write the module for every gear of ``params`` into ``out`` (module docstring).
-    Staged in a temporary folder and moved in file by file: a failure leaves nothing.
+             expand: bool = False, sensors: SensorSettings | None = None,
+             estimator: EstimatorSettings | None = None,
+             min_start_speed: float = MIN_START_SPEED) -> list[Path]:
+    """Write the module for every gear of ``params`` into ``out`` (module docstring), its
+    estimator for ``sensors`` (production by default) with its hub line sized for a start at
+    ``min_start_speed`` [rad/s] or faster. Staged in a temporary folder and moved in file by
+    file: a failure leaves nothing.
 
     ``expand``: the QP data as one flat SX graph (``Function.expand``) instead of the MX graph
     of per-stage calls: a work vector about a twentieth the size (the state struct shrinks by
@@ -256,6 +295,8 @@ def generate(out: Path, *, settings: MpcSettings | None = None,
     settings = settings or MpcSettings()
     monitor = monitor or MonitorSettings()
     params = params or DrivelineParams()
+    sensors = sensors or SensorSettings.production()
+    estimator = estimator or EstimatorSettings()
     if settings.max_solves != 1:
         raise ParameterError("mpc.max_solves", settings.max_solves, "1 (the C module solves "
                              "one QP per step)")
@@ -267,35 +308,30 @@ def generate(out: Path, *, settings: MpcSettings | None = None,
     fn = qp_function(shape, settings.seed_departure)
     if expand:
         fn = fn.expand()
+    b = hub_line_periods(params, gears, sample_time, sensors, min_start_speed)
+    models = estimator_models(params, gears, sample_time, sensors, estimator, b)
+    est_fns = _estimator_functions(len(models[0].state_names))
     out.mkdir(parents=True, exist_ok=True)
-    names: list[str] = []
     with tempfile.TemporaryDirectory(dir=out) as tmp:
         cg = ca.CodeGenerator(f"{MODULE}_qp.c", {"with_header": False})
-        cg.add(fn)
+        for f in (fn, *est_fns):
+            cg.add(f)
         cg.generate(tmp + os.sep)
-        names.append(f"{MODULE}_qp.c")
         texts = {
             f"{MODULE}_tables.h": _tables(problems, gears),
-            f"{MODULE}_config.h": _config(fn, shape, settings, monitor, sample_time,
+            "ts_est_tables.h": estimator_tables(models, gears, params, sensors, estimator),
+            f"{MODULE}_config.h": _config(fn, est_fns, shape, settings, monitor, sample_time,
                                           len(gears), max_iterations),
             f"{MODULE}.json": json.dumps(_layout(shape, gears, settings, monitor, sample_time,
                                                  max_iterations,
-                                                 list(problems[0].pwa.state_names)),
+                                                 list(problems[0].pwa.state_names),
+                                                 models[0].state_names, sensors, estimator),
                                          indent=2) + "\n",
         }
         for name, text in texts.items():
             Path(tmp, name).write_text(text)
-            names.append(name)
-        for name in FIXED_SOURCES:
-            shutil.copyfile(C_DIR / name, Path(tmp, name))
-            names.append(name)
-        for sub in ("src", "include"):
-            Path(tmp, "daqp", sub).mkdir(parents=True)
-            for f in sorted((C_DIR / "daqp" / sub).iterdir()):
-                shutil.copyfile(f, Path(tmp, "daqp", sub, f.name))
-                names.append(f"daqp/{sub}/{f.name}")
-        shutil.copyfile(C_DIR / "daqp" / "LICENSE", Path(tmp, "daqp", "LICENSE"))
-        names.append("daqp/LICENSE")
+        _copy_fixed(Path(tmp))
+        names = sorted(str(p.relative_to(tmp)) for p in Path(tmp).rglob("*") if p.is_file())
         written = []
         for name in names:
             target = out / name
@@ -303,6 +339,27 @@ def generate(out: Path, *, settings: MpcSettings | None = None,
             os.replace(Path(tmp, name), target)
             written.append(target)
     return written
+
+
+def _estimator_functions(n: int) -> tuple[ca.Function, ca.Function]:
+    """The Kalman period and the fault gates' prior, named under ``ts_est_``."""
+    step = kalman_step_function(n, len(CHANNELS))
+    ins = step.mx_in()
+    kalman = ca.Function("ts_est_kalman", ins, step(*ins), step.name_in(), step.name_out())
+    return kalman, prior_function(n, len(CHANNELS))
+
+
+def _copy_fixed(tmp: Path) -> None:
+    """The fixed sources, the estimator's and DAQP's (with its licence) into ``tmp``."""
+    for name in FIXED_SOURCES:
+        shutil.copyfile(C_DIR / name, tmp / name)
+    for name in ESTIMATOR_SOURCES:
+        shutil.copyfile(ESTIMATOR_C_DIR / name, tmp / name)
+    for sub in ("src", "include"):
+        (tmp / "daqp" / sub).mkdir(parents=True)
+        for f in sorted((C_DIR / "daqp" / sub).iterdir()):
+            shutil.copyfile(f, tmp / "daqp" / sub / f.name)
+    shutil.copyfile(C_DIR / "daqp" / "LICENSE", tmp / "daqp" / "LICENSE")
 
 
 def worst_stack(callgraph: str, root: str, recursion_depth: int) -> tuple[int, list[str]]:

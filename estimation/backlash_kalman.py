@@ -59,8 +59,13 @@ class BacklashKalman(Estimator):
 
     name = "backlash Kalman filter"
 
-    def __init__(self, settings: EstimatorSettings | None = None) -> None:
+    def __init__(self, settings: EstimatorSettings | None = None,
+                 hub_lag_periods: int | None = None) -> None:
+        """``hub_lag_periods``: the hub speed's line fixed at this length (the C module's
+        layout, :func:`~torqueshape.estimation.model.build_estimator_model`); None: sized
+        for the start speed."""
         self.settings = settings or EstimatorSettings()
+        self.hub_lag_periods = hub_lag_periods
 
     def reset(self, context: EstimatorContext) -> None:
         self.context = context
@@ -82,7 +87,8 @@ class BacklashKalman(Estimator):
         if not (math.isfinite(w) and w > 1.0):
             w = measurement.transmission_input_speed
         w = w if math.isfinite(w) and w > 1.0 else 150.0
-        m = build_estimator_model(c.params, c.gear, c.sample_time, c.sensors, st, w)
+        m = build_estimator_model(c.params, c.gear, c.sample_time, c.sensors, st, w,
+                                  self.hub_lag_periods)
         self.model, L = m, m.lumped
         applied = self._engine_range(applied, w)
         road = float(L.road_torque(w))

@@ -351,9 +351,13 @@ def _mode_matrices(name, discrete, continuous, names, s, settings, T, half_gap):
 
 def build_estimator_model(params: DrivelineParams, gear, sample_time: float,
                           sensors: SensorSettings, settings: EstimatorSettings,
-                          engine_speed: float) -> EstimatorModel:
+                          engine_speed: float, hub_lag_periods: int | None = None
+                          ) -> EstimatorModel:
     """The augmented model of ``params`` (the controller's own) in ``gear``, for sensors rated
-    as ``sensors`` at ``engine_speed`` [rad/s] (module docstring)."""
+    as ``sensors`` at ``engine_speed`` [rad/s] (module docstring). ``hub_lag_periods``: the
+    hub speed's line length b, fixed (the C module's layout, one for every gear and start
+    speed: a longer line than the start speed needs only adds taps nothing reads until the
+    truck slows); None: for the age at 0.7× ``engine_speed``; 0 on ideal sensors."""
     red = build_reduced(params, gear)
     pwa = discretize(red, sample_time)
     L = red.lumped
@@ -361,6 +365,8 @@ def build_estimator_model(params: DrivelineParams, gear, sample_time: float,
     n_ratio = L.total_ratio
     a = 0 if sensors.kind == "ideal" else round(sensors.torque.delay_s / sample_time)
     b = wheel_delay_periods(sensors, 0.7 * engine_speed / n_ratio, sample_time)
+    if hub_lag_periods is not None and sensors.kind != "ideal":
+        b = int(hub_lag_periods)
     names = _layout(pwa.delay_steps, a, b)
     s = twist_fractions(params, gear)
     discrete = dict(pwa.modes)

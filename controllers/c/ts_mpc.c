@@ -81,6 +81,7 @@ static void ts_arena_free(void *p) { (void)p; }
 #include "ts_mpc_qp.c"
 #include "ts_mpc_tables.h"
 #include "torque_monitor.c"
+#include "ts_estimator.c"
 
 #define TS_MPC_POSITIVE 0
 #define TS_MPC_NEGATIVE 1
@@ -179,6 +180,7 @@ int ts_mpc_init(ts_mpc_state *s, int gear, ts_real initial_request, int producti
     for (i = 0; i < TS_MPC_N; ++i) s->plan[i] = r0;
     s->in_contact = 1000000L; /* a run starts settled on the request's side */
     s->production_sensors = production_sensors;
+    ts_est_init(&s->est, table);
     flag = ts_daqp_setup(s);
     if (flag < 0) return flag;
     ts_monitor_setup(&s->monitor_settings, g);
@@ -497,6 +499,104 @@ int ts_mpc_step_flat(ts_mpc_state *s, int gear, ts_real driver_request, const ts
     for (k = 0; k < 4; ++k) in.state[k] = state4[k];
     in.signal_offset = signal_offset;
     ts_mpc_step(s, &in, &out);
+    *command = out.command;
+    return out.status;
+}
+
+/* The estimate's part of the output. */
+static void ts_estimate_out(const ts_mpc_state *s, ts_mpc_output *out) {
+    const ts_est_state *e = &s->est;
+    int i;
+    for (i = 0; i < 4; ++i) out->estimate[i] = e->x[i];
+    out->signal_offset = e->x[TS_EST_I_OFFSET];
+    out->half_gap = e->x[TS_EST_I_HALF_GAP];
+    out->estimator_mode = e->mode;
+    out->channels_out = 0;
+    for (i = 0; i < TS_EST_M; ++i) out->channels_out |= e->out[i] << i;
+    out->wheel_fault[0] = e->wheel_bad[0];
+    out->wheel_fault[1] = e->wheel_bad[1];
+}
+
+/* The guards of LinearMpc._guarded on this period's estimate: the status bit of the one that
+ * holds the period (0: none) and its rate into *rate; a stall the estimator resolves sets
+ * TS_MPC_STALL_CLOSED in *status and leaves its new estimate in s->est. */
+static int ts_guards(ts_mpc_state *s, const ts_mpc_sensors *in, ts_real *rate, int *status) {
+    const ts_mpc_gear_table *g = &ts_mpc_tables[s->table];
+    ts_real slip = in->sensors.engine_speed - in->sensors.turbine_speed;
+    int on_drive;
+    int slipping = fabs(slip) > (ts_real)TS_MPC_SLIP_LIMIT;
+    if (slipping && !s->slip_active) s->slip_episodes += 1;
+    s->slip_active = slipping;
+    if (slipping) {  /* the model's locked clutch does not hold */
+        *rate = (ts_real)TS_MPC_TORQUE_RATE_LIMIT;
+        return TS_MPC_SLIP_HELD;
+    }
+    if (!ts_est_healthy(&s->est)) {  /* a faulty sensor: the request, slowly */
+        if (!s->fault_active) s->fault_episodes += 1;
+        s->fault_active = 1;
+        *rate = (ts_real)TS_MPC_FAULT_RATE;
+        return TS_MPC_FAULT_HELD;
+    }
+    s->fault_active = 0;
+    *rate = (ts_real)TS_MPC_FAULT_RATE;
+    on_drive = ts_mode_code(s->est.x[TS_EST_I_PHI], g->half_gap, g->flank) == 2
+               || s->est.mode == TS_EST_POSITIVE;
+    if (on_drive || in->driver_request <= (ts_real)TS_MPC_STALL_REQUEST) {
+        s->stall_count = 0;
+        s->stall_unresolved = 0;
+        return 0;
+    }
+    if (++s->stall_count < TS_MPC_STALL_PERIODS) return s->stall_unresolved ? TS_MPC_STALL_HELD : 0;
+    s->stall_count = 0;
+    s->stalls += 1;
+    *status |= TS_MPC_STALL_DECLARED;
+    if (ts_est_assume_closed(&s->est, 1)) { *status |= TS_MPC_STALL_CLOSED; return 0; }
+    s->stall_unresolved = 1;
+    return TS_MPC_STALL_HELD;
+}
+
+int ts_mpc_control(ts_mpc_state *s, const ts_mpc_sensors *in, ts_mpc_output *out) {
+    ts_mpc_input step;
+    ts_real rate = 0, u;
+    int status = 0, held, k, table = ts_table_of(in->gear);
+    if (table >= 0) {
+        ts_select_gear(s, in->gear, &status);
+        if (ts_est_update(&s->est, table, &in->sensors, s->last)) status |= TS_MPC_ESTIMATOR_START;
+        held = ts_guards(s, in, &rate, &status);
+    } else {
+        held = 0;  /* no tables: ts_mpc_step's fallback (TS_MPC_BAD_GEAR) */
+    }
+    ts_estimate_out(s, out);
+    out->hold_rate = held ? rate : 0;
+    if (held) {
+        s->steps += 1;
+        out->iterations = 0;
+        u = ts_mpc_pass_through(s, in->driver_request, rate);
+        out->qp_command = u;
+        memcpy(out->modes, s->modes, sizeof(s->modes));
+        out->command = ts_monitored(s, in->driver_request, u, &status);
+        return out->status = status | held;
+    }
+    step.gear = in->gear;
+    step.driver_request = in->driver_request;
+    for (k = 0; k < 4; ++k) step.state[k] = s->est.x[k];
+    step.signal_offset = s->est.x[TS_EST_I_OFFSET];
+    return out->status = ts_mpc_step(s, &step, out) | status;
+}
+
+int ts_mpc_control_flat(ts_mpc_state *s, int gear, ts_real driver_request,
+                        const ts_real *sensors6, ts_real *command) {
+    ts_mpc_sensors in;
+    ts_mpc_output out;
+    in.gear = gear;
+    in.driver_request = driver_request;
+    in.sensors.engine_speed = sensors6[0];
+    in.sensors.turbine_speed = sensors6[1];
+    in.sensors.output_speed = sensors6[2];
+    in.sensors.wheel_speed_left = sensors6[3];
+    in.sensors.wheel_speed_right = sensors6[4];
+    in.sensors.torque_signal = sensors6[5];
+    ts_mpc_control(s, &in, &out);
     *command = out.command;
     return out.status;
 }

@@ -1,15 +1,17 @@
 /*
- * torqueshape's MPC step as an ECU component: the reference shaping, the mode schedule and
- * condensed QP, DAQP's solve and the torque monitor, for every gear of one truck
- * (torqueshape.controllers.mpc.LinearMpc, from the estimator's output on).
+ * torqueshape's MPC as an ECU component, for every gear of one truck: the backlash Kalman
+ * filter on the production sensors, the guards (slipping converter, faulty sensor, stalled
+ * tip-in), the reference shaping, the mode schedule and condensed QP, DAQP's solve and the
+ * torque monitor (torqueshape.controllers.mpc.LinearMpc with its BacklashKalman).
  *
- * Call order, one 10 ms task: sample -> estimator -> ts_mpc_step (or, while the caller's own
- * guards hold it, ts_mpc_pass_through) -> actuate the command -> ts_mpc_applied with the
- * command the engine was actually given. All state lives in ts_mpc_state, which the caller
+ * Call order, one 10 ms task: sample -> ts_mpc_control -> actuate the command ->
+ * ts_mpc_applied with the command the engine was actually given. A caller with its own
+ * estimator and guards calls ts_mpc_step with the estimate instead (or, while its guards
+ * hold the period, ts_mpc_pass_through). All state lives in ts_mpc_state, which the caller
  * owns; ts_mpc_init takes what DAQP's workspace needs from the arena inside it, once, and no
  * step allocates. Every exported symbol starts with ts_.
  *
- * Units are SI in the engine-side frame: rad/s, rad, N.m, s.
+ * Units are SI in the engine-side frame: rad/s, rad, N.m, s; the sensors at their shafts.
  */
 #ifndef TS_MPC_H
 #define TS_MPC_H
@@ -18,6 +20,7 @@
 
 #include "ts_mpc_config.h"
 #include "torque_monitor.h"
+#include "ts_estimator.h"
 
 #ifdef __cplusplus
 extern "C" {
@@ -31,6 +34,13 @@ extern "C" {
 #define TS_MPC_GEAR_CHANGED 8    /* a new gear's tables: the disturbance estimate restarts */
 #define TS_MPC_BAD_INPUT 16      /* a non-finite input: the fallback command */
 #define TS_MPC_BAD_GEAR 32       /* a gear outside the tables: the fallback command */
+/* ts_mpc_control's guards and estimator */
+#define TS_MPC_SLIP_HELD 64      /* the converter slips: the request at the rate limit */
+#define TS_MPC_FAULT_HELD 128    /* a sensor is faulty: the request at fault_rate */
+#define TS_MPC_STALL_CLOSED 256  /* a stalled tip-in: the flank ahead taken as closed */
+#define TS_MPC_STALL_HELD 512    /* ... which the estimator could not: the request at fault_rate */
+#define TS_MPC_ESTIMATOR_START 1024 /* the estimator (re)started on this sample */
+#define TS_MPC_STALL_DECLARED 2048  /* a stall declared this period (with 256 or 512) */
 
 typedef struct {
     int gear;                     /* 1 .. 10, or -1 for reverse (ts_mpc_gears) */
@@ -40,6 +50,14 @@ typedef struct {
     ts_real signal_offset;        /* estimated offset of the ECU's torque signal [N.m] */
 } ts_mpc_input;
 
+/* ts_mpc_control's input: the production sensors as read this period */
+typedef struct {
+    int gear;                     /* 1 .. 10, or -1 for reverse (ts_mpc_gears) */
+    ts_real driver_request;       /* the pedal's torque request [N.m] */
+    ts_est_measurement sensors;   /* crank, turbine, output, rear wheels [rad/s], torque
+                                     signal [N.m], each at its own shaft */
+} ts_mpc_sensors;
+
 typedef struct {
     ts_real command;              /* what leaves for the engine [N.m] */
     ts_real qp_command;           /* the QP's first command, before the monitor [N.m] */
@@ -47,6 +65,15 @@ typedef struct {
     int iterations;               /* DAQP's iterations this step */
     ts_real modes[TS_MPC_N + 1];  /* the schedule: +2 positive contact, +1 the final drive's
                                      sub-gap, -1 the transmission's, -2 negative contact */
+    /* ts_mpc_control only: what the estimator gave the step */
+    ts_real estimate[4];          /* w_engine, w_wheel * i [rad/s], lash angle [rad], delivered
+                                     torque [N.m] */
+    ts_real signal_offset, half_gap;  /* [N.m], [rad] */
+    int estimator_mode;           /* TS_EST_NEGATIVE .. TS_EST_POSITIVE */
+    int channels_out;             /* bit i: channel i left out (crank, turbine, output, hub,
+                                     torque signal) */
+    int wheel_fault[2];           /* TS_EST_WHEEL_*: left, right */
+    ts_real hold_rate;            /* > 0: a guard held this period at this rate [N.m/s] */
 } ts_mpc_output;
 
 typedef struct {
@@ -69,6 +96,10 @@ typedef struct {
     long long profile_data_ns, profile_solve_ns; /* with -DTS_MPC_PROFILE: the last step's */
     ts_monitor_settings monitor_settings;     /* the torque monitor's envelope, this gear's */
     ts_monitor_state monitor;                 /* ... and its window */
+    /* ts_mpc_control: the estimator and the guards */
+    ts_est_state est;
+    int slip_active, fault_active, stall_unresolved;
+    long stall_count, slip_episodes, fault_episodes, stalls;
     /* QP data and DAQP */
     ts_real qp_H[TS_MPC_NV * TS_MPC_NV], qp_f[TS_MPC_NV], qp_A[TS_MPC_NC * TS_MPC_NV];
     ts_real qp_upper[TS_MPC_NV + TS_MPC_NC], qp_lower[TS_MPC_NV + TS_MPC_NC];
@@ -101,6 +132,18 @@ int ts_mpc_step(ts_mpc_state *s, const ts_mpc_input *in, ts_mpc_output *out);
  * command out through *command. Returns the status bits. */
 int ts_mpc_step_flat(ts_mpc_state *s, int gear, ts_real driver_request, const ts_real *state4,
                      ts_real signal_offset, ts_real *command);
+
+/* One period of the whole controller from the sensors: the estimator update (with the command
+ * applied last period), the guards (a slipping converter, a faulty sensor, a stalled tip-in),
+ * ts_mpc_step and the torque monitor; out->command is what leaves for the engine. The
+ * estimator starts on the first call and restarts on a gear change or a non-finite state.
+ * Returns out->status. */
+int ts_mpc_control(ts_mpc_state *s, const ts_mpc_sensors *in, ts_mpc_output *out);
+
+/* ts_mpc_control with scalars and arrays only (the C Caller block): sensors6 = (crank,
+ * turbine, output, left wheel, right wheel [rad/s], torque signal [N.m]). Returns the status. */
+int ts_mpc_control_flat(ts_mpc_state *s, int gear, ts_real driver_request,
+                        const ts_real *sensors6, ts_real *command);
 
 /* The request at ``rate`` [N.m/s] from the last command, for periods the caller's guards
  * hold (a slipping converter, a faulty sensor, a stalled tip-in): nothing is learned. A
