@@ -315,6 +315,6 @@ class CMpc(LinearMpc):
             self._stall.events.append(
                 f"{stamp}: tip-in stalled in the gap: " + ("the flank ahead taken as closed"
                                                            if status & 256 else "safe shaping"))
-        reasons = [STATUS_BITS[bit] for bit in (1, 2, 16, 32) if status & bit]
+        reasons = [STATUS_BITS[bit] for bit in (1, 2, 4, 16, 32) if status & bit]
         if reasons:
             self._c_events.append(f"{stamp}: C step: {', '.join(reasons)}")

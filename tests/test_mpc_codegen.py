@@ -24,12 +24,13 @@ from torqueshape.controllers.mpc_codegen import (
     worst_stack,
 )
 from torqueshape.core.errors import ParameterError
+from torqueshape.estimation.backlash_kalman import BacklashKalman
 from torqueshape.experiments.cli import main
 from torqueshape.experiments.closed_loop import run_closed_loop
 from torqueshape.experiments.scenario import scenario_by_name
 from torqueshape.experiments.sweep_runs import _scenario_fields
 from torqueshape.plant.parameters import DrivelineParams
-from torqueshape.plant.sensors import SensorSettings
+from torqueshape.plant.sensors import SensorFaults, SensorSettings
 
 from conftest import requires_c_compiler
 
@@ -77,21 +78,74 @@ def test_the_folder_holds_sources_build_files_and_the_layout(module_dir):
     assert not list(module_dir.rglob("*.a")) and not list(module_dir.rglob("*.so"))
 
 
-@pytest.mark.parametrize("name,changes", [
-    ("tip-in-traversal-500", {}),
-    ("tip-out-traversal-150", {}),
-    # off the shipped rows: 8th gear at another pace and grade
-    ("tip-in-traversal-500", {"gear": 8, "ramp_rate_nm_s": 700.0, "grade_percent": 3.0}),
-])
-def test_the_c_module_runs_the_closed_loop_as_the_python_mpc(name, changes):
-    sc = _production(name, **changes)
-    py = run_closed_loop(sc, LinearMpc())
+def _faulty(name: str, **faults):
+    sc = scenario_by_name(name)
+    return replace(sc, sensors=replace(SensorSettings.production(),
+                                       faults=SensorFaults(**faults)))
+
+
+def _drawn(name: str, index: int):
+    """A drawn truck (plant away from the controller's model), seed not used elsewhere."""
+    from torqueshape.experiments.draws import draws
+
+    return draws(index + 1, 909)[index].apply(scenario_by_name(name))
+
+
+@pytest.mark.parametrize("scenario", [
+    lambda: _production("tip-in-traversal-500"),
+    lambda: _production("tip-out-traversal-150"),
+    # off the shipped rows: 8th gear at another pace and grade (its stall guard fires)
+    lambda: _production("tip-in-traversal-500", gear=8, ramp_rate_nm_s=700.0,
+                        grade_percent=3.0),
+    # the fault checks and guards: a wheel speed lost, the torque signal's jump, a slipping
+    # converter, and a drawn truck in 3rd gear
+    lambda: _faulty("tip-in-traversal-500", wheel="dropout", wheel_at_s=1.1),
+    lambda: _faulty("tip-in-traversal-500", torque_jump_nm=60.0, torque_jump_at_s=1.1),
+    lambda: replace(scenario_by_name("tip-in-slipping-clutch-500"),
+                    sensors=SensorSettings.production()),
+    lambda: _scenario_fields(_drawn("tip-in-traversal-500", 3), {"gear": 3}),
+], ids=["seed-tip-in", "seed-tip-out", "gear8-700-grade3", "wheel-dropout", "torque-jump",
+        "slipping-clutch", "drawn-truck-gear3"])
+def test_the_c_controller_runs_the_closed_loop_as_the_python_mpc(scenario):
+    """Estimator, guards, QP step and monitor all in C, against LinearMpc with its
+    BacklashKalman on the C's layout: the same commands, fallbacks and sensor faults."""
+    sc = scenario()
     ctrl = CMpc(monitor=LOOSE)
     res = run_closed_loop(sc, ctrl)
-    assert py.fallback_reasons == res.fallback_reasons  # the guards, in Python, alike
+    py = run_closed_loop(sc, LinearMpc(estimator=BacklashKalman(
+        hub_lag_periods=ctrl.hub_lag_periods)))
+    assert py.fallback_reasons == res.fallback_reasons
+    assert py.sensor_faults == res.sensor_faults
     assert np.max(np.abs(_commands(py) - _commands(res))) <= 1e-6
     assert max(ctrl.iterations) < ctrl.c.module.layout["qp"]["max_iterations"] - 1
     assert not any(s & 3 for s in ctrl.statuses)
+
+
+def test_the_c_estimator_follows_backlash_kalman_period_for_period():
+    """The C filter's estimate, period by period, against BacklashKalman fed the same
+    sensor samples and applied commands (a wheel that freezes mid-run included): the state
+    the step sees, the torque signal's offset and the health."""
+    from torqueshape.estimation.base import EstimatorContext, Measurement
+
+    sc = _faulty("tip-in-traversal-1000", wheel="freeze", wheel_at_s=1.2)
+    ctrl = CMpc(monitor=LOOSE)
+    res = run_closed_loop(sc, ctrl)
+    assert res.sensor_faults
+    kf = BacklashKalman(hub_lag_periods=ctrl.hub_lag_periods)
+    c = ctrl.context
+    kf.reset(EstimatorContext(c.params, c.gear, c.sample_time, c.initial_request, c.sensors))
+    L = ctrl.problem.lumped  # the first period's command: the held request, as delivered
+    applied = min(max(c.initial_request, L.motoring_torque), L.max_torque)
+    errors = []
+    for row, sensors, (u, _) in zip(ctrl.rows, ctrl.sensor_rows, ctrl.outputs, strict=True):
+        m = Measurement(*sensors[3:])
+        est = kf.update(row[0], m, applied)
+        errors.append(np.max(np.abs(np.r_[est.x, est.signal_offset] - np.array(row[3:8]))
+                             / np.array([100.0, 100.0, 0.01, 100.0, 100.0])))
+        applied = u
+    assert len(errors) == len(ctrl.rows) > 250
+    assert max(errors) <= 1e-9
+    assert tuple(res.sensor_faults) == kf.estimate().faults
 
 
 def _build_main(folder: Path, tmp: Path, extra: list[str]) -> Path:
@@ -113,11 +167,13 @@ def test_main_replays_the_recorded_tip_in_with_no_allocation(seed_runs, tmp_path
     _, _, _, ctrl = seed_runs
     folder = ctrl.c.module.folder
     wrap = ["-DTS_COUNT_ALLOC", "-Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc,--wrap=free"]
-    out, table = _run_main(folder, ctrl.recorded_csv(), tmp_path, wrap)
-    assert "allocations: init 0, steps 0" in out
-    assert len(table) == len(ctrl.rows)
-    # the example's commands are the closed loop's own, bit for bit up to the CSV's digits
-    assert np.max(np.abs(table[:, 1] - np.array(ctrl.outputs)[:, 0])) <= 1e-9
+    exe = _build_main(folder, tmp_path, wrap)
+    for sensors in (True, False):  # the whole controller, and the step on the estimate
+        out, table = _replay(exe, ctrl.recorded_csv(sensors=sensors), tmp_path)
+        assert "allocations: init 0, steps 0" in out
+        assert len(table) == len(ctrl.rows)
+        # the example's commands are the closed loop's own, bit for bit up to the CSV's digits
+        assert np.max(np.abs(table[:, 1] - np.array(ctrl.outputs)[:, 0])) <= 1e-9
 
 
 def test_every_exported_symbol_has_the_prefix(module_dir, tmp_path):
@@ -149,7 +205,7 @@ def test_strict_c99_in_double_and_float_and_the_worst_stack_is_bounded(module_di
         pytest.skip(f"make stack (GCC >= 10's -fcallgraph-info): {done.stderr[-200:]}")
     graph = (module_dir / "ts_mpc_stack.ci").read_text()
     nv = json.loads((module_dir / "ts_mpc.json").read_text())["qp"]["variables"]
-    for root in ("ts_mpc_step", "ts_mpc_init"):
+    for root in ("ts_mpc_control", "ts_mpc_step", "ts_mpc_init"):
         total, path = worst_stack(graph, root, nv + 1)
         assert path[0] == root and 0 < total < 1 << 20
         print(f"{root}: worst-case stack {total} bytes via {' → '.join(path)}")
@@ -382,6 +438,30 @@ def _hostile_csv(seed: int, rows: int = 400) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _hostile_sensor_csv(seed: int, rows: int = 400) -> str:
+    """Random sensor periods in main.c's format around a cruise: noise, spikes, NaN and
+    infinite readings, frozen and dropped wheels, unknown gears and gear changes."""
+    rng = np.random.default_rng(seed)
+    specials = [math.nan, math.inf, -math.inf, 1e300, -1e300, 0.0]
+    from torqueshape.controllers.mpc_c import SENSOR_COLUMNS
+
+    lines = [",".join(SENSOR_COLUMNS)]
+    w = 200.0
+    for k in range(rows):
+        w = float(np.clip(w + rng.normal(0, 5), 20, 600))
+        values = [k * 0.01, int(rng.choice([5] * 12 + [1, 10, -1, 11, 0])),
+                  rng.uniform(-100, 500), w, w + rng.normal(0, 2), w / 1.52,
+                  w / 5.396, w / 5.396 * rng.choice([1.0, 1.0, 1.0, 0.0]),
+                  rng.uniform(-100, 500)]
+        if k == 0:
+            values[1] = 5
+        if rng.random() < 0.15:
+            values[int(rng.integers(2, 9))] = float(rng.choice(specials))
+        lines.append(",".join(str(v) if isinstance(v, int) else repr(float(v))
+                              for v in values))
+    return "\n".join(lines) + "\n"
+
+
 def test_hostile_input_never_crashes_the_module_nor_leaves_a_non_finite_command(seed_runs,
                                                                                  tmp_path):
     """The recorded tip-in and random hostile periods through main.c, under AddressSanitizer
@@ -402,6 +482,12 @@ def test_hostile_input_never_crashes_the_module_nor_leaves_a_non_finite_command(
         stepped = ~(inputs[:, 8] > 0)
         bad = ~np.all(np.isfinite(inputs[:, 2:8]), axis=1) & stepped
         assert np.all(table[bad, 3].astype(int) & 16)
+    for csv in (ctrl.recorded_csv(sensors=True), _hostile_sensor_csv(3), _hostile_sensor_csv(4)):
+        _, table = _replay(exe, csv, tmp_path)
+        assert np.all(np.isfinite(table[:, 1]))
+        inputs = np.genfromtxt(csv.splitlines()[1:], delimiter=",")
+        unknown = ~np.isin(inputs[:, 1], [*range(1, 11), -1])
+        assert np.all(table[unknown, 3].astype(int) & 32)
 
 
 def test_worst_stack_sums_the_deepest_chain_and_bounds_recursion():
