@@ -4,8 +4,10 @@ and the same optimal control problem in do-mpc.
     python benchmarks/mpc_speed.py            (the peers: pip install -e ".[bench]")
 
 0. The C module (``torqueshape mpc-codegen``) on the seed traversals, production sensors:
-   the whole step (shaping, schedule, condensing, DAQP from the previous active set, the
-   monitor) timed from Python (one ctypes call) and from the C ``main`` (clock_gettime around
+   the whole controller (the estimator and guards, then the whole step) from Python (one
+   ctypes call) and from the C ``main`` on the recorded sensors; the whole step (shaping,
+   schedule, condensing, DAQP from the previous active set, the
+   monitor) from the C ``main`` on the recorded estimates (clock_gettime around
    the call; built with ``-DTS_MPC_PROFILE`` it also times the QP data and the solve alone,
    with ``-DTS_MPC_COLD`` every solve starts from an empty working set, and with
    ``-DTS_MAIN_REPEAT=5`` each step's time is the least of five calls from copies of the
@@ -206,9 +208,10 @@ def _peer_times(qps: list[tuple], solver: str, repeat: int = 1
     return times, worst, failed
 
 
-def _main_table(c, flags: list[str]) -> np.ndarray:
-    """The C ``main`` built with ``-DTS_MPC_PROFILE`` (and ``flags``) on ``c``'s recorded run:
-    its output table (module docstring of ``main.c``)."""
+def _main_table(c, flags: list[str], sensors: bool = False) -> np.ndarray:
+    """The C ``main`` built with ``-DTS_MPC_PROFILE`` (and ``flags``) on ``c``'s recorded run,
+    the estimate-level rows (``ts_mpc_step``) or with ``sensors`` the sensor-level ones (the
+    whole controller, ``ts_mpc_control``): its output table (module docstring of ``main.c``)."""
     import tempfile
     from pathlib import Path
 
@@ -217,7 +220,7 @@ def _main_table(c, flags: list[str]) -> np.ndarray:
     with tempfile.TemporaryDirectory() as tmp:
         exe = compile_example(c.c.module.folder, Path(tmp, "main"),
                               ("-DTS_MPC_PROFILE", *flags))
-        Path(tmp, "in.csv").write_text(c.recorded_csv())
+        Path(tmp, "in.csv").write_text(c.recorded_csv(sensors=sensors))
         subprocess.run([str(exe), f"{tmp}/in.csv", f"{tmp}/out.csv"], check=True,
                        capture_output=True)
         return np.loadtxt(f"{tmp}/out.csv", delimiter=",", skiprows=1)
@@ -288,8 +291,9 @@ def c_module_rows() -> None:
 
     loose = MonitorSettings(overdelivery_nm=200.0, withhold_margin_nm=200.0)
     rows: dict[str, list[float]] = {k: [] for k in (
-        "ours: C step from Python (ctypes), whole step", "ours: C main, whole step",
-        "ours: C main, whole step, least of 5 calls",
+        "ours: C controller from Python (ctypes), estimator + whole step",
+        "ours: C main, whole controller (estimator, guards, whole step)",
+        "ours: C main, whole step", "ours: C main, whole step, least of 5 calls",
         "ours: C main, QP data alone (condensing)", "ours: C main, solve alone (warm start)",
         "ours: C main, solve alone (cold start)")}
     qps, caps, most, iterations = [], 0, 0, []
@@ -298,13 +302,17 @@ def c_module_rows() -> None:
         py, c = LinearMpc(record=True), CMpc(monitor=loose)
         run_closed_loop(sc, py)
         run_closed_loop(sc, c)
-        rows["ours: C step from Python (ctypes), whole step"] += c.solve_times_ms()
+        rows["ours: C controller from Python (ctypes), estimator + whole step"] += (
+            c.solve_times_ms())
         caps += sum(1 for s in c.statuses if s & 2)
         most = max(most, *c.iterations)
         held = np.array([r[-1] > 0 for r in c.rows])
         warm = _main_table(c, [])[~held]
         cold = _main_table(c, ["-DTS_MPC_COLD"])[~held]
         least = _main_table(c, ["-DTS_MAIN_REPEAT=5"])[~held]
+        whole = _main_table(c, [], sensors=True)[~held]
+        rows["ours: C main, whole controller (estimator, guards, whole step)"] += list(
+            1e-6 * whole[:, 5])
         rows["ours: C main, whole step"] += list(1e-6 * warm[:, 5])
         rows["ours: C main, whole step, least of 5 calls"] += list(1e-6 * least[:, 5])
         rows["ours: C main, QP data alone (condensing)"] += list(1e-6 * warm[:, 6])
