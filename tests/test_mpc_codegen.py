@@ -416,11 +416,41 @@ def test_the_flat_entry_for_simulink_steps_as_the_struct_one(seed_runs):
         b.applied(ub, True)
 
 
+def test_the_flat_controller_entry_runs_as_the_struct_one(seed_runs):
+    """``ts_mpc_control_flat`` (six sensor values in an array) beside ``ts_mpc_control`` on
+    two states, through the recorded seed tip-in's sensors: the same commands and status,
+    and both the closed loop's own."""
+    from torqueshape.estimation.base import Measurement
+
+    ctrl = seed_runs[3]
+    module = ctrl.c.module
+    a = module.new(ctrl.context.gear, ctrl.context.initial_request, True)
+    b = module.new(ctrl.context.gear, ctrl.context.initial_request, True)
+    for row, (u, _) in zip(ctrl.sensor_rows, ctrl.outputs, strict=True):
+        m = Measurement(*row[3:])
+        out = a.control(row[2], m)
+        ua, status = float(out.command), int(out.status)
+        ub, flat_status = b.control_flat(row[2], m)
+        assert (ua, status) == (ub, flat_status) and ua == u
+        a.applied(ua, True)
+        b.applied(ub, True)
+
+
+def _spoiled_row(values: list, k: int, rng) -> str:
+    """One CSV row: gear 5 first; else, one period in seven or so, one value after the gear
+    made special (NaN, ±∞, ±1e300, 0)."""
+    if k == 0:
+        values[1] = 5
+    if rng.random() < 0.15:
+        values[int(rng.integers(2, 9))] = float(rng.choice(
+            [math.nan, math.inf, -math.inf, 1e300, -1e300, 0.0]))
+    return ",".join(str(v) if isinstance(v, int) else repr(float(v)) for v in values)
+
+
 def _hostile_csv(seed: int, rows: int = 400) -> str:
     """Random periods in main.c's format: wild but finite values, non-finite ones, unknown
     gears, gear changes and held periods."""
     rng = np.random.default_rng(seed)
-    specials = [math.nan, math.inf, -math.inf, 1e300, -1e300, 0.0]
     from torqueshape.controllers.mpc_c import RECORD_COLUMNS
 
     lines = [",".join(RECORD_COLUMNS)]
@@ -429,12 +459,7 @@ def _hostile_csv(seed: int, rows: int = 400) -> str:
                   rng.uniform(-100, 500), rng.uniform(-50, 800), rng.uniform(-50, 800),
                   rng.uniform(-0.5, 0.5), rng.uniform(-100, 500), rng.uniform(-50, 50),
                   float(rng.choice([0.0] * 9 + [400.0, -1.0, math.nan]))]
-        if k == 0:
-            values[1] = 5
-        if rng.random() < 0.15:
-            values[int(rng.integers(2, 9))] = float(rng.choice(specials))
-        lines.append(",".join(str(v) if isinstance(v, int) else repr(float(v))
-                              for v in values))
+        lines.append(_spoiled_row(values, k, rng))
     return "\n".join(lines) + "\n"
 
 
@@ -442,7 +467,6 @@ def _hostile_sensor_csv(seed: int, rows: int = 400) -> str:
     """Random sensor periods in main.c's format around a cruise: noise, spikes, NaN and
     infinite readings, frozen and dropped wheels, unknown gears and gear changes."""
     rng = np.random.default_rng(seed)
-    specials = [math.nan, math.inf, -math.inf, 1e300, -1e300, 0.0]
     from torqueshape.controllers.mpc_c import SENSOR_COLUMNS
 
     lines = [",".join(SENSOR_COLUMNS)]
@@ -453,12 +477,7 @@ def _hostile_sensor_csv(seed: int, rows: int = 400) -> str:
                   rng.uniform(-100, 500), w, w + rng.normal(0, 2), w / 1.52,
                   w / 5.396, w / 5.396 * rng.choice([1.0, 1.0, 1.0, 0.0]),
                   rng.uniform(-100, 500)]
-        if k == 0:
-            values[1] = 5
-        if rng.random() < 0.15:
-            values[int(rng.integers(2, 9))] = float(rng.choice(specials))
-        lines.append(",".join(str(v) if isinstance(v, int) else repr(float(v))
-                              for v in values))
+        lines.append(_spoiled_row(values, k, rng))
     return "\n".join(lines) + "\n"
 
 
