@@ -36,7 +36,7 @@ import casadi as ca
 import numpy as np
 
 import torqueshape.estimation as _estimation
-from torqueshape.controllers.monitor import MonitorSettings
+from torqueshape.controllers.monitor import MonitorSettings, engine_model
 from torqueshape.controllers.mpc import (
     RISE_RATE_FLOOR,
     MpcProblem,
@@ -168,7 +168,7 @@ def _tables(problems: list[MpcProblem], gears: list) -> str:
 
 def _config(fn: ca.Function, est_fns, shape: QpShape, settings: MpcSettings,
             monitor: MonitorSettings, sample_time: float, n_gears: int,
-            max_iterations: int) -> str:
+            max_iterations: int, engine: tuple[int, float]) -> str:
     N = shape.horizon
     window = monitor.window(sample_time)
     tau = settings.disturbance_time_constant
@@ -196,6 +196,8 @@ def _config(fn: ca.Function, est_fns, shape: QpShape, settings: MpcSettings,
         "TS_MPC_MONITOR_WITHHOLD": repr(monitor.withhold_margin_nm),
         "TS_MPC_MONITOR_BAND": repr(monitor.sustain_band_nm),
         "TS_MPC_MONITOR_WINDOW": window,
+        "TS_MPC_MONITOR_DELIVERED": int(monitor.basis == "delivered"),
+        "TS_MPC_MONITOR_DELAY": engine[0], "TS_MPC_MONITOR_LAG": repr(engine[1]),
         "TS_MPC_QP_SZ_ARG": fn.sz_arg(), "TS_MPC_QP_SZ_RES": fn.sz_res(),
         "TS_MPC_QP_SZ_IW": fn.sz_iw(), "TS_MPC_QP_SZ_W": fn.sz_w(),
         "TS_MPC_ARENA_BYTES": arena,
@@ -213,7 +215,8 @@ def _config(fn: ca.Function, est_fns, shape: QpShape, settings: MpcSettings,
             "#ifndef TS_MPC_CONFIG_H\n#define TS_MPC_CONFIG_H\n\n"
             "#ifdef TS_MPC_FLOAT\n#ifndef TS_MONITOR_FLOAT\n#define TS_MONITOR_FLOAT\n#endif\n"
             "#ifndef DAQP_SINGLE_PRECISION\n#define DAQP_SINGLE_PRECISION\n#endif\n#endif\n"
-            f"#define TS_MONITOR_MAX_WINDOW {window}\n\n"
+            f"#define TS_MONITOR_MAX_WINDOW {window}\n"
+            f"#define TS_MONITOR_MAX_DELAY {max(1, engine[0])}\n\n"
             + "\n".join(lines) + "\n\n#endif\n")
 
 
@@ -321,7 +324,8 @@ def generate(out: Path, *, settings: MpcSettings | None = None,
             f"{MODULE}_tables.h": _tables(problems, gears),
             "ts_est_tables.h": estimator_tables(models, gears, params, sensors, estimator),
             f"{MODULE}_config.h": _config(fn, est_fns, shape, settings, monitor, sample_time,
-                                          len(gears), max_iterations),
+                                          len(gears), max_iterations,
+                                          engine_model(params, sample_time)),
             f"{MODULE}.json": json.dumps(_layout(shape, gears, settings, monitor, sample_time,
                                                  max_iterations,
                                                  list(problems[0].pwa.state_names),

@@ -65,6 +65,43 @@ def test_every_command_leaves_inside_the_envelope_and_each_change_is_counted(
     assert mon.clamps == changed
 
 
+@settings(max_examples=200, derandomize=True, deadline=None)
+@given(st.lists(st.tuples(finite, anything), min_size=1, max_size=300),
+       st.floats(0.0, 50.0), st.floats(0.0, 50.0), st.floats(0.0, 50.0), st.floats(0.01, 2.0),
+       st.integers(0, 8), st.floats(0.5, 0.99))
+def test_in_the_delivered_basis_the_modelled_torque_keeps_the_envelope(
+        steps, over, margin, band, window_s, delay, lag):
+    """The engine model run afresh on the commands let through: each command's delivered
+    torque, d + 1 periods on, inside that period's envelope; a command whose torque would be
+    inside passes untouched."""
+    s = MonitorSettings(overdelivery_nm=over, withhold_margin_nm=margin, sustain_band_nm=band,
+                        max_withhold_s=window_s, basis="delivered")
+    n, rng = s.window(T), (-10.0, 542.0)
+    requests = [r for r, _ in steps]
+    first = min(max(requests[0], rng[0]), rng[1])
+    mon = TorqueMonitor(s, T, requests[0], rng, (delay, lag))
+    line = [first] * delay  # u[j - d] for j = 0, 1, …: the held request, then the outputs
+    delivered = first  # T̂[k]
+
+    def sat(v: float) -> float:
+        return min(max(v, rng[0]), rng[1])
+
+    for k, (r, u) in enumerate(steps):
+        ahead = delivered
+        for j in range(k, k + delay):
+            ahead = lag * ahead + (1 - lag) * sat(line[j])  # T̂[k + d]
+        out = mon.step(r, u)
+        lo, hi = _envelope(requests, k, n, s, rng)
+        reached = lag * ahead + (1 - lag) * sat(out)  # T̂[k + d + 1]
+        # inside, unless the engine's range cannot reach it (saturation)
+        assert lo - 1e-6 <= reached or lo == -math.inf or out >= rng[1]
+        assert reached <= hi + 1e-6 or out <= rng[0]
+        if math.isfinite(u) and lo - 1e-9 <= lag * ahead + (1 - lag) * u <= hi + 1e-9:
+            assert out == pytest.approx(u, abs=1e-6)
+        line.append(out)
+        delivered = lag * delivered + (1 - lag) * sat(line[k])
+
+
 def test_a_sustained_request_is_never_withheld_longer_than_the_window():
     s = MonitorSettings(max_withhold_s=0.5)
     mon = TorqueMonitor(s, T, -30.0)
@@ -93,12 +130,15 @@ def test_a_window_longer_than_the_c_state_is_refused_by_name():
 class _Settings(ctypes.Structure):
     _fields_ = [("overdelivery_nm", ctypes.c_double), ("withhold_margin_nm", ctypes.c_double),
                 ("sustain_band_nm", ctypes.c_double), ("torque_min", ctypes.c_double),
-                ("torque_max", ctypes.c_double), ("window", ctypes.c_int)]
+                ("torque_max", ctypes.c_double), ("window", ctypes.c_int),
+                ("delivered", ctypes.c_int), ("delay", ctypes.c_int), ("lag", ctypes.c_double)]
 
 
 class _State(ctypes.Structure):
     _fields_ = [("requests", ctypes.c_double * 512), ("next", ctypes.c_int),
-                ("last", ctypes.c_double), ("clamps", ctypes.c_long)]
+                ("last", ctypes.c_double), ("clamps", ctypes.c_long),
+                ("line", ctypes.c_double * 64), ("line_next", ctypes.c_int),
+                ("delivered", ctypes.c_double)]
 
 
 @pytest.fixture(scope="module")
@@ -122,16 +162,18 @@ def c_monitor(tmp_path_factory):
 
 @settings(max_examples=150, derandomize=True, deadline=None)
 @given(st.lists(st.tuples(finite | st.just(math.nan), anything), min_size=1, max_size=200),
-       st.floats(0.0, 50.0), st.floats(0.0, 50.0), st.floats(0.0, 50.0), st.integers(1, 512))
+       st.floats(0.0, 50.0), st.floats(0.0, 50.0), st.floats(0.0, 50.0), st.integers(1, 512),
+       st.sampled_from(["command", "delivered"]), st.integers(0, 12), st.floats(0.0, 0.99))
 def test_the_c_monitor_equals_the_python_one_bit_for_bit(c_monitor, steps, over, margin, band,
-                                                         n):
+                                                         n, basis, delay, lag):
     so = c_monitor[0]
     s = MonitorSettings(overdelivery_nm=over, withhold_margin_nm=margin, sustain_band_nm=band,
-                        max_withhold_s=n * T)
+                        max_withhold_s=n * T, basis=basis)
     assert s.window(T) == n
     first = steps[0][0] if math.isfinite(steps[0][0]) else 0.0
-    py = TorqueMonitor(s, T, first, (-10.0, 542.0))
-    cs, state, flag = _Settings(over, margin, band, -10.0, 542.0, n), _State(), ctypes.c_int()
+    py = TorqueMonitor(s, T, first, (-10.0, 542.0), (delay, lag))
+    cs = _Settings(over, margin, band, -10.0, 542.0, n, int(basis == "delivered"), delay, lag)
+    state, flag = _State(), ctypes.c_int()
     assert so.ts_monitor_init(ctypes.byref(cs), ctypes.byref(state), first) == 0
     for r, u in steps:
         expect = py.step(r, u)
@@ -183,6 +225,29 @@ def test_a_faulty_controller_behind_the_monitor_stays_in_the_envelope(fault):
     if fault == "stuck":  # the held 220 N·m is reached within the window, less the margin
         late = res.trace.time > 1.5 + s.max_withhold_s + period
         assert cmd[late].min() >= 220.0 - s.withhold_margin_nm - 1e-9
+
+
+@pytest.mark.parametrize("fault", ["high", "nan"])
+def test_behind_the_delivered_basis_the_plant_delivers_inside_the_envelope(fault):
+    """A faulty controller behind the monitor in the delivered basis: the plant's own
+    delivered torque (its engine's delay and lag, integrated) at each sample j stays within
+    the envelope of the period k = j − d − 1 whose command it is, though the commands lead."""
+    sc = replace(scenario_by_name("tip-in-traversal-500"), sensors=SensorSettings.production())
+    s = MonitorSettings(basis="delivered")
+    ctrl = Monitored(_Faulty(fault), s)
+    res = run_closed_loop(sc, ctrl)
+    n, period = s.window(0.01), res.trace.info["period_s"]
+    d = round(sc.params().engine.delay / period)
+    samples = np.round(res.trace.time / period, 9) % 1 == 0
+    t, delivered = res.trace.time[samples], res.trace["delivered_torque"][samples]
+    driver = [float(sc.request()(i * period)) for i in range(len(t))]
+    for j in range(d + 1, len(t)):
+        _, hi = _envelope(driver, j - d - 1, n, s, ctrl.monitor.torque_range)
+        assert delivered[j] <= hi + 0.5, t[j]
+    assert ctrl.monitor.clamps > 0
+    commands = res.trace["torque_request"][samples]
+    if fault == "high":  # the commands lead the request: only the delivered torque is bound
+        assert np.max(commands - np.asarray(driver)) > s.overdelivery_nm + 20.0
 
 
 class _Recording(_Faulty):

@@ -10,6 +10,10 @@
  * (counted); a request that is not finite is replaced by the last finite one. C99, no
  * allocation, no global state: the caller owns the state struct.
  *
+ * With delivered = 1 the bounds apply to the torque the engine's nominal model delivers
+ * from the commands let through, T[j+1] = a T[j] + (1 - a) sat(u[j - d]): the command u[k]
+ * is bounded by lo <= a T[k+d] + (1 - a) u[k] <= hi (torqueshape.controllers.monitor).
+ *
  * Define TS_MONITOR_FLOAT to build in float instead of double.
  */
 #ifndef TS_TORQUE_MONITOR_H
@@ -17,6 +21,9 @@
 
 #ifndef TS_MONITOR_MAX_WINDOW
 #define TS_MONITOR_MAX_WINDOW 512
+#endif
+#ifndef TS_MONITOR_MAX_DELAY
+#define TS_MONITOR_MAX_DELAY 64
 #endif
 
 #ifdef TS_MONITOR_FLOAT
@@ -32,6 +39,9 @@ typedef struct {
     ts_real torque_min;         /* what the engine delivers: motoring ... */
     ts_real torque_max;         /* ... full load */
     int window;                 /* n, in [1, TS_MONITOR_MAX_WINDOW] */
+    int delivered;              /* 1: bound the modelled delivered torque, 0: the command */
+    int delay;                  /* d, the engine's delay [periods], in [0, TS_MONITOR_MAX_DELAY] */
+    ts_real lag;                /* a = exp(-T/tau), the engine's lag over one period, [0, 1) */
 } ts_monitor_settings;
 
 typedef struct {
@@ -39,6 +49,9 @@ typedef struct {
     int next;                                /* where the next request goes */
     ts_real last;                            /* the last finite request */
     long clamps;                             /* commands clamped or replaced */
+    ts_real line[TS_MONITOR_MAX_DELAY];      /* the commands let through, in the delay */
+    int line_next;                           /* the oldest of them */
+    ts_real delivered;                       /* the modelled delivered torque now [N.m] */
 } ts_monitor_state;
 
 /* Start with the window full of the request held before the run; 0, or -1 for a window

@@ -128,6 +128,9 @@ static void ts_monitor_setup(ts_monitor_settings *m, const ts_mpc_gear_table *g)
     m->torque_min = g->torque_min;
     m->torque_max = g->torque_max;
     m->window = TS_MPC_MONITOR_WINDOW;
+    m->delivered = TS_MPC_MONITOR_DELIVERED;
+    m->delay = TS_MPC_MONITOR_DELAY;
+    m->lag = (ts_real)TS_MPC_MONITOR_LAG;
 }
 
 /* DAQP on the QP's shape with placeholder data (H = I, no constraint active), its
