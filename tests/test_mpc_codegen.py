@@ -268,20 +268,23 @@ def test_bad_input_and_an_unknown_gear_give_the_fallback_and_a_gear_change_is_fl
         module.new(11, 20.0, True)
 
 
-def test_the_default_monitor_holds_the_envelope_and_counts_its_clamps(seed_runs):
-    """With the monitor's defaults the shipped MPC's tip-in lead is clamped: each command is
-    the Python monitor's verdict on the QP's command, and each clamp is a counted fallback."""
+@pytest.mark.parametrize("basis", ["command", "delivered"])
+def test_the_default_monitor_holds_the_envelope_and_counts_its_clamps(seed_runs, basis):
+    """With the monitor's default bounds, in either basis, the shipped MPC's tip-in is
+    clamped: each period's command is the Python monitor's verdict on the module's own
+    command, held periods included, and each clamp is a counted fallback."""
+    from torqueshape.controllers.monitor import engine_model
+
     sc = seed_runs[0]
-    ctrl = CMpc()
+    settings = MonitorSettings(basis=basis)
+    ctrl = CMpc(monitor=settings)
     res = run_closed_loop(sc, ctrl)
-    L = ctrl.problem.lumped
-    monitor = TorqueMonitor(MonitorSettings(), ctrl.context.sample_time,
-                            ctrl.context.initial_request,
-                            (L.motoring_torque, L.max_torque))
+    L, c = ctrl.problem.lumped, ctrl.context
+    monitor = TorqueMonitor(settings, c.sample_time, c.initial_request,
+                            (L.motoring_torque, L.max_torque),
+                            engine_model(c.params, c.sample_time))
     clamps = 0
     for row, (u, qp) in zip(ctrl.rows, ctrl.outputs, strict=True):
-        if row[-1] > 0:
-            continue
         before = monitor.clamps
         assert monitor.step(row[2], qp) == pytest.approx(u, abs=1e-9)
         clamps += monitor.clamps > before
