@@ -59,6 +59,7 @@ from torqueshape.estimation.codegen import (
     estimator_tables,
     hub_line_periods,
     prior_function,
+    structural_entries,
 )
 from torqueshape.estimation.kalman_step import kalman_step_function
 from torqueshape.estimation.model import CHANNELS, EstimatorSettings
@@ -313,7 +314,7 @@ def generate(out: Path, *, settings: MpcSettings | None = None,
         fn = fn.expand()
     b = hub_line_periods(params, gears, sample_time, sensors, min_start_speed)
     models = estimator_models(params, gears, sample_time, sensors, estimator, b)
-    est_fns = _estimator_functions(len(models[0].state_names))
+    est_fns = _estimator_functions(len(models[0].state_names), structural_entries(models))
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out) as tmp:
         cg = ca.CodeGenerator(f"{MODULE}_qp.c", {"with_header": False})
@@ -345,12 +346,13 @@ def generate(out: Path, *, settings: MpcSettings | None = None,
     return written
 
 
-def _estimator_functions(n: int) -> tuple[ca.Function, ca.Function]:
-    """The Kalman period and the fault gates' prior, named under ``ts_est_``."""
-    step = kalman_step_function(n, len(CHANNELS))
+def _estimator_functions(n: int, entries: tuple[tuple, tuple]) -> tuple[ca.Function, ...]:
+    """The Kalman period and the fault gates' prior, named under ``ts_est_``, on A's and Q's
+    structural patterns ``entries`` (their zeros skipped)."""
+    step = kalman_step_function(n, len(CHANNELS), *entries)
     ins = step.mx_in()
     kalman = ca.Function("ts_est_kalman", ins, step(*ins), step.name_in(), step.name_out())
-    return kalman, prior_function(n, len(CHANNELS))
+    return kalman, prior_function(n, len(CHANNELS), *entries)
 
 
 def _copy_fixed(tmp: Path) -> None:

@@ -9,7 +9,7 @@ size n in every gear and one generated Kalman step serves them all. What is writ
 - the Kalman period (:func:`~torqueshape.estimation.kalman_step.kalman_step_function`) and
   the prior check of the fault gates (:func:`prior_function`) as CasADi Functions, generated
   by the caller into its own C file;
-- ``ts_est_tables.h`` (:func:`estimator_tables`): per gear the four modes' A (column-major),
+- ``ts_est_tables.h`` (:func:`estimator_tables`): per gear the four modes' A (its nonzeros),
   f, the measurement rows C and the hub node's row, B, Q, each mode's node ringing, the
   ratios, the lumped inertias and stiffness for the settled start; for every gear the engine's
   full-load curve, the road load's constants, the sensors and the filter's settings.
@@ -23,6 +23,7 @@ import math
 import casadi as ca
 import numpy as np
 
+from torqueshape.estimation.kalman_step import pattern
 from torqueshape.estimation.model import (
     CHANNELS,
     ESTIMATOR_MODES,
@@ -34,7 +35,8 @@ from torqueshape.estimation.model import (
 from torqueshape.plant.parameters import DrivelineParams
 from torqueshape.plant.sensors import SensorSettings
 
-__all__ = ["estimator_models", "estimator_tables", "hub_line_periods", "prior_function"]
+__all__ = ["estimator_models", "estimator_tables", "hub_line_periods", "prior_function",
+           "structural_entries"]
 
 #: the start spreads of BacklashKalman._start (1 σ), by state; others 0.5
 _SPREADS = {"engine_speed": 0.2, "wheel_speed_reflected": 0.2, "lash_angle": 0.005,
@@ -43,14 +45,16 @@ _SPREADS = {"engine_speed": 0.2, "wheel_speed_reflected": 0.2, "lash_angle": 0.0
 
 
 @functools.cache
-def prior_function(n: int, m: int) -> ca.Function:
+def prior_function(n: int, m: int, a_entries: tuple[tuple[int, int], ...] | None = None,
+                   q_entries: tuple[tuple[int, int], ...] | None = None) -> ca.Function:
     """(x, P, u, A, B, f, Q, C, c, R) → (ŷ⁻, σ⁻): the prior prediction of the measurement
     and its spread, ŷ⁻ = C (A x + B u + f) + c, σ⁻ = √max(diag(C (A P Aᵀ + Q) Cᵀ + R), 10⁻¹²),
-    the fault gates' reference (:meth:`BacklashKalman._check_faults`)."""
+    the fault gates' reference (:meth:`BacklashKalman._check_faults`); A and Q on their
+    patterns as in :func:`~torqueshape.estimation.kalman_step.kalman_step_function`."""
     x, P, u = ca.MX.sym("x", n), ca.MX.sym("P", n, n), ca.MX.sym("u")
-    A, B, f = ca.MX.sym("A", n, n), ca.MX.sym("B", n), ca.MX.sym("f", n)
-    Q, C, c, R = (ca.MX.sym("Q", n, n), ca.MX.sym("C", m, n), ca.MX.sym("c", m),
-                  ca.MX.sym("R", m, m))
+    A, B, f = ca.MX.sym("A", pattern(n, a_entries)), ca.MX.sym("B", n), ca.MX.sym("f", n)
+    Q, C, c, R = (ca.MX.sym("Q", pattern(n, q_entries)), ca.MX.sym("C", m, n),
+                  ca.MX.sym("c", m), ca.MX.sym("R", m, m))
     prior = A @ x + B * u + f
     Pp = A @ P @ A.T + Q
     spread = ca.sqrt(ca.fmax(ca.diag(C @ Pp @ C.T + R), 1e-12))
@@ -81,6 +85,29 @@ def estimator_models(params: DrivelineParams, gears, sample_time: float,
     return models
 
 
+def structural_entries(models: list[EstimatorModel]) -> tuple[tuple, tuple]:
+    """(A's, Q's) structural nonzeros over every gear and mode, in CasADi's column-major order
+    ((row, column) pairs): the patterns the C module's generated functions take."""
+    n = len(models[0].state_names)
+    a = np.zeros((n, n), bool)
+    q = np.zeros((n, n), bool)
+    for m in models:
+        q |= np.asarray(m.Q) != 0
+        for A in m.A.values():
+            a |= np.asarray(A) != 0
+
+    def ordered(mask: np.ndarray) -> tuple:
+        sp = pattern(n, tuple((int(r), int(c)) for r, c in zip(*np.nonzero(mask), strict=True)))
+        rows, cols = sp.get_triplet()
+        return tuple(zip(rows, cols, strict=True))
+
+    return ordered(a), ordered(q)
+
+
+def _nonzeros(M, entries: tuple) -> list[float]:
+    return [float(M[r, c]) for r, c in entries]
+
+
 def _array(values) -> str:
     return "{" + ", ".join(repr(float(v)) for v in np.ravel(values)) + "}"
 
@@ -97,13 +124,14 @@ def _ringing(settings: EstimatorSettings) -> dict[str, np.ndarray]:
                          0.0, 0.0]) ** 2 for k in ESTIMATOR_MODES}
 
 
-def _gear_row(gear, m: EstimatorModel, settings: EstimatorSettings) -> str:
+def _gear_row(gear, m: EstimatorModel, settings: EstimatorSettings, entries) -> str:
     L = m.lumped
     hub = m.hub_node or {k: np.zeros(len(m.state_names)) for k in ESTIMATOR_MODES}
+    a_nz = {k: _nonzeros(m.A[k], entries[0]) for k in ESTIMATOR_MODES}
     return (f"    {{ /* gear {gear} */\n"
-            f"        {_per_mode(m.A, 'F')},\n        {_per_mode(m.f)},\n"
+            f"        {_per_mode(a_nz)},\n        {_per_mode(m.f)},\n"
             f"        {_per_mode(m.C)},\n        {_per_mode(hub)},\n"
-            f"        {_array(m.B)},\n        {_array(np.asarray(m.Q).ravel(order='F'))},\n"
+            f"        {_array(m.B)},\n        {_array(_nonzeros(m.Q, entries[1]))},\n"
             f"        {_per_mode(_ringing(settings))},\n"
             f"        {m.gear_ratio!r}, {m.total_ratio!r}, {m.half_gap!r}, "
             f"{m.transmission_half_gap!r},\n"
@@ -158,24 +186,32 @@ def _defines(models: list[EstimatorModel], params: DrivelineParams, sensors: Sen
 def estimator_tables(models: list[EstimatorModel], gears, params: DrivelineParams,
                      sensors: SensorSettings, settings: EstimatorSettings) -> str:
     """``ts_est_tables.h``: the sizes and settings as macros, then the tables (module
-    docstring); the gears in the order of ``gears``, as the MPC's tables."""
+    docstring); the gears in the order of ``gears``, as the MPC's tables; A and Q as their
+    nonzeros on :func:`structural_entries`' patterns."""
+    entries = structural_entries(models)
     defs = _defines(models, params, sensors, settings)
+    defs["TS_EST_A_NNZ"], defs["TS_EST_Q_NNZ"] = len(entries[0]), len(entries[1])
     spread = [(_SPREADS.get(k, 0.5) if k != "half_gap" else -1.0)
               for k in models[0].state_names]
-    rows = ",\n".join(_gear_row(g, m, settings) for g, m in zip(gears, models, strict=True))
+    rows = ",\n".join(_gear_row(g, m, settings, entries)
+                      for g, m in zip(gears, models, strict=True))
+    a_rows, a_cols = zip(*entries[0], strict=True)
     return (
         "/* The backlash Kalman filter's data for every gear (torqueshape.estimation.codegen)."
         "\n * Modes in the order negative, gap_transmission, gap_final_drive, positive; A and Q"
-        "\n * column-major, C row-major (channels x states). Generated. */\n"
+        "\n * their nonzeros (column-major), C row-major (channels x states). Generated. */\n"
         "#ifndef TS_EST_TABLES_H\n#define TS_EST_TABLES_H\n\n"
         + "\n".join(f"#define {k} {v}" for k, v in defs.items()) + "\n\n"
         "typedef struct {\n"
-        "    ts_real A[4][TS_EST_N * TS_EST_N], f[4][TS_EST_N];\n"
+        "    ts_real A[4][TS_EST_A_NNZ], f[4][TS_EST_N];\n"
         "    ts_real C[4][TS_EST_M * TS_EST_N], hub_node[4][TS_EST_N];\n"
-        "    ts_real B[TS_EST_N], Q[TS_EST_N * TS_EST_N], ringing[4][TS_EST_M];\n"
+        "    ts_real B[TS_EST_N], Q[TS_EST_Q_NNZ], ringing[4][TS_EST_M];\n"
         "    ts_real gear_ratio, total_ratio, half_gap, transmission_half_gap;\n"
         "    ts_real inertia_engine, inertia_wheel, engine_damping, stiffness, rolling_radius;\n"
         "} ts_est_gear_table;\n\n"
+        "/* A's structural nonzeros (every gear and mode), column-major: row, column */\n"
+        f"static const int ts_est_a_row[TS_EST_A_NNZ] = {{{', '.join(map(str, a_rows))}}};\n"
+        f"static const int ts_est_a_col[TS_EST_A_NNZ] = {{{', '.join(map(str, a_cols))}}};\n"
         "/* the start's 1-sigma spread per state (-1: the half gap's, spread x alpha) */"
         f"\nstatic const ts_real ts_est_spread[TS_EST_N] = {_array(spread)};\n"
         "/* the engine's full-load curve: speed [rad/s], torque [N.m], held beyond */\n"

@@ -19,19 +19,32 @@ import functools
 
 import casadi as ca
 
-__all__ = ["SKIP_VARIANCE", "kalman_step_function"]
+__all__ = ["SKIP_VARIANCE", "kalman_step_function", "pattern"]
 
 SKIP_VARIANCE = 1e12
 
 
+def pattern(n: int, entries: tuple[tuple[int, int], ...] | None) -> ca.Sparsity:
+    """The n×n sparsity of ``entries`` ((row, column) pairs), dense for None."""
+    if entries is None:
+        return ca.Sparsity.dense(n, n)
+    rows, cols = zip(*entries, strict=True) if entries else ((), ())
+    return ca.Sparsity.triplet(n, n, list(rows), list(cols))
+
+
 @functools.cache
-def kalman_step_function(n: int, m: int) -> ca.Function:
+def kalman_step_function(n: int, m: int,
+                         a_entries: tuple[tuple[int, int], ...] | None = None,
+                         q_entries: tuple[tuple[int, int], ...] | None = None) -> ca.Function:
     """(x[n], P[n×n], u, y[m], valid[m], A, B[n], f[n], Q, C[m×n], R[m×m]) →
-    (x⁺, P⁺, x⁻, ν, S, ℓ) (module docstring)."""
+    (x⁺, P⁺, x⁻, ν, S, ℓ) (module docstring). ``a_entries``, ``q_entries``: the structural
+    nonzeros of A and Q (their inputs are then those nonzeros, column-major), for code that
+    skips the zeros (the C module's; A is mostly shift lines, Q diagonal); dense for None."""
     x, P = ca.MX.sym("x", n), ca.MX.sym("P", n, n)
     u, y, v = ca.MX.sym("u"), ca.MX.sym("y", m), ca.MX.sym("valid", m)
-    A, B, f = ca.MX.sym("A", n, n), ca.MX.sym("B", n), ca.MX.sym("f", n)
-    Q, C, R = ca.MX.sym("Q", n, n), ca.MX.sym("C", m, n), ca.MX.sym("R", m, m)
+    A, B, f = ca.MX.sym("A", pattern(n, a_entries)), ca.MX.sym("B", n), ca.MX.sym("f", n)
+    Q, C, R = (ca.MX.sym("Q", pattern(n, q_entries)), ca.MX.sym("C", m, n),
+               ca.MX.sym("R", m, m))
     xp = A @ x + B * u + f
     Pp = A @ P @ A.T + Q
     nu = v * (y - C @ xp)

@@ -84,6 +84,15 @@ def _faulty(name: str, **faults):
                                        faults=SensorFaults(**faults)))
 
 
+def _other_sensors() -> SensorSettings:
+    from torqueshape.plant.sensors import AbsRing, TorqueSignal, TurbineWheel
+
+    p = SensorSettings.production()
+    return replace(p, abs_ring=replace(AbsRing(), teeth=96, edges=12), bus_period_s=0.01,
+                   bus_latency_s=0.005, turbine=replace(TurbineWheel(), teeth=24),
+                   torque=replace(TorqueSignal(), delay_s=0.03, noise_nm=2.0))
+
+
 def _drawn(name: str, index: int):
     """A drawn truck (plant away from the controller's model), seed not used elsewhere."""
     from torqueshape.experiments.draws import draws
@@ -104,8 +113,11 @@ def _drawn(name: str, index: int):
     lambda: replace(scenario_by_name("tip-in-slipping-clutch-500"),
                     sensors=SensorSettings.production()),
     lambda: _scenario_fields(_drawn("tip-in-traversal-500", 3), {"gear": 3}),
+    # sensors not in the repository: a finer ABS ring on a faster bus, a coarser turbine
+    # wheel, a slower torque signal (a module generated for them)
+    lambda: replace(scenario_by_name("tip-out-traversal-150"), sensors=_other_sensors()),
 ], ids=["seed-tip-in", "seed-tip-out", "gear8-700-grade3", "wheel-dropout", "torque-jump",
-        "slipping-clutch", "drawn-truck-gear3"])
+        "slipping-clutch", "drawn-truck-gear3", "other-sensors"])
 def test_the_c_controller_runs_the_closed_loop_as_the_python_mpc(scenario):
     """Estimator, guards, QP step and monitor all in C, against LinearMpc with its
     BacklashKalman on the C's layout: the same commands, fallbacks and sensor faults."""

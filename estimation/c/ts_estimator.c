@@ -118,17 +118,16 @@ static void ts_est_noise(ts_est_state *e, const ts_est_gear_table *g, ts_real w)
 /* this period's C (column-major), c and R of ``mode`` at the ages in e (measurement_rows) */
 static void ts_est_rows(ts_est_state *e, const ts_est_gear_table *g, int mode) {
     const ts_real *Cm = g->C[mode], *A = g->A[mode];
-    ts_real row[TS_EST_N];
+    ts_real row[TS_EST_N], cA[TS_EST_N];
     int i, j, k;
     for (i = 0; i < TS_EST_M; ++i) {
         for (j = 0; j < TS_EST_N; ++j) row[j] = Cm[i * TS_EST_N + j];
         if (i < 3) {
             ts_real a = e->ages[i];
-            for (j = 0; j < TS_EST_N; ++j) {  /* c_i (A - I), column j */
-                ts_real sum = 0;
-                for (k = 0; k < TS_EST_N; ++k) sum += Cm[i * TS_EST_N + k] * A[k + j * TS_EST_N];
-                row[j] -= a * (sum - Cm[i * TS_EST_N + j]);
-            }
+            for (j = 0; j < TS_EST_N; ++j) cA[j] = 0;
+            for (k = 0; k < TS_EST_A_NNZ; ++k)  /* c_i A over A's nonzeros, column-major */
+                cA[ts_est_a_col[k]] += Cm[i * TS_EST_N + ts_est_a_row[k]] * A[k];
+            for (j = 0; j < TS_EST_N; ++j) row[j] -= a * (cA[j] - Cm[i * TS_EST_N + j]);
             e->c[i] = -a * ts_est_row_dot(&Cm[i * TS_EST_N], g->f[mode]);
         } else {
             e->c[i] = 0;
