@@ -350,7 +350,8 @@ def c_module_rows() -> None:
               f"{p99 / ref99:7.1f}×")
     print("first command against ours, largest difference [N·m]: "
           + ", ".join(f"{k} {v}" for k, v in agree.items()))
-    for label in ("ours: C main, whole step", "ours: C main, whole step, least of 5 calls"):
+    for label in ("ours: C main, whole controller (estimator, guards, whole step)",
+                  "ours: C main, whole step", "ours: C main, whole step, least of 5 calls"):
         t = np.asarray(rows[label])
         print(f"{label}: p99 / median = {np.percentile(t, 99) / np.median(t):.2f} (goal ≤ 2)")
 
