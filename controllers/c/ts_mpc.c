@@ -1,8 +1,10 @@
 /*
- * torqueshape's MPC step (ts_mpc.h for the interface), one translation unit: this driver,
- * the generated QP data (ts_mpc_qp.c, CasADi), the gear tables (ts_mpc_tables.h), the torque
+ * torqueshape's MPC controller (ts_mpc.h for the interface), one translation unit: this
+ * driver, the generated QP data and estimator functions (ts_mpc_qp.c, CasADi), the gear
+ * tables (ts_mpc_tables.h, ts_est_tables.h), the estimator (ts_estimator.c), the torque
  * monitor (torque_monitor.c) and DAQP (vendored sources, MIT, names under ts_ by
- * daqp_names.h). DAQP's allocations are served from the arena inside ts_mpc_state during
+ * daqp_names.h). ts_mpc_control: the estimator update, the guards (ts_guards), then the step
+ * below. DAQP's allocations are served from the arena inside ts_mpc_state during
  * ts_mpc_init only; malloc is never called.
  *
  * One period, in the order of torqueshape.controllers.mpc.LinearMpc.step:
