@@ -301,3 +301,44 @@ def test_the_healthy_production_sensors_raise_no_fault_on_drawn_trucks():
     for d in draws(4, 11):
         probe, _, _ = _run(replace(sc, sensors=d.sensors))
         assert probe.rows[-1][1].healthy and not probe.rows[-1][1].faults, d.factors
+
+
+def test_a_longer_hub_line_than_the_start_needs_changes_no_estimate():
+    """The C module's layout (the hub line sized for the slowest start of any gear) against
+    the start speed's own: the extra taps are read by nothing while the truck does not slow,
+    so the estimate of a seed tip-in is the same, period by period."""
+    sc = scenario_by_name("tip-in-traversal-500")
+    own = BacklashKalman()
+    _, _, est = _run(sc, estimator=own)
+    longer = BacklashKalman(hub_lag_periods=len(own.model.state_names))
+    _, _, est_long = _run(sc, estimator=longer)
+    assert len(longer.model.state_names) > len(own.model.state_names)
+    assert np.max(np.abs(est - est_long) / np.array([100.0, 100.0, 0.01, 100.0])) <= 1e-9
+
+
+def test_the_c_layout_covers_every_gear_and_the_patterns_every_nonzero():
+    """The C module's one layout: the hub line is the longest any gear needs at a 600 rpm
+    start (none on ideal sensors); A's pattern holds every gear's and mode's nonzeros, once
+    each, column-major; Q's is its diagonal's."""
+    from torqueshape.estimation.codegen import (
+        estimator_models,
+        hub_line_periods,
+        structural_entries,
+    )
+    from torqueshape.estimation.model import wheel_delay_periods
+    from torqueshape.plant.parameters import FORWARD_GEARS, REVERSE
+
+    params, gears = DrivelineParams(), [*FORWARD_GEARS, REVERSE]
+    sensors = SensorSettings.production()
+    w = 2 * math.pi * 600 / 60
+    b = hub_line_periods(params, gears, 0.01, sensors, w)
+    needs = [wheel_delay_periods(sensors, 0.7 * w / params.total_ratio(g), 0.01) for g in gears]
+    assert b == max(needs) and min(needs) < b
+    assert hub_line_periods(params, gears, 0.01, SensorSettings.ideal(), w) == 0
+    models = estimator_models(params, gears, 0.01, sensors, EstimatorSettings(), b)
+    a, q = structural_entries(models)
+    assert len(set(a)) == len(a) and list(a) == sorted(a, key=lambda rc: (rc[1], rc[0]))
+    for m in models:
+        for A in m.A.values():
+            assert set(zip(*np.nonzero(A), strict=True)) <= set(a)
+        assert set(zip(*np.nonzero(m.Q), strict=True)) == set(q)
