@@ -49,9 +49,14 @@ from torqueshape.estimation.model import (
     build_estimator_model,
 )
 
-__all__ = ["BacklashKalman"]
+__all__ = ["START_SPREAD", "BacklashKalman"]
 
 _CONTACTS = ("negative", "positive")
+#: 1 σ of the settled start, by state (others 0.5; the half gap's from the settings): the
+#: speeds as read, the twist of the load, the torque as held
+START_SPREAD = {"engine_speed": 0.2, "wheel_speed_reflected": 0.2, "lash_angle": 0.005,
+                "delivered_torque": 1.0, "signal_offset": 10.0, "engine_disturbance": 5.0,
+                "wheel_disturbance": 5.0}
 
 
 class BacklashKalman(Estimator):
@@ -106,11 +111,7 @@ class BacklashKalman(Estimator):
                 x[k] = x[3] + x[m.index("signal_offset")]
             elif name.startswith("hub_speed_lag_"):
                 x[k] = w
-        # a settled start: the speeds as read, the twist of the load, the torque as held
-        spread = {"engine_speed": 0.2, "wheel_speed_reflected": 0.2, "lash_angle": 0.005,
-                  "delivered_torque": 1.0, "signal_offset": 10.0, "engine_disturbance": 5.0,
-                  "wheel_disturbance": 5.0,
-                  "half_gap": st.initial_lash_spread * m.half_gap}
+        spread = START_SPREAD | {"half_gap": st.initial_lash_spread * m.half_gap}
         self.x = x
         self.P = np.diag([spread.get(k, 0.5) ** 2 for k in m.state_names])
         self.mode = "positive" if side > 0 else "negative"

@@ -23,6 +23,8 @@ import math
 import casadi as ca
 import numpy as np
 
+from torqueshape.estimation.backlash_kalman import START_SPREAD
+from torqueshape.estimation.faults import ChannelMonitor, WheelCheck
 from torqueshape.estimation.kalman_step import pattern
 from torqueshape.estimation.model import (
     CHANNELS,
@@ -30,6 +32,7 @@ from torqueshape.estimation.model import (
     EstimatorModel,
     EstimatorSettings,
     build_estimator_model,
+    node_ringing,
     wheel_delay_periods,
 )
 from torqueshape.plant.parameters import DrivelineParams
@@ -37,12 +40,6 @@ from torqueshape.plant.sensors import SensorSettings
 
 __all__ = ["estimator_models", "estimator_tables", "hub_line_periods", "prior_function",
            "structural_entries"]
-
-#: the start spreads of BacklashKalman._start (1 σ), by state; others 0.5
-_SPREADS = {"engine_speed": 0.2, "wheel_speed_reflected": 0.2, "lash_angle": 0.005,
-            "delivered_torque": 1.0, "signal_offset": 10.0, "engine_disturbance": 5.0,
-            "wheel_disturbance": 5.0}
-
 
 @functools.cache
 def prior_function(n: int, m: int, a_entries: tuple[tuple[int, int], ...] | None = None,
@@ -117,13 +114,6 @@ def _per_mode(values: dict, order: str = "C") -> str:
                            for k in ESTIMATOR_MODES) + "}"
 
 
-def _ringing(settings: EstimatorSettings) -> dict[str, np.ndarray]:
-    """R of each mode less the start speed's R0: the node ringing (diag)."""
-    sigma = settings.node_ringing
-    return {k: np.array([0.0, 0.5 * sigma, 2.0 * sigma if k == "gap_transmission" else sigma,
-                         0.0, 0.0]) ** 2 for k in ESTIMATOR_MODES}
-
-
 def _gear_row(gear, m: EstimatorModel, settings: EstimatorSettings, entries) -> str:
     L = m.lumped
     hub = m.hub_node or {k: np.zeros(len(m.state_names)) for k in ESTIMATOR_MODES}
@@ -132,7 +122,7 @@ def _gear_row(gear, m: EstimatorModel, settings: EstimatorSettings, entries) -> 
             f"        {_per_mode(a_nz)},\n        {_per_mode(m.f)},\n"
             f"        {_per_mode(m.C)},\n        {_per_mode(hub)},\n"
             f"        {_array(m.B)},\n        {_array(_nonzeros(m.Q, entries[1]))},\n"
-            f"        {_per_mode(_ringing(settings))},\n"
+            f"        {_per_mode({k: node_ringing(k, settings) for k in ESTIMATOR_MODES})},\n"
             f"        {m.gear_ratio!r}, {m.total_ratio!r}, {m.half_gap!r}, "
             f"{m.transmission_half_gap!r},\n"
             f"        {L.inertia_engine!r}, {L.inertia_wheel!r}, {float(L.engine_damping)!r}, "
@@ -174,7 +164,8 @@ def _defines(models: list[EstimatorModel], params: DrivelineParams, sensors: Sen
         "TS_EST_FLOOR_SPEED": repr(st.fault_floor_speed),
         "TS_EST_FLOOR_TORQUE": repr(st.fault_floor_torque),
         "TS_EST_FAULT_PERIODS": st.fault_periods, "TS_EST_FROZEN_PERIODS": st.frozen_periods,
-        "TS_EST_RECOVERY": 20, "TS_EST_WHEEL_MIN_SPEED": repr(2.0),
+        "TS_EST_RECOVERY": ChannelMonitor.recovery,
+        "TS_EST_WHEEL_MIN_SPEED": repr(WheelCheck.min_speed),
     }
     for key, wheel in (("CRANK", sensors.crank), ("TURBINE", sensors.turbine),
                        ("OUTPUT", sensors.output), ("ABS", sensors.abs_ring)):
@@ -191,7 +182,7 @@ def estimator_tables(models: list[EstimatorModel], gears, params: DrivelineParam
     entries = structural_entries(models)
     defs = _defines(models, params, sensors, settings)
     defs["TS_EST_A_NNZ"], defs["TS_EST_Q_NNZ"] = len(entries[0]), len(entries[1])
-    spread = [(_SPREADS.get(k, 0.5) if k != "half_gap" else -1.0)
+    spread = [(START_SPREAD.get(k, 0.5) if k != "half_gap" else -1.0)
               for k in models[0].state_names]
     rows = ",\n".join(_gear_row(g, m, settings, entries)
                       for g, m in zip(gears, models, strict=True))

@@ -57,6 +57,7 @@ __all__ = [
     "build_estimator_model",
     "hub_age_periods",
     "measurement_noise",
+    "node_ringing",
     "wheel_delay_periods",
 ]
 
@@ -387,13 +388,13 @@ def build_estimator_model(params: DrivelineParams, gear, sample_time: float,
     ratios = {"engine_speed": 1.0, "turbine_speed": 1.0, "output_speed": i_t,
               "hub_speed": n_ratio}
     R0 = measurement_noise(sensors, speeds, ratios, settings.speed_acceleration_rating)
-    R = {k: R0 + np.diag(_node_ringing(k, settings)) for k in ESTIMATOR_MODES}
+    R = {k: R0 + np.diag(node_ringing(k, settings)) for k in ESTIMATOR_MODES}
     return EstimatorModel(sample_time, names, A, B, f, C, Q, R, L.half_gap,
                           L.transmission_half_gap, n_ratio, i_t, pwa.delay_steps, L,
                           None if sensors.kind == "ideal" else sensors, hub)
 
 
-def _node_ringing(mode: str, settings: EstimatorSettings) -> np.ndarray:
+def node_ringing(mode: str, settings: EstimatorSettings) -> np.ndarray:
     """The variance the two-inertia model cannot explain at each measured node, added to R:
     the turbine and the gear set ring on their own shafts (``node_ringing``); the gear set the
     more (×2) while the transmission's lash is open and it rides, light, on the propshaft."""
