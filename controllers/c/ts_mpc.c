@@ -427,6 +427,17 @@ static ts_real ts_monitored(ts_mpc_state *s, ts_real request, ts_real u, int *st
     return out;
 }
 
+/* A period the fallback or a guard holds: the request at ``rate`` from the last command
+ * (ts_mpc_pass_through: a non-finite request holds the last one), the schedule kept, then the
+ * monitor; the command that leaves. */
+static ts_real ts_held(ts_mpc_state *s, ts_real request, ts_real rate, ts_mpc_output *out,
+                       int *status) {
+    ts_real u = ts_mpc_pass_through(s, request, rate);
+    out->qp_command = u;
+    memcpy(out->modes, s->modes, sizeof(s->modes));
+    return out->command = ts_monitored(s, request, u, status);
+}
+
 static void ts_accept(ts_mpc_state *s, const ts_real *z0, ts_mpc_output *out) {
     ts_real u = s->qp_x[0];
     int k;
@@ -448,11 +459,7 @@ int ts_mpc_step(ts_mpc_state *s, const ts_mpc_input *in, ts_mpc_output *out) {
     if (!ts_finite_input(in)) status |= TS_MPC_BAD_INPUT;
     else ts_select_gear(s, in->gear, &status);
     if (status & (TS_MPC_BAD_INPUT | TS_MPC_BAD_GEAR)) {
-        u = ts_mpc_pass_through(s, isfinite(in->driver_request) ? in->driver_request
-                                : s->last_request, (ts_real)TS_MPC_FAULT_RATE);
-        out->qp_command = u;
-        memcpy(out->modes, s->modes, sizeof(s->modes));
-        out->command = ts_monitored(s, in->driver_request, u, &status);
+        ts_held(s, in->driver_request, (ts_real)TS_MPC_FAULT_RATE, out, &status);
         return out->status = status;
     }
     for (k = 0; k < 4; ++k) z0[k] = in->state[k];
@@ -562,7 +569,7 @@ static int ts_guards(ts_mpc_state *s, const ts_mpc_sensors *in, ts_real *rate, i
 
 int ts_mpc_control(ts_mpc_state *s, const ts_mpc_sensors *in, ts_mpc_output *out) {
     ts_mpc_input step;
-    ts_real rate = 0, u;
+    ts_real rate = 0;
     int status = 0, held, k, table = ts_table_of(in->gear);
     if (table >= 0) {
         ts_select_gear(s, in->gear, &status);
@@ -576,10 +583,7 @@ int ts_mpc_control(ts_mpc_state *s, const ts_mpc_sensors *in, ts_mpc_output *out
     if (held) {
         s->steps += 1;
         out->iterations = 0;
-        u = ts_mpc_pass_through(s, in->driver_request, rate);
-        out->qp_command = u;
-        memcpy(out->modes, s->modes, sizeof(s->modes));
-        out->command = ts_monitored(s, in->driver_request, u, &status);
+        ts_held(s, in->driver_request, rate, out, &status);
         return out->status = status | held;
     }
     step.gear = in->gear;

@@ -151,14 +151,13 @@ static void ts_est_rows(ts_est_state *e, const ts_est_gear_table *g, int mode) {
         e->R[i * (TS_EST_M + 1)] = e->R0[i] + g->ringing[mode][i];
 }
 
-/* one predict-update with the transition of mode_a and the rows of mode_c (BacklashKalman._run)
- * into (xn, Pn, prior); returns the score */
+/* one predict-update with the transition of mode_a and this period's rows (ts_est_rows, of
+ * the mode the update is for; BacklashKalman._run) into (xn, Pn, prior); returns the score */
 static ts_real ts_est_run(ts_est_state *e, const ts_est_gear_table *g, const ts_real *x,
-                          const ts_real *P, int mode_a, int mode_c, ts_real u, ts_real *xn,
-                          ts_real *Pn, ts_real *prior) {
+                          const ts_real *P, int mode_a, ts_real u, ts_real *xn, ts_real *Pn,
+                          ts_real *prior) {
     ts_real y[TS_EST_M], score = 0;
     int i;
-    ts_est_rows(e, g, mode_c);
     for (i = 0; i < TS_EST_M; ++i) y[i] = e->y[i] - e->c[i];
     e->arg[0] = x; e->arg[1] = P; e->arg[2] = &u; e->arg[3] = y; e->arg[4] = e->valid;
     e->arg[5] = g->A[mode_a]; e->arg[6] = g->B; e->arg[7] = g->f[mode_a]; e->arg[8] = g->Q;
@@ -169,14 +168,13 @@ static ts_real ts_est_run(ts_est_state *e, const ts_est_gear_table *g, const ts_
     return score;
 }
 
-/* the channel gates on this sample against the prior (ChannelMonitor.check), skipped while
- * the converter slips; y as measured, non-finite included */
+/* the channel gates on this sample against the prior (ChannelMonitor.check) on this
+ * period's rows, skipped while the converter slips; y as measured, non-finite included */
 static void ts_est_check(ts_est_state *e, const ts_est_gear_table *g, const ts_real *y,
-                         int mode_a, int mode_c, ts_real u) {
+                         int mode_a, ts_real u) {
     ts_real floors[TS_EST_M];
     int i, periods;
     if (fabs(y[0] - y[1]) > (ts_real)TS_EST_SLIP_LIMIT) return;
-    ts_est_rows(e, g, mode_c);
     e->arg[0] = e->x; e->arg[1] = e->P; e->arg[2] = &u; e->arg[3] = g->A[mode_a];
     e->arg[4] = g->B; e->arg[5] = g->f[mode_a]; e->arg[6] = g->Q; e->arg[7] = e->C;
     e->arg[8] = e->c; e->arg[9] = e->R;
@@ -259,9 +257,14 @@ static void ts_est_start(ts_est_state *e, const ts_est_gear_table *g,
     e->started = 1;
 }
 
+/* the sub-gap flank as a multiple of alpha: phi_f = alpha (2 b_tx / alpha_nominal - 1) */
+static ts_real ts_est_sub_gap(const ts_est_gear_table *g) {
+    return 2 * g->transmission_half_gap / g->half_gap - 1;
+}
+
 /* each mode's (lower, upper) flank as a multiple of alpha; +-1e30 for none */
 static void ts_est_weights(const ts_est_gear_table *g, int mode, ts_real *lo, ts_real *hi) {
-    ts_real w = 2 * g->transmission_half_gap / g->half_gap - 1;
+    ts_real w = ts_est_sub_gap(g);
     static const ts_real far = (ts_real)1e30;
     switch (mode) {
     case TS_EST_NEGATIVE: *lo = -far; *hi = -1; break;
@@ -275,8 +278,7 @@ static void ts_est_weights(const ts_est_gear_table *g, int mode, ts_real *lo, ts
 static int ts_est_mode_of(const ts_est_gear_table *g, ts_real phi, ts_real a) {
     if (phi >= a) return TS_EST_POSITIVE;
     if (phi <= -a) return TS_EST_NEGATIVE;
-    return phi < a * (2 * g->transmission_half_gap / g->half_gap - 1) ? TS_EST_GAP_TRANSMISSION
-                                                                      : TS_EST_GAP_FINAL_DRIVE;
+    return phi < a * ts_est_sub_gap(g) ? TS_EST_GAP_TRANSMISSION : TS_EST_GAP_FINAL_DRIVE;
 }
 
 /* (x, P) given that the flank of weight w closed within the period since (_closed) */
@@ -332,12 +334,13 @@ static void ts_est_advance(ts_est_state *e, const ts_est_gear_table *g, const ts
     natural = ts_est_mode_of(g, e->x[ip], e->x[TS_EST_I_HALF_GAP]);
     ts_est_speed_ages(e, g);
     mode = (ts_est_contact(e->mode) || natural == e->mode) ? natural : e->mode;
-    ts_est_check(e, g, y, e->mode, mode, u);
+    ts_est_rows(e, g, mode);  /* the rows of the mode this update is for, once */
+    ts_est_check(e, g, y, e->mode, u);
     for (i = 0; i < TS_EST_M; ++i) {
         e->valid[i] = (isfinite(y[i]) && !e->out[i]) ? 1 : 0;
         e->y[i] = e->valid[i] > 0 ? y[i] : 0;
     }
-    e->score_a = ts_est_run(e, g, e->x, e->P, e->mode, mode, u, e->xa, e->Pa, e->prior);
+    e->score_a = ts_est_run(e, g, e->x, e->P, e->mode, u, e->xa, e->Pa, e->prior);
     if (!ts_est_contact(e->mode)) {
         ts_real lo, hi, weight, a = e->x[TS_EST_I_HALF_GAP];
         ts_real d = e->x[0] - e->x[1] >= 0 ? 1 : -1;
@@ -346,8 +349,8 @@ static void ts_est_advance(ts_est_state *e, const ts_est_gear_table *g, const ts
         if (!(d * (weight * a - e->prior[ip]) > (ts_real)TS_EST_CLOSURE_WINDOW * (hi - lo) * a)) {
             ts_real sum;
             ts_est_closed(e, weight);
-            e->score_b = ts_est_run(e, g, e->xb, e->Pb, beyond, beyond, u, e->xbn, e->Pbn,
-                                    e->prior_b);
+            ts_est_rows(e, g, beyond);
+            e->score_b = ts_est_run(e, g, e->xb, e->Pb, beyond, u, e->xbn, e->Pbn, e->prior_b);
             sum = e->cusum + e->score_b - e->score_a;
             e->cusum = sum > 0 ? sum : 0;
             if (e->cusum > (ts_real)TS_EST_IMPACT_THRESHOLD) {
